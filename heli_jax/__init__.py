@@ -1,0 +1,45 @@
+"""heli_jax: a differentiable, vectorised simulator of adaptive RBF-NN control of a 2-DOF helicopter.
+
+Importing the package enables JAX's 64-bit mode (``jax_enable_x64``): float64 is
+the reference precision of every simulation, and float32 is selected per run by
+``SimConfig(dtype="float32")``.
+"""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from heli_jax.barrier import barrier_gradient, blf  # noqa: E402
+from heli_jax.config import SimConfig  # noqa: E402
+from heli_jax.controller import VARIANTS as CONTROLLERS  # noqa: E402
+from heli_jax.controller import ControllerState, Gains  # noqa: E402
+from heli_jax.hysteresis import HysteresisParams, hysteresis_response, hysteresis_step  # noqa: E402
+from heli_jax.plant import PlantParams, drift, input_matrix, plant_rhs  # noqa: E402
+from heli_jax.rbf import rbf_activation, rbf_centres  # noqa: E402
+from heli_jax.reference import SetpointReference, SineReference  # noqa: E402
+from heli_jax.rollout import STATUS, Trajectory, simulate  # noqa: E402
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CONTROLLERS",
+    "STATUS",
+    "ControllerState",
+    "Gains",
+    "HysteresisParams",
+    "PlantParams",
+    "SetpointReference",
+    "SimConfig",
+    "SineReference",
+    "Trajectory",
+    "barrier_gradient",
+    "blf",
+    "drift",
+    "hysteresis_response",
+    "hysteresis_step",
+    "input_matrix",
+    "plant_rhs",
+    "rbf_activation",
+    "rbf_centres",
+    "simulate",
+]

@@ -1,0 +1,144 @@
+"""Static simulation settings and the validation of user inputs.
+
+``SimConfig`` is hashable and is passed to ``jax.jit`` as a static argument:
+changing it recompiles, changing any parameter *value* does not. Validation of
+parameter pytrees happens in Python before anything is traced; value checks are
+skipped for traced leaves (under an outer ``jax.jit`` or ``jax.grad``), shape
+checks always run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping
+
+import jax
+import numpy as np
+
+__all__ = ["SimConfig", "DTYPES", "check_pytree"]
+
+DTYPES = ("float64", "float32")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Static settings of one closed-loop simulation.
+
+    Attributes:
+      t_final: horizon (s), a positive multiple of ``dt``.
+      dt: control period (s) = zero-order-hold period of the command.
+      controller: one of ``heli_jax.CONTROLLERS``: ``"proposed"`` (Case 1),
+        ``"no_hysteresis_comp"`` (Case 2), ``"adaptive"`` (Case 3).
+      u_max: symmetric voltage limit (V) applied to the command before the
+        actuator hysteresis, or ``None`` for none (the paper's Section IV);
+        Section V's hardware limit is 24 V.
+      dtype: ``"float64"`` (reference) or ``"float32"`` (fast path).
+      n_substeps: RK4 steps of the plant per control period (>= 1).
+      n_nodes: number of RBF nodes (64 in the paper).
+      rbf_centre_range: half-width of the box holding the RBF centres.
+    """
+
+    t_final: float = 20.0
+    dt: float = 1e-3
+    controller: str = "proposed"
+    u_max: float | None = None
+    dtype: str = "float64"
+    n_substeps: int = 1
+    n_nodes: int = 64
+    rbf_centre_range: float = 1.0
+
+    def __post_init__(self):
+        from heli_jax.controller import VARIANTS
+
+        _require(_finite(self.dt) and self.dt > 0, "dt", self.dt, "must be a positive number")
+        _require(
+            _finite(self.t_final) and self.t_final > 0, "t_final", self.t_final, "must be positive"
+        )
+        ratio = self.t_final / self.dt
+        _require(
+            abs(ratio - round(ratio)) <= 1e-9 * max(1.0, ratio),
+            "t_final",
+            self.t_final,
+            f"must be a multiple of dt={self.dt}",
+        )
+        _require(
+            self.controller in VARIANTS,
+            "controller",
+            self.controller,
+            f"is unknown; choose one of {sorted(VARIANTS)}",
+        )
+        _require(
+            self.u_max is None or (_finite(self.u_max) and self.u_max > 0),
+            "u_max",
+            self.u_max,
+            "must be None or a positive number (V)",
+        )
+        _require(self.dtype in DTYPES, "dtype", self.dtype, f"must be one of {DTYPES}")
+        for name in ("n_substeps", "n_nodes"):
+            value = getattr(self, name)
+            _require(
+                isinstance(value, int) and value >= 1, name, value, "must be a positive integer"
+            )
+        _require(
+            _finite(self.rbf_centre_range) and self.rbf_centre_range > 0,
+            "rbf_centre_range",
+            self.rbf_centre_range,
+            "must be positive",
+        )
+
+    @property
+    def n_steps(self) -> int:
+        """Number of control periods in the horizon."""
+        return round(self.t_final / self.dt)
+
+
+def _finite(value) -> bool:
+    return isinstance(value, (int, float, np.number)) and math.isfinite(value)
+
+
+def _require(ok: bool, field: str, value, message: str) -> None:
+    if not ok:
+        raise ValueError(f"{field}={value!r} {message}")
+
+
+def _is_traced(leaf) -> bool:
+    return isinstance(leaf, jax.core.Tracer)
+
+
+def check_pytree(
+    name: str,
+    tree,
+    shapes: Mapping[str, tuple[tuple[int, ...], ...]],
+    rules: Mapping[str, tuple[Callable, str]] = {},
+    batch_shape: tuple[int, ...] = (),
+) -> None:
+    """Check the fields of a parameter NamedTuple; raise ``ValueError`` naming the first bad one.
+
+    Args:
+      name: name of the argument, used in messages (``"gains"``, ``"plant"``...).
+      tree: the NamedTuple.
+      shapes: field -> allowed shapes (without the batch axes).
+      rules: field -> ``(predicate on a NumPy array, message)``; run on concrete
+        (non-traced) leaves only, after the finiteness check.
+      batch_shape: leading batch axes every field must carry.
+    """
+    for field, leaf in zip(tree._fields, tree, strict=True):
+        label = f"{name}.{field}"
+        shape = tuple(np.shape(leaf))
+        allowed = [batch_shape + s for s in shapes.get(field, ((),))]
+        if shape not in allowed:
+            raise ValueError(f"{label} has shape {shape}; expected one of {allowed}")
+        if _is_traced(leaf):
+            continue
+        value = np.asarray(leaf, dtype=float)
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"{label}={_show(value)} must be finite")
+        if field in rules:
+            predicate, message = rules[field]
+            if not np.all(predicate(value)):
+                raise ValueError(f"{label}={_show(value)} {message}")
+
+
+def _show(value: np.ndarray):
+    return value.item() if value.ndim == 0 else value.tolist()

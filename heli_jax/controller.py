@@ -1,0 +1,214 @@
+"""Adaptive RBF-NN backstepping controller with BLF and hysteresis compensation.
+
+Equations (20)-(36) of the paper, evaluated once per control period ``dt``:
+
+====================  ===============  =========================================
+paper                 code             meaning
+====================  ===============  =========================================
+z_1 (20)              z1               x_1 - x_d (rad)
+alpha (26)            alpha            -k z_1 + x_d_dot (rad/s)
+z_2 (22)              z2               x_2 - alpha (rad/s)
+alpha_dot             alpha_dot        -k (x_2 - x_d_dot) + x_d_ddot (analytic)
+O(X) (17)             O                RBF activations, X = [x_1, x_2, x_d, x_d_dot]
+W_hat                 W_hat            (n_nodes, 2) NN weights
+varpi_hat^*           varpi_hat        hysteresis-compensation gain (scalar)
+omega_hat             omega_hat        estimate of omega = 1/c = 1/p_d (scalar)
+psi (33)              psi              auxiliary control (rad/s^2)
+nu (32)               nu               ideal input, u = G^T(x) nu (2,)
+====================  ===============  =========================================
+
+    psi = -F(x) - K_2 z_2 - z_1/(q^2 - z_1^2) - W_hat^T O(X) - tanh(z_2/b_1) varpi_hat + alpha_dot
+    nu  = omega_hat (G G^T + gamma I)^{-1} psi,    u = G^T nu
+    W_hat_dot     =  Gamma_w     (O(X) z_2^T - eta_w W_hat)                       (34)
+    varpi_hat_dot =  Gamma_varpi (z_2^T tanh(z_2/b_1) - eta_varpi varpi_hat)      (35)
+    omega_hat_dot = -Gamma_omega (z_2^T psi + eta_omega omega_hat)                (36)
+
+``F`` and ``G`` are evaluated with the controller's *nominal* model parameters,
+not the true plant's. The adaptive laws advance by one explicit Euler step per
+period with the same ``z_2``, ``psi`` and ``O(X)`` the control used (a digital
+controller's natural implementation).
+
+Variants (``SimConfig.controller``), reading the paper's Section IV:
+
+* ``"proposed"`` (Case 1): everything above.
+* ``"no_hysteresis_comp"`` (Case 2): the ``tanh(z_2/b_1) varpi_hat`` term is
+  removed, ``varpi_hat`` held at 0.
+* ``"adaptive"`` (Case 3): no NN, ``W_hat`` held at 0; the rest is kept.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+from heli_jax.barrier import barrier_gradient
+from heli_jax.plant import PlantParams, drift, input_matrix
+from heli_jax.rbf import rbf_activation
+
+__all__ = [
+    "Gains",
+    "ControllerState",
+    "ControlAux",
+    "Variant",
+    "VARIANTS",
+    "init_controller_state",
+    "control_law",
+    "adaptive_update",
+]
+
+
+class Gains(NamedTuple):
+    """Controller design constants; defaults are Section IV's where it gives them.
+
+    Fields marked *gap* are not given by the paper; the default is documented
+    here and in the README's "Paper gaps" table. Every field may be an array
+    (batched, traced, differentiated). ``k``, ``K2`` and ``q`` are (2,) [pitch,
+    yaw] (a scalar is broadcast to both axes); the others are scalars.
+    """
+
+    k: ArrayLike = (50.0, 50.0)
+    """Virtual-control gains k_i of eq. (26) (1/s), positive."""
+    K2: ArrayLike = (60.0, 60.0)
+    """Diagonal of K_2 in eq. (33) (1/s); theorem (51) needs K2 > 1/2."""
+    gamma: ArrayLike = 1.0
+    """Regularisation gamma of (G G^T + gamma I)^{-1} in eq. (32)."""
+    Gamma_w: ArrayLike = 64.0
+    """NN adaptation rate, Gamma_w = 64 I_64 in Section IV (scalar multiple of I)."""
+    Gamma_varpi: ArrayLike = 15.0
+    """Adaptation rate of varpi_hat, eq. (35)."""
+    Gamma_omega: ArrayLike = 15.0
+    """Adaptation rate of omega_hat, eq. (36)."""
+    eta_w: ArrayLike = 0.2
+    """Leakage (sigma-modification) of the NN weights, eq. (34)."""
+    eta_varpi: ArrayLike = 0.1
+    """Leakage of varpi_hat, eq. (35)."""
+    eta_omega: ArrayLike = 0.1
+    """Leakage of omega_hat, eq. (36)."""
+    b1: ArrayLike = 0.1
+    """*gap* Width b_1 of tanh(z_2 / b_1) in (33) and (35) (rad/s)."""
+    q: ArrayLike = (0.09, 0.03)
+    """Output-constraint bounds q_i on |z_1i| (rad), Section IV."""
+    rbf_width: ArrayLike = 2.0
+    """*gap* Common width b_j of the Gaussian nodes, eq. (17)."""
+    omega_hat0: ArrayLike = 1.0
+    """*gap* Initial value of omega_hat (estimate of 1/p_d)."""
+    varpi_hat0: ArrayLike = 0.0
+    """*gap* Initial value of varpi_hat."""
+
+
+VECTOR_GAINS = ("k", "K2", "q")
+"""Fields of ``Gains`` that are (2,) per axis; the others are scalars."""
+
+
+class ControllerState(NamedTuple):
+    """Adaptive states of eqs. (34)-(36)."""
+
+    W_hat: ArrayLike
+    """(n_nodes, 2) NN weight estimate; starts at zero (Section IV)."""
+    varpi_hat: ArrayLike
+    """() hysteresis-compensation estimate varpi_hat^*."""
+    omega_hat: ArrayLike
+    """() estimate of omega = 1 / c."""
+
+
+class ControlAux(NamedTuple):
+    """Intermediate signals of one control evaluation (all at time t_k)."""
+
+    z1: ArrayLike
+    """(2,) tracking error (rad)."""
+    z2: ArrayLike
+    """(2,) velocity error x_2 - alpha (rad/s)."""
+    psi: ArrayLike
+    """(2,) auxiliary control of eq. (33) (rad/s^2)."""
+    O: ArrayLike
+    """(n_nodes,) RBF activations."""
+
+
+class Variant(NamedTuple):
+    """Static switches that distinguish the paper's three cases."""
+
+    use_nn: bool
+    use_hysteresis_comp: bool
+
+
+VARIANTS = {
+    "proposed": Variant(use_nn=True, use_hysteresis_comp=True),
+    "no_hysteresis_comp": Variant(use_nn=True, use_hysteresis_comp=False),
+    "adaptive": Variant(use_nn=False, use_hysteresis_comp=True),
+}
+"""Controller names accepted by ``SimConfig.controller``."""
+
+
+def init_controller_state(gains: Gains, n_nodes: int, variant: Variant, dtype) -> ControllerState:
+    """Initial adaptive states: ``W_hat = 0``, ``varpi_hat0``, ``omega_hat0``.
+
+    ``varpi_hat`` starts (and stays) at 0 in a variant without hysteresis compensation.
+    """
+    varpi_hat0 = gains.varpi_hat0 if variant.use_hysteresis_comp else 0.0
+    return ControllerState(
+        W_hat=jnp.zeros((n_nodes, 2), dtype),
+        varpi_hat=jnp.asarray(varpi_hat0, dtype),
+        omega_hat=jnp.asarray(gains.omega_hat0, dtype),
+    )
+
+
+def control_law(x, reference_sample, state: ControllerState, gains: Gains, model: PlantParams,
+                centres, variant: Variant):
+    """Control input of eqs. (20)-(33) at one sampling instant.
+
+    Args:
+      x: (4,) measured state [theta, phi, theta_dot, phi_dot].
+      reference_sample: ``(x_d, x_d_dot, x_d_ddot)``, each (2,).
+      state: adaptive states.
+      gains: design constants.
+      model: the controller's nominal plant parameters (for F and G).
+      centres: (n_nodes, 8) RBF centres.
+      variant: static switches.
+
+    Returns:
+      ``(u, aux)``: u (2,) commanded voltage [V_p, V_y] before saturation, and
+      the ``ControlAux`` signals the adaptive laws need.
+    """
+    x_d, x_d_dot, x_d_ddot = reference_sample
+    x1, x2 = x[:2], x[2:]
+    k, K2 = gains.k, gains.K2
+    z1 = x1 - x_d
+    alpha = -k * z1 + x_d_dot
+    z2 = x2 - alpha
+    alpha_dot = -k * (x2 - x_d_dot) + x_d_ddot
+    O = rbf_activation(jnp.concatenate([x1, x2, x_d, x_d_dot]), centres, gains.rbf_width)
+    psi = -drift(x, model) - K2 * z2 - barrier_gradient(z1, gains.q) + alpha_dot
+    if variant.use_nn:
+        psi = psi - state.W_hat.T @ O
+    if variant.use_hysteresis_comp:
+        psi = psi - jnp.tanh(z2 / gains.b1) * state.varpi_hat
+    G = input_matrix(x, model)
+    nu = state.omega_hat * _solve_regularised(G, gains.gamma, psi)
+    return G.T @ nu, ControlAux(z1=z1, z2=z2, psi=psi, O=O)
+
+
+def _solve_regularised(G, gamma, rhs):
+    """``(G G^T + gamma I)^{-1} rhs`` for 2x2 G by the closed-form inverse.
+
+    ``G G^T + gamma I`` is symmetric positive definite for gamma > 0.
+    """
+    m = G @ G.T
+    a, b, d = m[0, 0] + gamma, m[0, 1], m[1, 1] + gamma
+    det = a * d - b * b
+    return jnp.stack([d * rhs[0] - b * rhs[1], a * rhs[1] - b * rhs[0]]) / det
+
+
+def adaptive_update(state: ControllerState, aux: ControlAux, gains: Gains, dt,
+                    variant: Variant) -> ControllerState:
+    """One explicit Euler step of the adaptive laws (34)-(36) over the period ``dt``."""
+    z2, psi, O = aux.z2, aux.psi, aux.O
+    W_hat, varpi_hat, omega_hat = state
+    if variant.use_nn:
+        W_hat = W_hat + dt * gains.Gamma_w * (O[:, None] * z2[None, :] - gains.eta_w * W_hat)
+    if variant.use_hysteresis_comp:
+        varpi_dot = gains.Gamma_varpi * (z2 @ jnp.tanh(z2 / gains.b1) - gains.eta_varpi * varpi_hat)
+        varpi_hat = varpi_hat + dt * varpi_dot
+    omega_hat = omega_hat - dt * gains.Gamma_omega * (z2 @ psi + gains.eta_omega * omega_hat)
+    return ControllerState(W_hat=W_hat, varpi_hat=varpi_hat, omega_hat=omega_hat)

@@ -1,0 +1,125 @@
+"""2-DOF helicopter (Quanser AERO) rigid-body dynamics, eqs. (1)-(7).
+
+Symbols and names
+-----------------
+====================  ==========  ======================================
+paper                 code        meaning (unit)
+====================  ==========  ======================================
+theta, phi            x[0], x[1]  pitch, yaw angle (rad)
+theta_dot, phi_dot    x[2], x[3]  pitch, yaw rate (rad/s)
+x_1 = [x11, x12]      x[:2]       angles
+x_2 = [x21, x22]      x[2:]       rates
+Phi(u)                u_act       actuator (hysteresis) output (V)
+F(x), G(x)            F, G        drift (rad/s^2) and input matrix
+====================  ==========  ======================================
+
+The equations implemented are (1)-(2) with the erratum of eq. (6) corrected: the
+centrifugal pitch torque is ``M_a l_n^2 phi_dot^2 sin(theta) cos(theta)`` (yaw
+*rate*, ``l_n`` squared), as the Lagrangian gives and as eq. (2)'s Coriolis term
+``2 M_a l_n^2 phi_dot theta_dot sin cos`` already has.
+
+    (J_p + M_a l_n^2) theta_ddot = K_pp u_p + K_py u_y - M_a g l_n cos(theta)
+                                   - D_p theta_dot - M_a l_n^2 phi_dot^2 sin cos
+    (J_y + M_a l_n^2 cos^2 theta) phi_ddot = K_yp u_p + K_yy u_y - D_y phi_dot
+                                   + 2 M_a l_n^2 phi_dot theta_dot sin cos
+
+so that ``x_dot = [x_2, F(x) + G(x) u_act]`` (eqs. (3)-(4) without the
+uncertainty terms: the uncertainty is the difference between the true
+``PlantParams`` and the controller's nominal model).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+__all__ = ["PlantParams", "drift", "input_matrix", "plant_rhs"]
+
+
+class PlantParams(NamedTuple):
+    """Physical parameters of the helicopter; defaults are the paper's Table I.
+
+    Every field accepts a scalar or an array (a leading batch axis for Monte
+    Carlo, a tracer under ``jax.grad``). Units are SI.
+    """
+
+    Jp: ArrayLike = 0.0215
+    """Pitch moment of inertia J_p (kg m^2)."""
+    Jy: ArrayLike = 0.0237
+    """Yaw moment of inertia J_y (kg m^2)."""
+    Ma: ArrayLike = 1.0750
+    """Mass M_a (kg)."""
+    Dp: ArrayLike = 0.0071
+    """Pitch viscous friction D_p (N m s/rad; Table I's "N/V" is an erratum)."""
+    Dy: ArrayLike = 0.0220
+    """Yaw viscous friction D_y (N m s/rad)."""
+    ln: ArrayLike = 0.0071
+    """Distance l_n of the centre of mass from the pivot (m)."""
+    Kpp: ArrayLike = 0.0011
+    """Pitch torque per pitch-motor volt K_pp (N m/V)."""
+    Kpy: ArrayLike = 0.0021
+    """Pitch torque per yaw-motor volt K_py (N m/V)."""
+    Kyp: ArrayLike = -0.0027
+    """Yaw torque per pitch-motor volt K_yp (N m/V)."""
+    Kyy: ArrayLike = 0.0022
+    """Yaw torque per yaw-motor volt K_yy (N m/V)."""
+    g: ArrayLike = 9.81
+    """Gravitational acceleration (m/s^2); not in Table I."""
+
+
+def _inertias(theta, p: PlantParams):
+    """Effective inertias ``(J_p + M_a l_n^2, J_y + M_a l_n^2 cos^2 theta)`` (kg m^2)."""
+    mlsq = p.Ma * p.ln**2
+    return p.Jp + mlsq, p.Jy + mlsq * jnp.cos(theta) ** 2
+
+
+def drift(x, p: PlantParams):
+    """Drift acceleration F(x) of eq. (6), corrected (see module docstring).
+
+    Args:
+      x: (4,) state [theta, phi, theta_dot, phi_dot] (rad, rad/s).
+      p: plant parameters.
+
+    Returns:
+      (2,) [pitch, yaw] angular acceleration at zero input (rad/s^2).
+    """
+    theta, theta_dot, phi_dot = x[0], x[2], x[3]
+    s, c = jnp.sin(theta), jnp.cos(theta)
+    j_p, j_y = _inertias(theta, p)
+    mlsq = p.Ma * p.ln**2
+    f_p = -p.Ma * p.g * p.ln * c - p.Dp * theta_dot - mlsq * phi_dot**2 * s * c
+    f_y = -p.Dy * phi_dot + 2.0 * mlsq * phi_dot * theta_dot * s * c
+    return jnp.stack([f_p / j_p, f_y / j_y])
+
+
+def input_matrix(x, p: PlantParams):
+    """Input matrix G(x) of eq. (7).
+
+    Args:
+      x: (4,) state (only theta = x[0] enters).
+      p: plant parameters.
+
+    Returns:
+      (2, 2) matrix mapping [u_p, u_y] (V) to angular acceleration (rad/s^2).
+    """
+    j_p, j_y = _inertias(x[0], p)
+    return jnp.stack(
+        [jnp.stack([p.Kpp / j_p, p.Kpy / j_p]), jnp.stack([p.Kyp / j_y, p.Kyy / j_y])]
+    )
+
+
+def plant_rhs(x, u_act, plant: PlantParams):
+    """Right-hand side of eqs. (1)-(2) in first-order form, eqs. (3)-(4).
+
+    Args:
+      x: (4,) state [theta, phi, theta_dot, phi_dot] (rad, rad/s).
+      u_act: (2,) actuator output Phi(u) = [pitch, yaw] motor voltage (V).
+      plant: the (true) plant parameters.
+
+    Returns:
+      (4,) state derivative x_dot.
+    """
+    x_ddot = drift(x, plant) + input_matrix(x, plant) @ u_act
+    return jnp.concatenate([x[2:], x_ddot])

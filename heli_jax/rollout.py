@@ -1,0 +1,262 @@
+"""Closed-loop rollout: digital controller, actuator hysteresis, RK4 plant, one ``lax.scan``.
+
+One control period ``[t_k, t_k+1)``, ``t_k = k dt`` from the integer index k:
+
+1. the controller samples ``x_k`` and ``x_d(t_k)`` and computes ``u_k`` (eqs. 20-33);
+2. the command is saturated to ``[-u_max, u_max]`` if ``SimConfig.u_max`` is set;
+3. the actuator output moves exactly along the hysteresis (8) from
+   ``(u_{k-1}, u_act_{k-1})`` to ``u_act_k`` and is held over the period;
+4. the adaptive laws (34)-(36) advance one Euler step;
+5. the true plant is integrated by RK4 to ``x_{k+1}``.
+
+Output constraint. If ``x_{k+1}`` leaves ``|z_1i| < q_i`` or any state goes
+non-finite, the run is flagged (``status`` 1 or 2, ``t_fail = t_{k+1}``) and
+frozen: its state, actuator and adaptive states keep their last valid values for
+the rest of the horizon, so every recorded number stays finite. The barrier term
+is guarded (``barrier.py``), so the frozen run also keeps finite gradients; in a
+run that stays inside the bound every ``where`` selects the live branch and values
+and gradients are exact.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.typing import ArrayLike
+
+from heli_jax.barrier import inside_bound
+from heli_jax.config import SimConfig, check_pytree
+from heli_jax.controller import (
+    VARIANTS,
+    VECTOR_GAINS,
+    Gains,
+    adaptive_update,
+    control_law,
+    init_controller_state,
+)
+from heli_jax.hysteresis import HysteresisParams, hysteresis_step
+from heli_jax.integrator import rk4
+from heli_jax.plant import PlantParams, plant_rhs
+from heli_jax.rbf import rbf_centres
+from heli_jax.reference import SetpointReference, SineReference
+
+__all__ = ["Trajectory", "STATUS", "simulate", "prepare_inputs"]
+
+STATUS = {0: "ok", 1: "output constraint violated", 2: "non-finite state"}
+"""Meaning of ``Trajectory.status``."""
+
+
+class Trajectory(NamedTuple):
+    """Sampled closed-loop trajectory, T = n_steps + 1 samples at ``t_k = k dt``.
+
+    ``u[k]`` and ``u_act[k]`` are the (saturated) command and the actuator output
+    applied over ``[t_k, t_k+1)``; the last sample's are computed but not applied.
+    """
+
+    t: ArrayLike
+    """(T,) time (s)."""
+    x: ArrayLike
+    """(T, 4) state [theta, phi, theta_dot, phi_dot] (rad, rad/s)."""
+    x_d: ArrayLike
+    """(T, 2) desired angles (rad)."""
+    z1: ArrayLike
+    """(T, 2) tracking error x_1 - x_d (rad)."""
+    z2: ArrayLike
+    """(T, 2) velocity error x_2 - alpha (rad/s)."""
+    u: ArrayLike
+    """(T, 2) command [V_p, V_y] after saturation (V)."""
+    u_act: ArrayLike
+    """(T, 2) actuator output Phi(u) (V)."""
+    W_hat_norm: ArrayLike
+    """(T,) Frobenius norm of the NN weights."""
+    varpi_hat: ArrayLike
+    """(T,) hysteresis-compensation estimate."""
+    omega_hat: ArrayLike
+    """(T,) estimate of 1/p_d."""
+    status: ArrayLike
+    """() int32: 0 ok, 1 output constraint violated, 2 non-finite (see ``STATUS``)."""
+    t_fail: ArrayLike
+    """() time of the first invalid state (s); +inf if the run never failed."""
+
+
+_GAIN_RULES = {
+    "q": (lambda v: v > 0, "must be positive (rad)"),
+    "b1": (lambda v: v > 0, "must be positive"),
+    "rbf_width": (lambda v: v > 0, "must be positive"),
+    "gamma": (lambda v: v >= 0, "must be non-negative"),
+}
+_PLANT_RULES = {
+    "Jp": (lambda v: v > 0, "must be positive (kg m^2)"),
+    "Jy": (lambda v: v > 0, "must be positive (kg m^2)"),
+    "Ma": (lambda v: v > 0, "must be positive (kg)"),
+}
+_HYSTERESIS_RULES = {
+    "k_l": (lambda v: v > 0, "must be positive"),
+    "p_d": (lambda v: v > 0, "must be positive"),
+}
+_REFERENCE_SHAPES = {
+    SineReference: {"amplitude": ((2,),), "omega": ((), (2,)), "phase": ((), (2,))},
+    SetpointReference: {"target": ((2,),), "start": ((2,),), "t_rise": ((),)},
+}
+_REFERENCE_RULES = {"t_rise": (lambda v: v > 0, "must be positive (s)")}
+
+
+def prepare_inputs(gains, cfg: SimConfig, plant, model, hysteresis, x0, reference,
+                   batch_shape: tuple[int, ...] = ()):
+    """Fill defaults, validate, broadcast and cast every input to ``cfg.dtype``.
+
+    Raises ``ValueError`` naming the offending field. Value checks run on concrete
+    inputs only (see ``config.check_pytree``).
+
+    Returns:
+      ``(gains, plant, model, hysteresis, x0, reference)`` as arrays of ``cfg.dtype``.
+    """
+    if not isinstance(cfg, SimConfig):
+        raise ValueError(f"cfg must be a SimConfig, got {type(cfg).__name__}")
+    plant = PlantParams() if plant is None else plant
+    model = PlantParams() if model is None else model
+    hysteresis = HysteresisParams() if hysteresis is None else hysteresis
+    reference = SineReference() if reference is None else reference
+    x0 = np.zeros(batch_shape + (4,)) if x0 is None else x0
+    for name, value, kind in (
+        ("gains", gains, Gains),
+        ("plant", plant, PlantParams),
+        ("model", model, PlantParams),
+        ("hysteresis", hysteresis, HysteresisParams),
+    ):
+        if not isinstance(value, kind):
+            raise ValueError(f"{name} must be a {kind.__name__}, got {type(value).__name__}")
+    if type(reference) not in _REFERENCE_SHAPES:
+        raise ValueError(f"reference must be one of {[r.__name__ for r in _REFERENCE_SHAPES]}")
+
+    vec = ((), (2,))
+    check_pytree("gains", gains, {f: vec for f in VECTOR_GAINS}, _GAIN_RULES)
+    check_pytree("plant", plant, {}, _PLANT_RULES, batch_shape)
+    check_pytree("model", model, {}, _PLANT_RULES)
+    check_pytree("hysteresis", hysteresis, dict.fromkeys(hysteresis._fields, vec),
+                 _HYSTERESIS_RULES, batch_shape)
+    check_pytree("reference", reference, _REFERENCE_SHAPES[type(reference)], _REFERENCE_RULES)
+    _check_hysteresis_slopes(hysteresis)
+
+    dtype = jnp.dtype(cfg.dtype)
+    gains, plant, model, hysteresis, reference = (
+        _cast_fields(p, dtype) for p in (gains, plant, model, hysteresis, reference)
+    )
+    gains = gains._replace(**{f: jnp.broadcast_to(getattr(gains, f), (2,)) for f in VECTOR_GAINS})
+    x0 = jnp.asarray(x0, dtype)
+    if x0.shape != batch_shape + (4,):
+        raise ValueError(f"x0 has shape {x0.shape}; expected {batch_shape + (4,)}")
+    _check_initial_state(x0, reference, gains.q)
+    return gains, plant, model, hysteresis, x0, reference
+
+
+def _cast_fields(params, dtype):
+    """Each field of a parameter NamedTuple as one array of ``dtype`` (tuple defaults included)."""
+    return type(params)(*(jnp.asarray(field, dtype) for field in params))
+
+
+def _check_hysteresis_slopes(hysteresis: HysteresisParams) -> None:
+    if any(isinstance(leaf, jax.core.Tracer) for leaf in hysteresis):
+        return
+    p_d, k_v = np.asarray(hysteresis.p_d, float), np.asarray(hysteresis.k_v, float)
+    if not np.all(p_d > k_v):
+        raise ValueError(
+            f"hysteresis.p_d={p_d.tolist()} must exceed hysteresis.k_v={k_v.tolist()} (eq. 8)"
+        )
+
+
+def _check_initial_state(x0, reference, q) -> None:
+    if any(isinstance(leaf, jax.core.Tracer) for leaf in (x0, q, *reference)):
+        return
+    x0_np = np.asarray(x0)
+    if not np.all(np.isfinite(x0_np)):
+        raise ValueError(f"x0={x0_np.tolist()} must be finite")
+    z1_0 = x0_np[..., :2] - np.asarray(reference(0.0)[0])
+    if not np.all(np.abs(z1_0) < np.asarray(q)):
+        raise ValueError(
+            f"x0={x0_np.tolist()} is outside the output bound: |x1(0) - x_d(0)| must be < q="
+            f"{np.asarray(q).tolist()}"
+        )
+
+
+def simulate(gains: Gains = Gains(), cfg: SimConfig = SimConfig(), *, plant=None, model=None,
+             hysteresis=None, x0=None, reference=None) -> Trajectory:
+    """Simulate the closed loop of the paper for one scenario.
+
+    Args:
+      gains: controller design constants (``Gains``), any leaf may be traced.
+      cfg: static settings (``SimConfig``).
+      plant: true plant parameters; default Table I.
+      model: the controller's nominal model of the plant; default Table I
+        (*not* ``plant``: the controller never sees the true parameters).
+      hysteresis: true actuator hysteresis; default Section IV's.
+      x0: (4,) initial state; default zeros (Section IV).
+      reference: ``SineReference()`` (default, Section IV) or ``SetpointReference``.
+
+    Returns:
+      ``Trajectory`` with T = cfg.n_steps + 1 samples.
+
+    Raises:
+      ValueError: naming the field, for invalid or inconsistent inputs.
+    """
+    inputs = prepare_inputs(gains, cfg, plant, model, hysteresis, x0, reference)
+    return _rollout(cfg, *inputs)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _rollout(cfg: SimConfig, gains, plant, model, hysteresis, x0, reference) -> Trajectory:
+    dtype = jnp.dtype(cfg.dtype)
+    dt = jnp.asarray(cfg.dt, dtype)
+    n_steps = cfg.n_steps
+    variant = VARIANTS[cfg.controller]
+    centres = jnp.asarray(rbf_centres(cfg.n_nodes, 8, cfg.rbf_centre_range), dtype)
+    zeros2 = jnp.zeros(2, dtype)
+
+    def body(carry, k):
+        x, u_act_prev, u_prev, ctrl, status, t_fail = carry
+        alive = status == 0
+        t = k.astype(dtype) * dt
+        ref = reference(t)
+        u, aux = control_law(x, ref, ctrl, gains, model, centres, variant)
+        if cfg.u_max is not None:
+            u = jnp.clip(u, -cfg.u_max, cfg.u_max)
+        u_act = hysteresis_step(u_act_prev, u_prev, u, hysteresis)
+        ctrl_next = adaptive_update(ctrl, aux, gains, dt, variant)
+        x_next = rk4(lambda s: plant_rhs(s, u_act, plant), dt, cfg.n_substeps)(x)
+
+        finite = functools.reduce(
+            jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in (x_next, u_act, *ctrl_next)]
+        )
+        z1_next = x_next[:2] - reference((k + 1).astype(dtype) * dt)[0]
+        ok = (finite & jnp.all(inside_bound(z1_next, gains.q))) | (k >= n_steps)
+        fails_now = alive & ~ok
+        status_next = jnp.where(fails_now, jnp.where(finite, 1, 2), status).astype(jnp.int32)
+        t_fail_next = jnp.where(fails_now, (k + 1).astype(dtype) * dt, t_fail)
+        live_next = (x_next, u_act, u, ctrl_next)
+        frozen = (x, u_act_prev, u_prev, ctrl)
+        keep = alive & ok
+        x_c, u_act_c, u_c, ctrl_c = jax.tree.map(
+            lambda a, b: jnp.where(keep, a, b), live_next, frozen
+        )
+        record = (
+            t,
+            x,
+            ref[0],
+            aux.z1,
+            aux.z2,
+            jnp.where(alive, u, u_prev),
+            jnp.where(alive, u_act, u_act_prev),
+            jnp.linalg.norm(ctrl.W_hat),
+            ctrl.varpi_hat,
+            ctrl.omega_hat,
+        )
+        return (x_c, u_act_c, u_c, ctrl_c, status_next, t_fail_next), record
+
+    ctrl0 = init_controller_state(gains, cfg.n_nodes, variant, dtype)
+    carry0 = (x0, zeros2, zeros2, ctrl0, jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, dtype))
+    carry, rec = jax.lax.scan(body, carry0, jnp.arange(n_steps + 1))
+    return Trajectory(*rec, status=carry[4], t_fail=carry[5])
