@@ -1,0 +1,122 @@
+"""Command line: ``heli-jax paper`` and ``heli-jax simulate``.
+
+Errors in the input (bad values, unknown names) print one line on stderr and exit
+with status 2; no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from heli_jax.config import SimConfig
+from heli_jax.controller import VARIANTS, Gains
+
+__all__ = ["main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise ValueError(message)
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def parse_gains(items: list[str]) -> Gains:
+    """``["k=40,40", "b1=0.2"]`` -> ``Gains`` with those fields replaced."""
+    updates = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"--gain {item!r} must look like NAME=VALUE[,VALUE]")
+        if name not in Gains._fields:
+            raise ValueError(f"unknown gain {name!r}; choose from {', '.join(Gains._fields)}")
+        values = _floats(value)
+        updates[name] = values[0] if len(values) == 1 else values
+    return Gains()._replace(**updates)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="heli-jax", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def common(p):
+        p.add_argument("--out", required=True, type=Path, help="output folder (created)")
+        p.add_argument("--t-final", type=float, default=20.0, help="horizon in s (default 20)")
+        p.add_argument("--dt", type=float, default=1e-3, help="control period in s (default 1e-3)")
+        p.add_argument("--dtype", default="float64", choices=["float64", "float32"])
+        p.add_argument("--gain", action="append", default=[], metavar="NAME=V[,V]",
+                       help="override a Gains field, e.g. --gain k=40,40 (repeatable)")
+
+    paper = sub.add_parser("paper", help="reproduce Fig. 2, Cases 1-3 and Fig. 8 with metrics")
+    common(paper)
+
+    sim = sub.add_parser("simulate", help="one configurable closed-loop run")
+    common(sim)
+    sim.add_argument("--controller", default="proposed", choices=sorted(VARIANTS))
+    sim.add_argument("--u-max", type=float, default=None, help="voltage limit in V (default none)")
+    sim.add_argument("--substeps", type=int, default=1, help="RK4 steps per control period")
+    sim.add_argument("--reference", default="sine", choices=["sine", "setpoint"])
+    sim.add_argument("--target", type=_floats, default=(0.2, 0.3),
+                     help="set-point target 'pitch,yaw' in rad (reference=setpoint)")
+    sim.add_argument("--t-rise", type=float, default=2.0, help="set-point move duration in s")
+    sim.add_argument("--x0", type=_floats, default=(0.0, 0.0, 0.0, 0.0),
+                     help="initial state 'theta,phi,theta_dot,phi_dot'")
+    return parser
+
+
+def _run_paper(args) -> None:
+    from heli_jax.paper import reproduce_paper
+
+    reproduce_paper(args.out, t_final=args.t_final, dt=args.dt, dtype=args.dtype,
+                    gains=parse_gains(args.gain))
+
+
+def _run_simulate(args) -> None:
+    from heli_jax.metrics import trajectory_metrics
+    from heli_jax.outputs import atomic_write_text, save_npz, write_metadata
+    from heli_jax.plotting import plot_case, save_figure
+    from heli_jax.reference import SetpointReference, SineReference
+    from heli_jax.rollout import prepare_inputs, simulate
+
+    gains = parse_gains(args.gain)
+    cfg = SimConfig(t_final=args.t_final, dt=args.dt, controller=args.controller,
+                    u_max=args.u_max, dtype=args.dtype, n_substeps=args.substeps)
+    reference = (
+        SineReference() if args.reference == "sine"
+        else SetpointReference(target=args.target, t_rise=args.t_rise)
+    )
+    prepare_inputs(gains, cfg, None, None, None, args.x0, reference)  # validate before writing
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_metadata(args.out, {"sim_config": cfg, "gains": gains, "reference": reference,
+                              "x0": args.x0})
+    traj = simulate(gains, cfg, x0=args.x0, reference=reference)
+    save_npz(args.out / "trajectory.npz", **traj._asdict())
+    metrics = trajectory_metrics(traj, t_steady=args.t_final / 2)
+    atomic_write_text(args.out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
+    save_figure(plot_case(traj, gains.q, f"{cfg.controller}, {args.reference} reference"),
+                args.out / "trajectory.png")
+    print(f"status: {metrics['status_text']}; max |z1| = {metrics['max_abs_z1']} rad; "
+          f"max |u| = {metrics['max_abs_u']} V; wrote {args.out}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``heli-jax`` command; returns the exit status."""
+    try:
+        args = _parser().parse_args(argv)
+        {"paper": _run_paper, "simulate": _run_simulate}[args.command](args)
+    except ValueError as err:
+        print(f"heli-jax: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,119 @@
+"""Output folders: atomic writes and the provenance record (``metadata.json``).
+
+Every command that writes results records, beside them, the configuration and
+seed that produced them, the versions of the packages involved and the git
+revision of the source tree, so that a figure can always be traced back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.metadata
+import io
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "save_npz",
+    "provenance",
+    "to_jsonable",
+    "write_metadata",
+]
+
+_PACKAGES = ("heli-jax", "jax", "jaxlib", "numpy", "optax", "matplotlib", "scipy")
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Atomic text write (UTF-8)."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def save_npz(path: str | os.PathLike, **arrays) -> None:
+    """Atomically write a compressed ``.npz`` of NumPy-convertible arrays."""
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **{k: np.asarray(v) for k, v in arrays.items()})
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def _git_revision() -> str:
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10
+        )
+        if rev.returncode != 0:
+            return "unknown"
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here, capture_output=True, text=True, timeout=10,
+        )
+        return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def provenance() -> dict:
+    """Package versions, Python, platform, JAX devices and git revision."""
+    versions = {}
+    for name in _PACKAGES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = None
+    import jax
+
+    return {
+        "versions": versions,
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "jax_backend": jax.default_backend(),
+        "jax_device_count": jax.device_count(),
+        "git_revision": _git_revision(),
+        "command": sys.argv,
+    }
+
+
+def to_jsonable(obj):
+    """Config dataclasses, parameter NamedTuples and arrays as plain JSON values."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if hasattr(obj, "_asdict"):
+        return {"type": type(obj).__name__, **{k: to_jsonable(v) for k, v in obj._asdict().items()}}
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, (str, int, float, bool)) or obj is None:
+        return obj
+    arr = np.asarray(obj)
+    return arr.item() if arr.ndim == 0 else arr.tolist()
+
+
+def write_metadata(out_dir: str | os.PathLike, config: dict, seed: int | None = None) -> dict:
+    """Write ``metadata.json`` (config, seed, provenance) into ``out_dir``; return it."""
+    meta = {"config": to_jsonable(config), "seed": seed, **provenance()}
+    atomic_write_text(Path(out_dir) / "metadata.json", json.dumps(meta, indent=2) + "\n")
+    return meta

@@ -1,0 +1,111 @@
+"""Reproduction of the paper's Section IV: Fig. 2, Cases 1-3 (Figs. 3, 4, 9) and Fig. 8."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from heli_jax.config import SimConfig
+from heli_jax.controller import Gains
+from heli_jax.hysteresis import HysteresisParams, hysteresis_response
+from heli_jax.metrics import metrics_markdown, trajectory_metrics
+from heli_jax.outputs import atomic_write_text, save_npz, write_metadata
+from heli_jax.plotting import plot_case, plot_error_comparison, plot_hysteresis_loop, save_figure
+from heli_jax.reference import SineReference
+from heli_jax.rollout import simulate
+
+__all__ = ["PAPER_CASES", "reproduce_paper"]
+
+PAPER_CASES = {
+    "case1": ("proposed", "fig3_case1.png", "Case 1: proposed control (Fig. 3)"),
+    "case2": (
+        "no_hysteresis_comp",
+        "fig4_case2.png",
+        "Case 2: without hysteresis compensation (Fig. 4)",
+    ),
+    "case3": ("adaptive", "fig9_case3.png", "Case 3: adaptive control, no NN (Fig. 9)"),
+}
+"""Case name -> (controller, figure file, title)."""
+
+
+def reproduce_paper(out_dir: str | os.PathLike, *, t_final: float = 20.0, dt: float = 1e-3,
+                    dtype: str = "float64", gains: Gains = Gains(),
+                    log: Callable[[str], None] = print) -> dict:
+    """Run the paper's simulation study and write its figures and metrics into ``out_dir``.
+
+    Writes ``fig2_hysteresis.png``, ``fig3_case1.png``, ``fig4_case2.png``,
+    ``fig9_case3.png``, ``fig8_error_comparison.png``, ``metrics.md``, ``metrics.json``,
+    ``trajectories.npz`` and ``metadata.json``.
+
+    Args:
+      out_dir: output folder (created).
+      t_final, dt, dtype: as in ``SimConfig``; the paper's are 20 s and (our gap
+        default) 1 ms.
+      gains: controller constants (default Section IV's).
+      log: progress sink (one line per step).
+
+    Returns:
+      The metrics dict written to ``metrics.json``.
+    """
+    configs = {
+        name: SimConfig(t_final=t_final, dt=dt, controller=ctrl, dtype=dtype)
+        for name, (ctrl, _, _) in PAPER_CASES.items()
+    }
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_metadata(
+        out, {"cases": configs, "gains": gains, "reference": SineReference(), "t_steady": 10.0}
+    )
+
+    t_loop = np.linspace(0.0, 4.0 * np.pi / 2.3 * 2, 4001)
+    u_loop = 5.5 * np.sin(2.3 * t_loop)
+    fig = plot_hysteresis_loop(u_loop, {
+        r"$k_v$ = 0.345 (Fig. 2)": hysteresis_response(u_loop, HysteresisParams(k_v=0.345)),
+        r"$k_v$ = 2 (Section IV)": hysteresis_response(u_loop, HysteresisParams()),
+    }, r"Backlash-like hysteresis, $u = 5.5 \sin(2.3 t)$, $k_l$ = 1, $p_d$ = 3.1635")
+    save_figure(fig, out / "fig2_hysteresis.png")
+    log(f"wrote {out / 'fig2_hysteresis.png'}")
+
+    trajs, rows = {}, {}
+    for name, (_, fig_name, title) in PAPER_CASES.items():
+        start = time.perf_counter()
+        traj = simulate(gains, configs[name])
+        rows[name] = trajectory_metrics(traj)
+        trajs[name] = traj
+        save_figure(plot_case(traj, gains.q, title), out / fig_name)
+        log(f"{name}: {time.perf_counter() - start:.1f} s, status {rows[name]['status_text']}, "
+            f"wrote {out / fig_name}")
+
+    save_figure(
+        plot_error_comparison(
+            {"with hysteresis compensation (Case 1)": trajs["case1"],
+             "without hysteresis compensation (Case 2)": trajs["case2"]},
+            gains.q,
+            "Tracking error with and without hysteresis compensation (Fig. 8)",
+        ),
+        out / "fig8_error_comparison.png",
+    )
+    save_npz(
+        out / "trajectories.npz",
+        **{f"{name}_{field}": getattr(tr, field) for name, tr in trajs.items()
+           for field in ("t", "x", "x_d", "z1", "u", "u_act")},
+    )
+    base = np.asarray(rows["case1"]["rms_z1_steady"])
+    ratios = {
+        name: (np.asarray(rows[name]["rms_z1_steady"]) / base).tolist() for name in ("case2", "case3")
+    }
+    result = {"cases": rows, "rms_z1_steady_ratio_to_case1": ratios}
+    atomic_write_text(out / "metrics.json", json.dumps(result, indent=2) + "\n")
+    table = metrics_markdown({f"{n} ({PAPER_CASES[n][0]})": m for n, m in rows.items()})
+    ratio_lines = "".join(
+        f"- RMS z1 over 10-20 s, {name} / case1: pitch {r[0]:.3f}, yaw {r[1]:.3f}\n"
+        for name, r in ratios.items()
+    )
+    atomic_write_text(out / "metrics.md", table + "\n" + ratio_lines)
+    log(f"wrote {out / 'metrics.md'}, {out / 'metrics.json'}")
+    return result
