@@ -91,16 +91,27 @@ def plot_case(traj: Trajectory, q, title: str):
 
 
 def plot_error_comparison(trajs: dict[str, Trajectory], q, title: str):
-    """Fig. 8: tracking errors of several cases overlaid, one panel per axis."""
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
+    """Fig. 8: tracking errors of several cases overlaid (left) and their
+    differences from the first case (right), one row per axis."""
+    names = list(trajs)
+    base = np.asarray(trajs[names[0]].z1)
+    fig, axes = plt.subplots(2, 2, figsize=(12, 6), sharex=True, constrained_layout=True)
     for i, (name, _, idx) in enumerate(_AXES):
-        ax = axes[i]
-        for label, traj in trajs.items():
-            ax.plot(np.asarray(traj.t), np.asarray(traj.z1)[:, i], lw=1.0, label=label)
-        ax.set_ylabel(rf"$z_{{{idx}}}$ (rad)")
-        ax.set_title(f"{name} error (bound $\\pm${float(np.asarray(q)[i]):g} rad off scale)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    axes[-1].set_xlabel("t (s)")
+        left, right = axes[i]
+        for j, label in enumerate(names):
+            traj = trajs[label]
+            t, z1 = np.asarray(traj.t), np.asarray(traj.z1)[:, i]
+            left.plot(t, z1, lw=1.0, color=f"C{j}", label=label)
+            if j:
+                right.plot(t, z1 - base[:, i], lw=1.0, color=f"C{j}", label=f"{label} - {names[0]}")
+        left.set_ylabel(rf"$z_{{{idx}}}$ (rad)")
+        left.set_title(f"{name} error (bound $\\pm${float(np.asarray(q)[i]):g} rad off scale)")
+        right.set_ylabel(rf"$\Delta z_{{{idx}}}$ (rad)")
+        right.set_title(f"{name} error difference")
+        for ax in (left, right):
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
     fig.suptitle(title)
     return fig

@@ -1,0 +1,54 @@
+"""Wall time of one closed-loop run (``heli_jax.simulate``), compile excluded.
+
+    python benchmarks/bench_simulate.py [--repeats 7] [--t-final 20]
+
+Prints, per controller and dtype: compile+first-run time, the median and min of
+``--repeats`` further runs, and run-steps per second (steps / median time).
+"""
+
+import argparse
+import platform
+import statistics
+import time
+
+import jax
+
+import heli_jax as hj
+
+
+def bench(cfg: hj.SimConfig, repeats: int) -> dict:
+    gains = hj.Gains()
+    start = time.perf_counter()
+    jax.block_until_ready(hj.simulate(gains, cfg))
+    first = time.perf_counter() - start
+    times = []
+    for i in range(repeats):
+        g = gains._replace(eta_w=0.2 + 1e-3 * i)  # new values, same compiled program
+        start = time.perf_counter()
+        jax.block_until_ready(hj.simulate(g, cfg))
+        times.append(time.perf_counter() - start)
+    median = statistics.median(times)
+    return {"first": first, "median": median, "min": min(times),
+            "steps_per_s": cfg.n_steps / median}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--t-final", type=float, default=20.0)
+    args = parser.parse_args()
+    print(f"machine: {platform.processor() or platform.machine()}, {jax.device_count()} "
+          f"{jax.default_backend()} device(s), jax {jax.__version__}")
+    print("| controller | dtype | compile + first run (s) | median run (s) | min run (s) "
+          "| steps/s |")
+    print("|---|---|---|---|---|---|")
+    for controller in hj.CONTROLLERS:
+        for dtype in ("float64", "float32"):
+            cfg = hj.SimConfig(t_final=args.t_final, controller=controller, dtype=dtype)
+            r = bench(cfg, args.repeats)
+            print(f"| {controller} | {dtype} | {r['first']:.2f} | {r['median']:.3f} "
+                  f"| {r['min']:.3f} | {r['steps_per_s']:.3g} |")
+
+
+if __name__ == "__main__":
+    main()
