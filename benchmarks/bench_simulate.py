@@ -28,8 +28,12 @@ def bench(cfg: hj.SimConfig, repeats: int) -> dict:
         jax.block_until_ready(hj.simulate(g, cfg))
         times.append(time.perf_counter() - start)
     median = statistics.median(times)
-    return {"first": first, "median": median, "min": min(times),
-            "steps_per_s": cfg.n_steps / median}
+    return {
+        "first": first,
+        "median": median,
+        "min": min(times),
+        "steps_per_s": cfg.n_steps / median,
+    }
 
 
 def main() -> None:
@@ -37,17 +41,22 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--t-final", type=float, default=20.0)
     args = parser.parse_args()
-    print(f"machine: {platform.processor() or platform.machine()}, {jax.device_count()} "
-          f"{jax.default_backend()} device(s), jax {jax.__version__}")
-    print("| controller | dtype | compile + first run (s) | median run (s) | min run (s) "
-          "| steps/s |")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {jax.device_count()} "
+        f"{jax.default_backend()} device(s), jax {jax.__version__}"
+    )
+    print(
+        "| controller | dtype | compile + first run (s) | median run (s) | min run (s) | steps/s |"
+    )
     print("|---|---|---|---|---|---|")
     for controller in hj.CONTROLLERS:
         for dtype in ("float64", "float32"):
             cfg = hj.SimConfig(t_final=args.t_final, controller=controller, dtype=dtype)
             r = bench(cfg, args.repeats)
-            print(f"| {controller} | {dtype} | {r['first']:.2f} | {r['median']:.3f} "
-                  f"| {r['min']:.3f} | {r['steps_per_s']:.3g} |")
+            print(
+                f"| {controller} | {dtype} | {r['first']:.2f} | {r['median']:.3f} "
+                f"| {r['min']:.3f} | {r['steps_per_s']:.3g} |"
+            )
 
 
 if __name__ == "__main__":

@@ -20,13 +20,17 @@ from heli_jax.outputs import atomic_write_text, write_metadata
 
 def compare(controller: str = "proposed", t_final: float = 20.0) -> dict:
     runs = {
-        dtype: hj.simulate(hj.Gains(), hj.SimConfig(t_final=t_final, controller=controller,
-                                                    dtype=dtype))
+        dtype: hj.simulate(
+            hj.Gains(), hj.SimConfig(t_final=t_final, controller=controller, dtype=dtype)
+        )
         for dtype in ("float64", "float32")
     }
     ref, fast = runs["float64"], runs["float32"]
-    result = {"controller": controller, "t_final": t_final,
-              "status": {d: int(r.status) for d, r in runs.items()}}
+    result = {
+        "controller": controller,
+        "t_final": t_final,
+        "status": {d: int(r.status) for d, r in runs.items()},
+    }
     for field in ("z1", "x", "u"):
         a = np.asarray(getattr(ref, field))
         b = np.asarray(getattr(fast, field), dtype=np.float64)
@@ -45,6 +49,7 @@ def main() -> int:
     write_metadata(args.out, {"experiment": "float32_accuracy", "t_final": args.t_final})
     results = [compare(c, args.t_final) for c in hj.CONTROLLERS]
     atomic_write_text(args.out / "float32_accuracy.json", json.dumps(results, indent=2) + "\n")
+
     def fmt(values):
         return "[" + ", ".join(f"{v:.2e}" for v in values) + "]"
 

@@ -47,8 +47,9 @@ def main() -> int:
                 for c in ("proposed", "no_hysteresis_comp")
             )
             ratio = (np.asarray(m2["rms_z1_steady"]) / np.asarray(m1["rms_z1_steady"])).tolist()
-            rows.append({"gap": field, "value": value, "case1": m1, "case2": m2,
-                         "ratio_case2_case1": ratio})
+            rows.append(
+                {"gap": field, "value": value, "case1": m1, "case2": m2, "ratio_case2_case1": ratio}
+            )
 
             def pair(v, f):
                 return ", ".join(format(x, f) for x in v)

@@ -1,4 +1,4 @@
-"""heli_jax: a differentiable, vectorised simulator of adaptive RBF-NN control of a 2-DOF helicopter.
+"""heli_jax: differentiable, vectorised simulation of adaptive RBF-NN control of a 2-DOF helicopter.
 
 Importing the package enables JAX's 64-bit mode (``jax_enable_x64``): float64 is
 the reference precision of every simulation, and float32 is selected per run by

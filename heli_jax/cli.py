@@ -52,8 +52,13 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--t-final", type=float, default=20.0, help="horizon in s (default 20)")
         p.add_argument("--dt", type=float, default=1e-3, help="control period in s (default 1e-3)")
         p.add_argument("--dtype", default="float64", choices=["float64", "float32"])
-        p.add_argument("--gain", action="append", default=[], metavar="NAME=V[,V]",
-                       help="override a Gains field, e.g. --gain k=40,40 (repeatable)")
+        p.add_argument(
+            "--gain",
+            action="append",
+            default=[],
+            metavar="NAME=V[,V]",
+            help="override a Gains field, e.g. --gain k=40,40 (repeatable)",
+        )
 
     paper = sub.add_parser("paper", help="reproduce Fig. 2, Cases 1-3 and Fig. 8 with metrics")
     common(paper)
@@ -64,19 +69,28 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--u-max", type=float, default=None, help="voltage limit in V (default none)")
     sim.add_argument("--substeps", type=int, default=1, help="RK4 steps per control period")
     sim.add_argument("--reference", default="sine", choices=["sine", "setpoint"])
-    sim.add_argument("--target", type=_floats, default=(0.2, 0.3),
-                     help="set-point target 'pitch,yaw' in rad (reference=setpoint)")
+    sim.add_argument(
+        "--target",
+        type=_floats,
+        default=(0.2, 0.3),
+        help="set-point target 'pitch,yaw' in rad (reference=setpoint)",
+    )
     sim.add_argument("--t-rise", type=float, default=2.0, help="set-point move duration in s")
-    sim.add_argument("--x0", type=_floats, default=(0.0, 0.0, 0.0, 0.0),
-                     help="initial state 'theta,phi,theta_dot,phi_dot'")
+    sim.add_argument(
+        "--x0",
+        type=_floats,
+        default=(0.0, 0.0, 0.0, 0.0),
+        help="initial state 'theta,phi,theta_dot,phi_dot'",
+    )
     return parser
 
 
 def _run_paper(args) -> None:
     from heli_jax.paper import reproduce_paper
 
-    reproduce_paper(args.out, t_final=args.t_final, dt=args.dt, dtype=args.dtype,
-                    gains=parse_gains(args.gain))
+    reproduce_paper(
+        args.out, t_final=args.t_final, dt=args.dt, dtype=args.dtype, gains=parse_gains(args.gain)
+    )
 
 
 def _run_simulate(args) -> None:
@@ -87,24 +101,36 @@ def _run_simulate(args) -> None:
     from heli_jax.rollout import prepare_inputs, simulate
 
     gains = parse_gains(args.gain)
-    cfg = SimConfig(t_final=args.t_final, dt=args.dt, controller=args.controller,
-                    u_max=args.u_max, dtype=args.dtype, n_substeps=args.substeps)
+    cfg = SimConfig(
+        t_final=args.t_final,
+        dt=args.dt,
+        controller=args.controller,
+        u_max=args.u_max,
+        dtype=args.dtype,
+        n_substeps=args.substeps,
+    )
     reference = (
-        SineReference() if args.reference == "sine"
+        SineReference()
+        if args.reference == "sine"
         else SetpointReference(target=args.target, t_rise=args.t_rise)
     )
     prepare_inputs(gains, cfg, None, None, None, args.x0, reference)  # validate before writing
     args.out.mkdir(parents=True, exist_ok=True)
-    write_metadata(args.out, {"sim_config": cfg, "gains": gains, "reference": reference,
-                              "x0": args.x0})
+    write_metadata(
+        args.out, {"sim_config": cfg, "gains": gains, "reference": reference, "x0": args.x0}
+    )
     traj = simulate(gains, cfg, x0=args.x0, reference=reference)
     save_npz(args.out / "trajectory.npz", **traj._asdict())
     metrics = trajectory_metrics(traj, t_steady=args.t_final / 2)
     atomic_write_text(args.out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
-    save_figure(plot_case(traj, gains.q, f"{cfg.controller}, {args.reference} reference"),
-                args.out / "trajectory.png")
-    print(f"status: {metrics['status_text']}; max |z1| = {metrics['max_abs_z1']} rad; "
-          f"max |u| = {metrics['max_abs_u']} V; wrote {args.out}")
+    save_figure(
+        plot_case(traj, gains.q, f"{cfg.controller}, {args.reference} reference"),
+        args.out / "trajectory.png",
+    )
+    print(
+        f"status: {metrics['status_text']}; max |z1| = {metrics['max_abs_z1']} rad; "
+        f"max |u| = {metrics['max_abs_u']} V; wrote {args.out}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

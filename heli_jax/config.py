@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable, Mapping
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["SimConfig", "DTYPES", "check_pytree"]
@@ -57,10 +58,10 @@ class SimConfig:
         )
         ratio = self.t_final / self.dt
         _require(
-            abs(ratio - round(ratio)) <= 1e-9 * max(1.0, ratio),
+            round(ratio) >= 1 and abs(ratio - round(ratio)) <= 1e-9 * ratio,
             "t_final",
             self.t_final,
-            f"must be a multiple of dt={self.dt}",
+            f"must be a positive multiple of dt={self.dt}",
         )
         _require(
             self.controller in VARIANTS,
@@ -125,6 +126,8 @@ def check_pytree(
     """
     for field, leaf in zip(tree._fields, tree, strict=True):
         label = f"{name}.{field}"
+        if isinstance(leaf, (tuple, list)):  # e.g. a tuple of tracers under jax.grad
+            leaf = jnp.asarray(leaf)
         shape = tuple(np.shape(leaf))
         allowed = [batch_shape + s for s in shapes.get(field, ((),))]
         if shape not in allowed:

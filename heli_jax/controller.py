@@ -41,6 +41,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 from jax.typing import ArrayLike
 
 from heli_jax.barrier import barrier_gradient
@@ -68,9 +69,9 @@ class Gains(NamedTuple):
     yaw] (a scalar is broadcast to both axes); the others are scalars.
     """
 
-    k: ArrayLike = (50.0, 50.0)
+    k: ArrayLike = np.array([50.0, 50.0])
     """Virtual-control gains k_i of eq. (26) (1/s), positive."""
-    K2: ArrayLike = (60.0, 60.0)
+    K2: ArrayLike = np.array([60.0, 60.0])
     """Diagonal of K_2 in eq. (33) (1/s); theorem (51) needs K2 > 1/2."""
     gamma: ArrayLike = 1.0
     """Regularisation gamma of (G G^T + gamma I)^{-1} in eq. (32)."""
@@ -88,7 +89,7 @@ class Gains(NamedTuple):
     """Leakage of omega_hat, eq. (36)."""
     b1: ArrayLike = 0.1
     """*gap* Width b_1 of tanh(z_2 / b_1) in (33) and (35) (rad/s)."""
-    q: ArrayLike = (0.09, 0.03)
+    q: ArrayLike = np.array([0.09, 0.03])
     """Output-constraint bounds q_i on |z_1i| (rad), Section IV."""
     rbf_width: ArrayLike = 2.0
     """*gap* Common width b_j of the Gaussian nodes, eq. (17)."""
@@ -154,8 +155,15 @@ def init_controller_state(gains: Gains, n_nodes: int, variant: Variant, dtype) -
     )
 
 
-def control_law(x, reference_sample, state: ControllerState, gains: Gains, model: PlantParams,
-                centres, variant: Variant):
+def control_law(
+    x,
+    reference_sample,
+    state: ControllerState,
+    gains: Gains,
+    model: PlantParams,
+    centres,
+    variant: Variant,
+):
     """Control input of eqs. (20)-(33) at one sampling instant.
 
     Args:
@@ -200,8 +208,9 @@ def _solve_regularised(G, gamma, rhs):
     return jnp.stack([d * rhs[0] - b * rhs[1], a * rhs[1] - b * rhs[0]]) / det
 
 
-def adaptive_update(state: ControllerState, aux: ControlAux, gains: Gains, dt,
-                    variant: Variant) -> ControllerState:
+def adaptive_update(
+    state: ControllerState, aux: ControlAux, gains: Gains, dt, variant: Variant
+) -> ControllerState:
     """One explicit Euler step of the adaptive laws (34)-(36) over the period ``dt``."""
     z2, psi, O = aux.z2, aux.psi, aux.O
     W_hat, varpi_hat, omega_hat = state

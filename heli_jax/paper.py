@@ -33,9 +33,15 @@ PAPER_CASES = {
 """Case name -> (controller, figure file, title)."""
 
 
-def reproduce_paper(out_dir: str | os.PathLike, *, t_final: float = 20.0, dt: float = 1e-3,
-                    dtype: str = "float64", gains: Gains = Gains(),
-                    log: Callable[[str], None] = print) -> dict:
+def reproduce_paper(
+    out_dir: str | os.PathLike,
+    *,
+    t_final: float = 20.0,
+    dt: float = 1e-3,
+    dtype: str = "float64",
+    gains: Gains = Gains(),
+    log: Callable[[str], None] = print,
+) -> dict:
     """Run the paper's simulation study and write its figures and metrics into ``out_dir``.
 
     Writes ``fig2_hysteresis.png``, ``fig3_case1.png``, ``fig4_case2.png``,
@@ -64,10 +70,14 @@ def reproduce_paper(out_dir: str | os.PathLike, *, t_final: float = 20.0, dt: fl
 
     t_loop = np.linspace(0.0, 4.0 * np.pi / 2.3 * 2, 4001)
     u_loop = 5.5 * np.sin(2.3 * t_loop)
-    fig = plot_hysteresis_loop(u_loop, {
-        r"$k_v$ = 0.345 (Fig. 2)": hysteresis_response(u_loop, HysteresisParams(k_v=0.345)),
-        r"$k_v$ = 2 (Section IV)": hysteresis_response(u_loop, HysteresisParams()),
-    }, r"Backlash-like hysteresis, $u = 5.5 \sin(2.3 t)$, $k_l$ = 1, $p_d$ = 3.1635")
+    fig = plot_hysteresis_loop(
+        u_loop,
+        {
+            r"$k_v$ = 0.345 (Fig. 2)": hysteresis_response(u_loop, HysteresisParams(k_v=0.345)),
+            r"$k_v$ = 2 (Section IV)": hysteresis_response(u_loop, HysteresisParams()),
+        },
+        r"Backlash-like hysteresis, $u = 5.5 \sin(2.3 t)$, $k_l$ = 1, $p_d$ = 3.1635",
+    )
     save_figure(fig, out / "fig2_hysteresis.png")
     log(f"wrote {out / 'fig2_hysteresis.png'}")
 
@@ -78,13 +88,17 @@ def reproduce_paper(out_dir: str | os.PathLike, *, t_final: float = 20.0, dt: fl
         rows[name] = trajectory_metrics(traj)
         trajs[name] = traj
         save_figure(plot_case(traj, gains.q, title), out / fig_name)
-        log(f"{name}: {time.perf_counter() - start:.1f} s, status {rows[name]['status_text']}, "
-            f"wrote {out / fig_name}")
+        log(
+            f"{name}: {time.perf_counter() - start:.1f} s, status {rows[name]['status_text']}, "
+            f"wrote {out / fig_name}"
+        )
 
     save_figure(
         plot_error_comparison(
-            {"with hysteresis compensation (Case 1)": trajs["case1"],
-             "without hysteresis compensation (Case 2)": trajs["case2"]},
+            {
+                "with hysteresis compensation (Case 1)": trajs["case1"],
+                "without hysteresis compensation (Case 2)": trajs["case2"],
+            },
             gains.q,
             "Tracking error with and without hysteresis compensation (Fig. 8)",
         ),
@@ -92,12 +106,16 @@ def reproduce_paper(out_dir: str | os.PathLike, *, t_final: float = 20.0, dt: fl
     )
     save_npz(
         out / "trajectories.npz",
-        **{f"{name}_{field}": getattr(tr, field) for name, tr in trajs.items()
-           for field in ("t", "x", "x_d", "z1", "u", "u_act")},
+        **{
+            f"{name}_{field}": getattr(tr, field)
+            for name, tr in trajs.items()
+            for field in ("t", "x", "x_d", "z1", "u", "u_act")
+        },
     )
     base = np.asarray(rows["case1"]["rms_z1_steady"])
     ratios = {
-        name: (np.asarray(rows[name]["rms_z1_steady"]) / base).tolist() for name in ("case2", "case3")
+        name: (np.asarray(rows[name]["rms_z1_steady"]) / base).tolist()
+        for name in ("case2", "case3")
     }
     result = {"cases": rows, "rms_z1_steady_ratio_to_case1": ratios}
     atomic_write_text(out / "metrics.json", json.dumps(result, indent=2) + "\n")

@@ -105,9 +105,7 @@ def input_matrix(x, p: PlantParams):
       (2, 2) matrix mapping [u_p, u_y] (V) to angular acceleration (rad/s^2).
     """
     j_p, j_y = _inertias(x[0], p)
-    return jnp.stack(
-        [jnp.stack([p.Kpp / j_p, p.Kpy / j_p]), jnp.stack([p.Kyp / j_y, p.Kyy / j_y])]
-    )
+    return jnp.stack([jnp.stack([p.Kpp / j_p, p.Kpy / j_p]), jnp.stack([p.Kyp / j_y, p.Kyy / j_y])])
 
 
 def plant_rhs(x, u_act, plant: PlantParams):

@@ -55,8 +55,9 @@ def plot_case(traj: Trajectory, q, title: str):
     fig, axes = plt.subplots(3, 2, figsize=(10, 8.5), constrained_layout=True)
     for i, (name, sym, idx) in enumerate(_AXES):
         ax = axes[0, i]
-        ax.fill_between(t, x_d[:, i] - q[i], x_d[:, i] + q[i], color="0.85",
-                        label=rf"$x_d \pm q_{i + 1}$")
+        ax.fill_between(
+            t, x_d[:, i] - q[i], x_d[:, i] + q[i], color="0.85", label=rf"$x_d \pm q_{i + 1}$"
+        )
         ax.plot(t, x_d[:, i], "k--", lw=1.0, label=rf"${sym}_d$")
         ax.plot(t, x[:, i], lw=1.2, label=rf"$x_{{{idx}}}$")
         ax.set_title(f"({'ab'[i]}) tracking of $x_{{{idx}}}$ ({name})")

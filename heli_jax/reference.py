@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 from jax.typing import ArrayLike
 
 __all__ = ["SineReference", "SetpointReference"]
@@ -21,7 +22,7 @@ class SineReference(NamedTuple):
     The paper's trajectory is ``x_d = [(5 pi / 36) sin t, (pi / 18) sin t]``.
     """
 
-    amplitude: ArrayLike = (5.0 * jnp.pi / 36.0, jnp.pi / 18.0)
+    amplitude: ArrayLike = np.array([5.0 * np.pi / 36.0, np.pi / 18.0])
     """(2,) amplitudes (rad)."""
     omega: ArrayLike = 1.0
     """Angular frequency (rad/s), scalar or (2,)."""
@@ -43,9 +44,9 @@ class SetpointReference(NamedTuple):
     ends, so ``x_d`` is twice continuously differentiable.
     """
 
-    target: ArrayLike = (0.2, 0.3)
+    target: ArrayLike = np.array([0.2, 0.3])
     """(2,) final angles (rad)."""
-    start: ArrayLike = (0.0, 0.0)
+    start: ArrayLike = np.array([0.0, 0.0])
     """(2,) initial angles (rad)."""
     t_rise: ArrayLike = 2.0
     """Duration of the move (s), positive."""

@@ -33,6 +33,7 @@ from heli_jax.config import SimConfig, check_pytree
 from heli_jax.controller import (
     VARIANTS,
     VECTOR_GAINS,
+    ControllerState,
     Gains,
     adaptive_update,
     control_law,
@@ -44,7 +45,15 @@ from heli_jax.plant import PlantParams, plant_rhs
 from heli_jax.rbf import rbf_centres
 from heli_jax.reference import SetpointReference, SineReference
 
-__all__ = ["Trajectory", "STATUS", "simulate", "prepare_inputs"]
+__all__ = [
+    "Trajectory",
+    "STATUS",
+    "LoopState",
+    "Sample",
+    "closed_loop",
+    "simulate",
+    "prepare_inputs",
+]
 
 STATUS = {0: "ok", 1: "output constraint violated", 2: "non-finite state"}
 """Meaning of ``Trajectory.status``."""
@@ -83,11 +92,21 @@ class Trajectory(NamedTuple):
     """() time of the first invalid state (s); +inf if the run never failed."""
 
 
+_POSITIVE = (lambda v: v > 0, "must be positive")
+_NON_NEGATIVE = (lambda v: v >= 0, "must be non-negative")
 _GAIN_RULES = {
+    "k": _POSITIVE,
+    "K2": _POSITIVE,
+    "Gamma_w": _POSITIVE,
+    "Gamma_varpi": _POSITIVE,
+    "Gamma_omega": _POSITIVE,
+    "eta_w": _NON_NEGATIVE,
+    "eta_varpi": _NON_NEGATIVE,
+    "eta_omega": _NON_NEGATIVE,
     "q": (lambda v: v > 0, "must be positive (rad)"),
-    "b1": (lambda v: v > 0, "must be positive"),
-    "rbf_width": (lambda v: v > 0, "must be positive"),
-    "gamma": (lambda v: v >= 0, "must be non-negative"),
+    "b1": _POSITIVE,
+    "rbf_width": _POSITIVE,
+    "gamma": _NON_NEGATIVE,
 }
 _PLANT_RULES = {
     "Jp": (lambda v: v > 0, "must be positive (kg m^2)"),
@@ -105,8 +124,16 @@ _REFERENCE_SHAPES = {
 _REFERENCE_RULES = {"t_rise": (lambda v: v > 0, "must be positive (s)")}
 
 
-def prepare_inputs(gains, cfg: SimConfig, plant, model, hysteresis, x0, reference,
-                   batch_shape: tuple[int, ...] = ()):
+def prepare_inputs(
+    gains,
+    cfg: SimConfig,
+    plant,
+    model,
+    hysteresis,
+    x0,
+    reference,
+    batch_shape: tuple[int, ...] = (),
+):
     """Fill defaults, validate, broadcast and cast every input to ``cfg.dtype``.
 
     Raises ``ValueError`` naming the offending field. Value checks run on concrete
@@ -137,10 +164,15 @@ def prepare_inputs(gains, cfg: SimConfig, plant, model, hysteresis, x0, referenc
     check_pytree("gains", gains, {f: vec for f in VECTOR_GAINS}, _GAIN_RULES)
     check_pytree("plant", plant, {}, _PLANT_RULES, batch_shape)
     check_pytree("model", model, {}, _PLANT_RULES)
-    check_pytree("hysteresis", hysteresis, dict.fromkeys(hysteresis._fields, vec),
-                 _HYSTERESIS_RULES, batch_shape)
+    check_pytree(
+        "hysteresis",
+        hysteresis,
+        dict.fromkeys(hysteresis._fields, vec),
+        _HYSTERESIS_RULES,
+        batch_shape,
+    )
     check_pytree("reference", reference, _REFERENCE_SHAPES[type(reference)], _REFERENCE_RULES)
-    _check_hysteresis_slopes(hysteresis)
+    _check_hysteresis_slopes(hysteresis, batch_shape)
 
     dtype = jnp.dtype(cfg.dtype)
     gains, plant, model, hysteresis, reference = (
@@ -159,13 +191,19 @@ def _cast_fields(params, dtype):
     return type(params)(*(jnp.asarray(field, dtype) for field in params))
 
 
-def _check_hysteresis_slopes(hysteresis: HysteresisParams) -> None:
+def _check_hysteresis_slopes(hysteresis: HysteresisParams, batch_shape) -> None:
     if any(isinstance(leaf, jax.core.Tracer) for leaf in hysteresis):
         return
-    p_d, k_v = np.asarray(hysteresis.p_d, float), np.asarray(hysteresis.k_v, float)
+
+    def per_channel(v):  # batch_shape + (1 or 2,), so that () and (2,) fields broadcast
+        v = np.asarray(v, float)
+        return v.reshape(batch_shape + (-1,))
+
+    p_d, k_v = per_channel(hysteresis.p_d), per_channel(hysteresis.k_v)
     if not np.all(p_d > k_v):
         raise ValueError(
-            f"hysteresis.p_d={p_d.tolist()} must exceed hysteresis.k_v={k_v.tolist()} (eq. 8)"
+            f"hysteresis.p_d={p_d.squeeze().tolist()} must exceed "
+            f"hysteresis.k_v={k_v.squeeze().tolist()} (eq. 8)"
         )
 
 
@@ -183,8 +221,16 @@ def _check_initial_state(x0, reference, q) -> None:
         )
 
 
-def simulate(gains: Gains = Gains(), cfg: SimConfig = SimConfig(), *, plant=None, model=None,
-             hysteresis=None, x0=None, reference=None) -> Trajectory:
+def simulate(
+    gains: Gains = Gains(),
+    cfg: SimConfig = SimConfig(),
+    *,
+    plant=None,
+    model=None,
+    hysteresis=None,
+    x0=None,
+    reference=None,
+) -> Trajectory:
     """Simulate the closed loop of the paper for one scenario.
 
     Args:
@@ -207,17 +253,63 @@ def simulate(gains: Gains = Gains(), cfg: SimConfig = SimConfig(), *, plant=None
     return _rollout(cfg, *inputs)
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _rollout(cfg: SimConfig, gains, plant, model, hysteresis, x0, reference) -> Trajectory:
+class LoopState(NamedTuple):
+    """Carry of the rollout between control periods."""
+
+    x: ArrayLike
+    """(4,) plant state at t_k."""
+    u_act: ArrayLike
+    """(2,) actuator output of the previous period (V)."""
+    u: ArrayLike
+    """(2,) command of the previous period (V)."""
+    ctrl: ControllerState
+    """Adaptive states."""
+    status: ArrayLike
+    """() int32 status (``STATUS``)."""
+    t_fail: ArrayLike
+    """() failure time (s), +inf while ok."""
+
+
+class Sample(NamedTuple):
+    """What one control period records; ``Trajectory`` stacks these over time."""
+
+    t: ArrayLike
+    x: ArrayLike
+    x_d: ArrayLike
+    z1: ArrayLike
+    z2: ArrayLike
+    u: ArrayLike
+    u_act: ArrayLike
+    W_hat_norm: ArrayLike
+    varpi_hat: ArrayLike
+    omega_hat: ArrayLike
+
+
+def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference):
+    """The closed loop as a pair of pure functions for ``lax.scan``.
+
+    Args: prepared inputs (see ``prepare_inputs``), unbatched.
+
+    Returns:
+      ``(init, step)``: ``init(x0) -> LoopState`` and ``step(state, k) -> (state,
+      Sample)`` for the period ``[t_k, t_k+1)``; for ``k >= cfg.n_steps`` the step
+      records but no longer flags failures (the horizon has ended).
+    """
     dtype = jnp.dtype(cfg.dtype)
     dt = jnp.asarray(cfg.dt, dtype)
     n_steps = cfg.n_steps
     variant = VARIANTS[cfg.controller]
     centres = jnp.asarray(rbf_centres(cfg.n_nodes, 8, cfg.rbf_centre_range), dtype)
-    zeros2 = jnp.zeros(2, dtype)
 
-    def body(carry, k):
-        x, u_act_prev, u_prev, ctrl, status, t_fail = carry
+    def init(x0) -> LoopState:
+        zeros2 = jnp.zeros(2, dtype)
+        ctrl0 = init_controller_state(gains, cfg.n_nodes, variant, dtype)
+        return LoopState(
+            x0, zeros2, zeros2, ctrl0, jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, dtype)
+        )
+
+    def step(state: LoopState, k):
+        x, u_act_prev, u_prev, ctrl, status, t_fail = state
         alive = status == 0
         t = k.astype(dtype) * dt
         ref = reference(t)
@@ -234,29 +326,41 @@ def _rollout(cfg: SimConfig, gains, plant, model, hysteresis, x0, reference) -> 
         z1_next = x_next[:2] - reference((k + 1).astype(dtype) * dt)[0]
         ok = (finite & jnp.all(inside_bound(z1_next, gains.q))) | (k >= n_steps)
         fails_now = alive & ~ok
-        status_next = jnp.where(fails_now, jnp.where(finite, 1, 2), status).astype(jnp.int32)
-        t_fail_next = jnp.where(fails_now, (k + 1).astype(dtype) * dt, t_fail)
-        live_next = (x_next, u_act, u, ctrl_next)
-        frozen = (x, u_act_prev, u_prev, ctrl)
         keep = alive & ok
-        x_c, u_act_c, u_c, ctrl_c = jax.tree.map(
-            lambda a, b: jnp.where(keep, a, b), live_next, frozen
+        # The record and a frozen run keep the last *finite* command applied.
+        applied = alive & jnp.all(jnp.isfinite(u)) & jnp.all(jnp.isfinite(u_act))
+        u_rec = jnp.where(applied, u, u_prev)
+        u_act_rec = jnp.where(applied, u_act, u_act_prev)
+        x_c, ctrl_c = jax.tree.map(
+            lambda a, b: jnp.where(keep, a, b), (x_next, ctrl_next), (x, ctrl)
         )
-        record = (
-            t,
-            x,
-            ref[0],
-            aux.z1,
-            aux.z2,
-            jnp.where(alive, u, u_prev),
-            jnp.where(alive, u_act, u_act_prev),
-            jnp.linalg.norm(ctrl.W_hat),
-            ctrl.varpi_hat,
-            ctrl.omega_hat,
+        state_next = LoopState(
+            x_c,
+            u_act_rec,
+            u_rec,
+            ctrl_c,
+            jnp.where(fails_now, jnp.where(finite, 1, 2), status).astype(jnp.int32),
+            jnp.where(fails_now, (k + 1).astype(dtype) * dt, t_fail),
         )
-        return (x_c, u_act_c, u_c, ctrl_c, status_next, t_fail_next), record
+        sample = Sample(
+            t=t,
+            x=x,
+            x_d=ref[0],
+            z1=aux.z1,
+            z2=aux.z2,
+            u=u_rec,
+            u_act=u_act_rec,
+            W_hat_norm=jnp.linalg.norm(ctrl.W_hat),
+            varpi_hat=ctrl.varpi_hat,
+            omega_hat=ctrl.omega_hat,
+        )
+        return state_next, sample
 
-    ctrl0 = init_controller_state(gains, cfg.n_nodes, variant, dtype)
-    carry0 = (x0, zeros2, zeros2, ctrl0, jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, dtype))
-    carry, rec = jax.lax.scan(body, carry0, jnp.arange(n_steps + 1))
-    return Trajectory(*rec, status=carry[4], t_fail=carry[5])
+    return init, step
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _rollout(cfg: SimConfig, gains, plant, model, hysteresis, x0, reference) -> Trajectory:
+    init, step = closed_loop(cfg, gains, plant, model, hysteresis, reference)
+    state, samples = jax.lax.scan(step, init(x0), jnp.arange(cfg.n_steps + 1))
+    return Trajectory(*samples, status=state.status, t_fail=state.t_fail)

@@ -115,7 +115,10 @@ def plant_rhs(x, u_act, p) -> np.ndarray:
         - ml2 * phi_dot**2 * s * c
     ) / (p["Jp"] + ml2)
     phi_ddot = (
-        p["Kyp"] * u_p + p["Kyy"] * u_y - p["Dy"] * phi_dot + 2.0 * ml2 * phi_dot * theta_dot * s * c
+        p["Kyp"] * u_p
+        + p["Kyy"] * u_y
+        - p["Dy"] * phi_dot
+        + 2.0 * ml2 * phi_dot * theta_dot * s * c
     ) / (p["Jy"] + ml2 * c * c)
     return np.array([theta_dot, phi_dot, theta_ddot, phi_ddot])
 
@@ -278,6 +281,7 @@ def closed_loop(
     centres,
     controller="proposed",
     u_max=None,
+    n_substeps=1,
     gains=SECTION_IV_GAINS,
     plant=TABLE_I,
     model=TABLE_I,
@@ -293,8 +297,8 @@ def closed_loop(
     psi (33) with the nominal model's F; nu = omega_hat (G G^T + gamma I)^{-1} psi (32);
     u = G^T nu; optional clip to [-u_max, u_max]; the actuator moves along the
     exact hysteresis from (u_{k-1}, Phi_{k-1}) to u_k (u_{-1} = Phi_{-1} = 0);
-    adaptive laws (34)-(36) by one explicit Euler step; RK4 of the true plant with
-    Phi_k held. If x_{k+1} is non-finite or leaves |z1| < q (checked against
+    adaptive laws (34)-(36) by one explicit Euler step; ``n_substeps`` RK4 steps of
+    the true plant with Phi_k held. If x_{k+1} is non-finite or leaves |z1| < q (checked against
     x_d(t_{k+1})), the run fails at t_{k+1} and the state is frozen at x_k.
 
     Returns a dict with ``t, x, x_d, z1, z2, u, u_act, W_hat_norm, varpi_hat,
@@ -311,7 +315,10 @@ def closed_loop(
     K2 = np.broadcast_to(np.asarray(gains["K2"], float), (2,))
     q = np.broadcast_to(np.asarray(gains["q"], float), (2,))
     hyst = [
-        {name: float(np.broadcast_to(np.asarray(v, float), (2,))[i]) for name, v in hysteresis.items()}
+        {
+            name: float(np.broadcast_to(np.asarray(v, float), (2,))[i])
+            for name, v in hysteresis.items()
+        }
         for i in range(2)
     ]
 
@@ -362,10 +369,7 @@ def closed_loop(
         if u_max is not None:
             u = np.minimum(np.maximum(u, -u_max), u_max)
         u_act = np.array(
-            [
-                hysteresis_exact(u_act_prev[i], u_prev[i], u[i], **hyst[i])
-                for i in range(2)
-            ]
+            [hysteresis_exact(u_act_prev[i], u_prev[i], u[i], **hyst[i]) for i in range(2)]
         )
         rec["x_d"][k] = x_d
         rec["z1"][k] = z1
@@ -386,9 +390,13 @@ def closed_loop(
             if use_hc
             else varpi
         )
-        omega_next = omega - dt * gains["Gamma_omega"] * (float(z2 @ psi) + gains["eta_omega"] * omega)
+        omega_next = omega - dt * gains["Gamma_omega"] * (
+            float(z2 @ psi) + gains["eta_omega"] * omega
+        )
 
-        x_next = rk4_step(lambda s, ua=u_act: plant_rhs(s, ua, plant), x, dt)
+        x_next = x
+        for _ in range(n_substeps):
+            x_next = rk4_step(lambda s, ua=u_act: plant_rhs(s, ua, plant), x_next, dt / n_substeps)
         if k == n_steps:
             break
         finite = np.all(np.isfinite(x_next)) and np.all(np.isfinite(W_next))

@@ -1,0 +1,158 @@
+"""Batched rollout with statistics accumulated inside the scan (memory independent of T).
+
+``simulate_batch`` runs n scenarios that share the gains, the controller's nominal
+model and the reference, and differ in the true plant, the hysteresis and the
+initial state. Each run accumulates its own statistics in the scan carry; a
+decimated trajectory can be recorded for quantile bands. Runs are independent
+lanes of one vectorised program: a run that fails is flagged and frozen and never
+changes another run's numbers.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.typing import ArrayLike
+
+from heli_jax.config import SimConfig
+from heli_jax.controller import Gains
+from heli_jax.rollout import closed_loop, prepare_inputs
+
+__all__ = ["Summary", "simulate_batch"]
+
+
+class Summary(NamedTuple):
+    """Per-run statistics over the whole horizon (leading axis n = runs).
+
+    For a failed run (``status != 0``) the statistics include the frozen part of
+    the horizon (state held at its last valid value); they stay finite.
+    """
+
+    rms_z1: ArrayLike
+    """(n, 2) RMS tracking error over [0, t_final] (rad)."""
+    max_abs_z1: ArrayLike
+    """(n, 2) peak |z1| (rad)."""
+    rms_u: ArrayLike
+    """(n, 2) RMS command (V)."""
+    max_abs_u: ArrayLike
+    """(n, 2) peak |u| (V), after saturation."""
+    sat_time: ArrayLike
+    """(n, 2) time the command spent at the voltage limit (s); 0 without a limit."""
+    status: ArrayLike
+    """(n,) int32, see ``heli_jax.STATUS``."""
+    t_fail: ArrayLike
+    """(n,) failure time (s), +inf for runs that never failed."""
+
+
+class _Acc(NamedTuple):
+    sum_z1sq: ArrayLike
+    max_z1: ArrayLike
+    sum_usq: ArrayLike
+    max_u: ArrayLike
+    n_sat: ArrayLike
+
+
+def simulate_batch(
+    gains: Gains,
+    cfg: SimConfig,
+    *,
+    plant,
+    hysteresis,
+    x0,
+    model=None,
+    reference=None,
+    record_every: int | None = None,
+):
+    """Simulate n scenarios and return their per-run ``Summary``.
+
+    Args:
+      gains: shared controller constants (unbatched; may be traced).
+      cfg: static settings.
+      plant: true plants, every field with a leading axis n.
+      hysteresis: true hysteresis, every field (n,) or (n, 2).
+      x0: (n, 4) initial states.
+      model: the controller's nominal model (unbatched), Table I by default.
+      reference: shared reference (unbatched), ``SineReference()`` by default.
+      record_every: if set, also return the decimated trajectory: samples
+        ``z1``, ``u`` at ``t = j * record_every * dt``.
+
+    Returns:
+      ``Summary``, or ``(Summary, (t (T',), z1 (n, T', 2), u (n, T', 2)))`` with
+      ``record_every``.
+    """
+    n = _batch_size(x0)
+    if record_every is not None and not (isinstance(record_every, int) and record_every >= 1):
+        raise ValueError(f"record_every={record_every!r} must be a positive integer or None")
+    gains, plant, model, hysteresis, x0, reference = prepare_inputs(
+        gains, cfg, plant, model, hysteresis, x0, reference, batch_shape=(n,)
+    )
+    return _batch_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, reference)
+
+
+def _batch_size(x0) -> int:
+    shape = jnp.shape(x0)
+    if len(shape) != 2 or shape[1] != 4:
+        raise ValueError(f"x0 has shape {tuple(shape)}; expected (n, 4)")
+    return shape[0]
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _batch_rollout(cfg: SimConfig, record_every, gains, plant, model, hysteresis, x0, reference):
+    def one(plant_i, hysteresis_i, x0_i):
+        return _summary_rollout(
+            cfg, record_every, gains, plant_i, model, hysteresis_i, x0_i, reference
+        )
+
+    return jax.vmap(one)(plant, hysteresis, x0)
+
+
+def _summary_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, reference):
+    dtype = jnp.dtype(cfg.dtype)
+    init, step = closed_loop(cfg, gains, plant, model, hysteresis, reference)
+    n_samples = cfg.n_steps + 1
+    zeros2 = jnp.zeros(2, dtype)
+    u_lim = jnp.inf if cfg.u_max is None else cfg.u_max
+
+    def accumulate(carry, k):
+        state, acc = carry
+        state, s = step(state, k)
+        valid = k < n_samples
+        z1sq, usq = s.z1**2, s.u**2
+        acc = _Acc(
+            sum_z1sq=acc.sum_z1sq + jnp.where(valid, z1sq, 0.0),
+            max_z1=jnp.where(valid, jnp.maximum(acc.max_z1, jnp.abs(s.z1)), acc.max_z1),
+            sum_usq=acc.sum_usq + jnp.where(valid, usq, 0.0),
+            max_u=jnp.where(valid, jnp.maximum(acc.max_u, jnp.abs(s.u)), acc.max_u),
+            n_sat=acc.n_sat + jnp.where(valid & (jnp.abs(s.u) >= u_lim), 1, 0),
+        )
+        return (state, acc), s
+
+    acc0 = _Acc(zeros2, zeros2, zeros2, zeros2, jnp.zeros(2, jnp.int32))
+    carry0 = (init(x0), acc0)
+    if record_every is None:
+        (state, acc), _ = jax.lax.scan(
+            lambda c, k: (accumulate(c, k)[0], None), carry0, jnp.arange(n_samples)
+        )
+        record = None
+    else:
+        n_blocks = -(-n_samples // record_every)
+
+        def block(carry, b):
+            ks = b * record_every + jnp.arange(record_every)
+            carry, samples = jax.lax.scan(accumulate, carry, ks)
+            return carry, (samples.t[0], samples.z1[0], samples.u[0])
+
+        (state, acc), record = jax.lax.scan(block, carry0, jnp.arange(n_blocks))
+    summary = Summary(
+        rms_z1=jnp.sqrt(acc.sum_z1sq / n_samples),
+        max_abs_z1=acc.max_z1,
+        rms_u=jnp.sqrt(acc.sum_usq / n_samples),
+        max_abs_u=acc.max_u,
+        sat_time=acc.n_sat.astype(dtype) * cfg.dt,
+        status=state.status,
+        t_fail=state.t_fail,
+    )
+    return summary if record is None else (summary, record)

@@ -1,0 +1,234 @@
+"""Parametric uncertainty: distributions of the true plant, hysteresis and initial state.
+
+Scenario ``i`` of seed ``s`` is drawn from ``jax.random.fold_in(jax.random.key(s), i)``
+and, inside it, each parameter from its own key ``fold_in(key_i, crc32(name))``. A
+scenario therefore depends only on ``(s, i)`` and on its own parameter's
+distribution: never on chunk size, batch layout, device count, or on which other
+parameters are uncertain.
+
+A relative distribution multiplies the nominal value by ``1 + scale * xi`` with
+
+* ``"uniform"``: ``xi ~ U(-1, 1)`` (so ``scale`` is the relative half-range),
+* ``"normal"``: ``xi ~ N(0, 1)`` (``scale`` is the relative standard deviation),
+* ``"truncnormal"``: ``xi ~ N(0, 1)`` truncated to ``[-bound, bound]``.
+
+Physical validity is the user's: a normal distribution with a large scale can make
+an inertia negative; such a scenario is reported by ``validity`` (see
+``heli_jax.montecarlo``) rather than silently resampled.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import zlib
+from collections.abc import Mapping
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from heli_jax.hysteresis import HysteresisParams
+from heli_jax.plant import PlantParams
+
+__all__ = ["Dist", "Uncertainty", "UNCERTAIN_PLANT_FIELDS", "sample_scenarios", "Scenarios"]
+
+KINDS = ("uniform", "normal", "truncnormal")
+
+UNCERTAIN_PLANT_FIELDS = ("Jp", "Jy", "Ma", "Dp", "Dy", "ln", "Kpp", "Kpy", "Kyp", "Kyy")
+"""Plant fields a float ``Uncertainty.plant`` level applies to (``g`` is not uncertain)."""
+
+
+class Dist(NamedTuple):
+    """Relative distribution of one parameter around its nominal value."""
+
+    scale: float = 0.2
+    """Relative half-range (uniform) or relative standard deviation (normal kinds)."""
+    kind: str = "uniform"
+    """``"uniform"``, ``"normal"`` or ``"truncnormal"``."""
+    bound: float = 2.0
+    """Truncation of ``"truncnormal"`` in standard deviations."""
+
+
+def _as_dists(name: str, spec, fields, kind: str) -> tuple[tuple[str, Dist], ...]:
+    if isinstance(spec, Mapping):
+        items = dict(spec)
+    else:
+        items = dict.fromkeys(fields, Dist(float(spec), kind))
+    out = []
+    for field, dist in sorted(items.items()):
+        if field not in fields:
+            raise ValueError(f"{name}: unknown parameter {field!r}; choose from {list(fields)}")
+        dist = Dist(float(dist), kind) if not isinstance(dist, Dist) else dist
+        if not (dist.scale >= 0.0):
+            raise ValueError(f"{name}.{field}: scale={dist.scale} must be non-negative")
+        if dist.kind not in KINDS:
+            raise ValueError(f"{name}.{field}: kind={dist.kind!r} must be one of {KINDS}")
+        if not dist.bound > 0.0:
+            raise ValueError(f"{name}.{field}: bound={dist.bound} must be positive")
+        out.append((field, dist))
+    return tuple(out)
+
+
+@dataclasses.dataclass(frozen=True)
+class Uncertainty:
+    """Specification of the scenario distribution (static, hashable).
+
+    Attributes:
+      plant: relative level applied to every field of ``UNCERTAIN_PLANT_FIELDS``
+        with ``distribution``, or a mapping ``field -> Dist | scale``. Default +-20%.
+      hysteresis: the same for ``k_l``, ``p_d``, ``k_v``. Default +-20%.
+      hysteresis_per_channel: draw pitch and yaw actuators independently (default) or
+        one set for both (the paper's Assumption 1).
+      x0_fraction: initial angles uniform in ``x_d(0) +- x0_fraction * q`` (default
+        half the bound); must be in [0, 1).
+      x0_rate: initial rates uniform in ``+-x0_rate`` (rad/s), default 0.
+      distribution: kind used for float levels.
+    """
+
+    plant: float | Mapping = 0.2
+    hysteresis: float | Mapping = 0.2
+    hysteresis_per_channel: bool = True
+    x0_fraction: float = 0.5
+    x0_rate: float = 0.0
+    distribution: str = "uniform"
+
+    def __post_init__(self):
+        if self.distribution not in KINDS:
+            raise ValueError(f"distribution={self.distribution!r} must be one of {KINDS}")
+        for name, fields in (
+            ("plant", UNCERTAIN_PLANT_FIELDS),
+            ("hysteresis", HysteresisParams._fields),
+        ):
+            spec = getattr(self, name)
+            if not isinstance(spec, Mapping) and not float(spec) >= 0.0:
+                raise ValueError(f"{name}={spec!r} must be a non-negative relative level")
+            object.__setattr__(self, name, _as_dists(name, spec, fields, self.distribution))
+        if not 0.0 <= self.x0_fraction < 1.0:
+            raise ValueError(f"x0_fraction={self.x0_fraction!r} must be in [0, 1)")
+        if not self.x0_rate >= 0.0:
+            raise ValueError(f"x0_rate={self.x0_rate!r} must be non-negative")
+
+    def scaled(self, factor: float) -> Uncertainty:
+        """The same specification with every relative scale multiplied by ``factor``."""
+
+        def scale(dists):
+            return {f: d._replace(scale=d.scale * factor) for f, d in dists}
+
+        return dataclasses.replace(self, plant=scale(self.plant), hysteresis=scale(self.hysteresis))
+
+    def describe(self) -> dict:
+        """Plain-JSON description (for ``metadata.json``)."""
+        return {
+            "plant": {f: d._asdict() for f, d in self.plant},
+            "hysteresis": {f: d._asdict() for f, d in self.hysteresis},
+            "hysteresis_per_channel": self.hysteresis_per_channel,
+            "x0_fraction": self.x0_fraction,
+            "x0_rate": self.x0_rate,
+        }
+
+
+class Scenarios(NamedTuple):
+    """A batch of n scenarios: every leaf has a leading axis n."""
+
+    index: jax.Array
+    """(n,) scenario indices i (int)."""
+    plant: PlantParams
+    """True plant parameters, each field (n,)."""
+    hysteresis: HysteresisParams
+    """True hysteresis, each field (n, 2) (or (n,) without per-channel draws)."""
+    x0: jax.Array
+    """(n, 4) initial states."""
+
+
+def _draw(key, dist: Dist, shape, dtype):
+    if dist.kind == "uniform":
+        xi = jax.random.uniform(key, shape, dtype, -1.0, 1.0)
+    elif dist.kind == "normal":
+        xi = jax.random.normal(key, shape, dtype)
+    else:
+        xi = jax.random.truncated_normal(key, -dist.bound, dist.bound, shape, dtype)
+    return 1.0 + dist.scale * xi
+
+
+def _field_key(key, name: str):
+    return jax.random.fold_in(key, zlib.crc32(name.encode()) & 0x7FFFFFFF)
+
+
+def sample_scenario(
+    key,
+    uncertainty: Uncertainty,
+    plant: PlantParams,
+    hysteresis: HysteresisParams,
+    q,
+    x_d0,
+    dtype=jnp.float64,
+):
+    """Draw one scenario (unbatched) from ``key``: ``(plant, hysteresis, x0)``."""
+    plant_dists = dict(uncertainty.plant)
+    plant_out = PlantParams(
+        *(
+            jnp.asarray(value, dtype)
+            * _draw(_field_key(key, f"plant.{f}"), plant_dists[f], (), dtype)
+            if f in plant_dists
+            else jnp.asarray(value, dtype)
+            for f, value in zip(PlantParams._fields, plant, strict=True)
+        )
+    )
+    shape = (2,) if uncertainty.hysteresis_per_channel else ()
+    hyst_dists = dict(uncertainty.hysteresis)
+    hyst_out = HysteresisParams(
+        *(
+            jnp.broadcast_to(jnp.asarray(value, dtype), shape)
+            * (
+                _draw(_field_key(key, f"hysteresis.{f}"), hyst_dists[f], shape, dtype)
+                if f in hyst_dists
+                else 1.0
+            )
+            for f, value in zip(HysteresisParams._fields, hysteresis, strict=True)
+        )
+    )
+    angles = jnp.asarray(x_d0, dtype) + uncertainty.x0_fraction * jnp.asarray(q, dtype) * (
+        jax.random.uniform(_field_key(key, "x0.angles"), (2,), dtype, -1.0, 1.0)
+    )
+    rates = uncertainty.x0_rate * jax.random.uniform(
+        _field_key(key, "x0.rates"), (2,), dtype, -1.0, 1.0
+    )
+    return plant_out, hyst_out, jnp.concatenate([angles, rates])
+
+
+def sample_scenarios(
+    seed: int,
+    indices,
+    uncertainty: Uncertainty,
+    *,
+    plant=None,
+    hysteresis=None,
+    q=(0.09, 0.03),
+    x_d0=(0.0, 0.0),
+    dtype="float64",
+) -> Scenarios:
+    """Draw scenarios ``indices`` of ``seed`` (each from ``fold_in(key(seed), i)``).
+
+    Args:
+      seed: integer seed of the study.
+      indices: (n,) integer scenario indices.
+      uncertainty: the distribution.
+      plant, hysteresis: nominal values the relative draws multiply (Table I and
+        Section IV by default).
+      q: (2,) output bound used for the initial-angle range (rad).
+      x_d0: (2,) desired angles at t = 0 (rad).
+      dtype: ``"float64"`` or ``"float32"``.
+    """
+    plant = PlantParams() if plant is None else plant
+    hysteresis = HysteresisParams() if hysteresis is None else hysteresis
+    indices = jnp.asarray(indices, jnp.uint32)
+    base = jax.random.key(seed)
+    dtype = jnp.dtype(dtype)
+
+    def one(i):
+        return sample_scenario(
+            jax.random.fold_in(base, i), uncertainty, plant, hysteresis, q, x_d0, dtype
+        )
+
+    p, h, x0 = jax.vmap(one)(indices)
+    return Scenarios(index=indices, plant=p, hysteresis=h, x0=x0)

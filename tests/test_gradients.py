@@ -1,0 +1,162 @@
+"""Differentiability of the rollout: jax.grad vs finite differences, no recompiles, failed runs."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import heli_jax as hj
+from heli_jax.rollout import _rollout
+
+CFG = hj.SimConfig(t_final=0.5)
+GAINS0 = hj.Gains(*(jnp.asarray(v, jnp.float64) for v in hj.Gains()))
+
+
+def _cost(gains, cfg=CFG, x0=None):
+    """Short-horizon tracking cost sum_k |z1_k|^2 dt."""
+    traj = hj.simulate(gains, cfg, x0=x0)
+    return jnp.sum(traj.z1**2) * cfg.dt
+
+
+@pytest.fixture(scope="module")
+def grad_and_cost():
+    """One reverse-mode gradient w.r.t. every Gains field, and the jitted cost for FDs."""
+    return jax.grad(_cost)(GAINS0), jax.jit(_cost)
+
+
+# (field, component): step is 1e-4 of the value, so the O(h^2) truncation error is ~1e-8
+# relative while rounding (eps * cost / h) stays far below the gradient.
+CASES = [
+    ("k", 0),
+    ("k", 1),
+    ("K2", 0),
+    ("K2", 1),
+    ("gamma", None),
+    ("Gamma_w", None),
+    ("Gamma_varpi", None),
+    ("Gamma_omega", None),
+    ("eta_w", None),
+    ("eta_varpi", None),
+    ("eta_omega", None),
+    ("b1", None),
+    ("q", 0),
+    ("q", 1),
+    ("rbf_width", None),
+    ("omega_hat0", None),
+    ("varpi_hat0", None),
+]
+
+
+@pytest.mark.parametrize(("field", "index"), CASES)
+def test_gradient_matches_central_differences(grad_and_cost, field, index):
+    """d cost / d gain from jax.grad equals a central finite difference (float64, rtol 1e-5)."""
+    grads, cost = grad_and_cost
+    value = np.array(getattr(GAINS0, field), float)
+    flat_index = 0 if index is None else index
+    h = 1e-4 * max(abs(value.flat[flat_index]), 1e-2)
+
+    def shifted(delta):
+        v = value.copy()
+        v.flat[flat_index] += delta
+        return float(cost(GAINS0._replace(**{field: jnp.asarray(v)})))
+
+    fd = (shifted(h) - shifted(-h)) / (2.0 * h)
+    ad = float(np.asarray(getattr(grads, field)).flat[flat_index])
+    assert fd != 0.0
+    assert ad == pytest.approx(fd, rel=1e-5)
+
+
+def test_grad_with_respect_to_default_gains(grad_and_cost):
+    """jax.grad of a cost w.r.t. the default Gains() (NumPy-array and Python-float fields)
+    works and equals the gradient at the same values given as JAX arrays.
+
+    Gains documents that every field may be traced and differentiated; the natural
+    call ``jax.grad(loss)(Gains())`` must not need a manual conversion to arrays.
+    """
+    grads_arrays, _ = grad_and_cost
+    grads = jax.grad(_cost)(hj.Gains())
+    for name in hj.Gains._fields:
+        np.testing.assert_allclose(
+            np.asarray(getattr(grads, name), float),
+            np.asarray(getattr(grads_arrays, name)),
+            rtol=1e-12,
+            err_msg=name,
+        )
+
+
+def test_gradient_with_respect_to_the_true_plant():
+    """d cost / d (true plant parameter) from jax.grad equals central finite differences."""
+    plant0 = hj.PlantParams(*(jnp.asarray(v, jnp.float64) for v in hj.PlantParams()))
+
+    def cost(plant):
+        traj = hj.simulate(GAINS0, CFG, plant=plant)
+        return jnp.sum(traj.z1**2) * CFG.dt
+
+    grads = jax.grad(cost)(plant0)
+    cost_jit = jax.jit(cost)
+    for name in ("Ma", "Dp", "Kpp", "Kyy"):
+        value = float(getattr(plant0, name))
+        h = 1e-4 * abs(value)
+        up = cost_jit(plant0._replace(**{name: jnp.asarray(value + h)}))
+        dn = cost_jit(plant0._replace(**{name: jnp.asarray(value - h)}))
+        fd = (float(up) - float(dn)) / (2 * h)
+        assert float(getattr(grads, name)) == pytest.approx(fd, rel=1e-5), name
+
+
+def test_gradient_under_saturation_matches_central_differences():
+    """With u_max = 24 V (clip active) the gradient w.r.t. K2 still matches finite differences."""
+    cfg = hj.SimConfig(t_final=0.3, u_max=24.0)
+    cost = jax.jit(lambda g: _cost(g, cfg))
+    ad = np.asarray(jax.grad(lambda g: _cost(g, cfg))(GAINS0).K2)
+    for i in range(2):
+        h = 1e-4 * 60.0
+        up = np.array([60.0, 60.0])
+        dn = up.copy()
+        up[i] += h
+        dn[i] -= h
+        fd = (
+            float(cost(GAINS0._replace(K2=jnp.asarray(up))))
+            - float(cost(GAINS0._replace(K2=jnp.asarray(dn))))
+        ) / (2 * h)
+        assert ad[i] == pytest.approx(fd, rel=1e-5)
+
+
+def test_new_gain_values_do_not_recompile():
+    """_rollout is traced once per (SimConfig, shapes): new values reuse the compiled program,
+    scalar or (2,) k alike (both are broadcast to (2,) before the jit boundary)."""
+    cfg = hj.SimConfig(t_final=0.05)
+    hj.simulate(hj.Gains(), cfg)
+    before = _rollout._cache_size()
+    hj.simulate(hj.Gains(k=(40.0, 45.0), K2=(70.0, 55.0), Gamma_w=10.0, q=(0.1, 0.05)), cfg)
+    hj.simulate(hj.Gains(k=35.0, b1=0.2), cfg, plant=hj.PlantParams(Jp=0.02))
+    assert _rollout._cache_size() == before
+    hj.simulate(hj.Gains(), hj.SimConfig(t_final=0.06))  # a new static config does compile
+    assert _rollout._cache_size() == before + 1
+
+
+def test_gradient_through_a_violated_bound_is_finite():
+    """A run that leaves its bound (status 1) and is frozen has finite gradients everywhere."""
+    cfg = hj.SimConfig(t_final=0.3, u_max=24.0)
+    x0 = jnp.asarray([0.0, 0.0, 3.0, 0.0])
+    assert int(hj.simulate(GAINS0, cfg, x0=x0).status) == 1
+    grads = jax.grad(lambda g: _cost(g, cfg, x0))(GAINS0)
+    for name, leaf in zip(grads._fields, grads, strict=True):
+        assert np.all(np.isfinite(np.asarray(leaf))), name
+
+
+@pytest.mark.parametrize("controller", ["proposed", "no_hysteresis_comp", "adaptive"])
+def test_batch_statistic_gradient_is_finite_with_a_failed_member(controller):
+    """Mean cost over a batch holding one failed run: finite value and gradient (all variants)."""
+    cfg = hj.SimConfig(t_final=0.2, controller=controller)
+    X0 = jnp.asarray([[0.0, 0.0, 0.0, 0.0], [0.085, 0.0, 20.0, 0.0]])
+
+    def mean_cost(g):
+        trajs = jax.vmap(lambda x0: hj.simulate(g, cfg, x0=x0))(X0)
+        per_run = jnp.sum(trajs.z1**2, axis=(1, 2)) + jnp.sum(trajs.W_hat_norm, axis=1)
+        return jnp.mean(per_run), trajs.status
+
+    (value, status), grads = jax.value_and_grad(mean_cost, has_aux=True)(GAINS0)
+    assert list(np.asarray(status)) == [0, 1]
+    assert np.isfinite(float(value))
+    for name, leaf in zip(grads._fields, grads, strict=True):
+        assert np.all(np.isfinite(np.asarray(leaf))), name
