@@ -10,7 +10,7 @@ alpha (26)            alpha            -k z_1 + x_d_dot (rad/s)
 z_2 (22)              z2               x_2 - alpha (rad/s)
 alpha_dot             alpha_dot        -k (x_2 - x_d_dot) + x_d_ddot (analytic)
 O(X) (17)             O                RBF activations, X = [x_1, x_2, x_d, x_d_dot]
-W_hat                 W_hat            (n_nodes, 2) NN weights
+W_hat                 W_hat            NN weights, stored transposed: (2, n_nodes)
 varpi_hat^*           varpi_hat        hysteresis-compensation gain (scalar)
 omega_hat             omega_hat        estimate of omega = 1/c = 1/p_d (scalar)
 psi (33)              psi              auxiliary control (rad/s^2)
@@ -107,7 +107,8 @@ class ControllerState(NamedTuple):
     """Adaptive states of eqs. (34)-(36)."""
 
     W_hat: ArrayLike
-    """(n_nodes, 2) NN weight estimate; starts at zero (Section IV)."""
+    """(2, n_nodes) NN weight estimate, the transpose of the paper's (n_nodes, 2) W_hat
+    (so that a batch of runs keeps the node axis contiguous); starts at zero (Section IV)."""
     varpi_hat: ArrayLike
     """() hysteresis-compensation estimate varpi_hat^*."""
     omega_hat: ArrayLike
@@ -149,7 +150,7 @@ def init_controller_state(gains: Gains, n_nodes: int, variant: Variant, dtype) -
     """
     varpi_hat0 = gains.varpi_hat0 if variant.use_hysteresis_comp else 0.0
     return ControllerState(
-        W_hat=jnp.zeros((n_nodes, 2), dtype),
+        W_hat=jnp.zeros((2, n_nodes), dtype),
         varpi_hat=jnp.asarray(varpi_hat0, dtype),
         omega_hat=jnp.asarray(gains.omega_hat0, dtype),
     )
@@ -189,21 +190,24 @@ def control_law(
     O = rbf_activation(jnp.concatenate([x1, x2, x_d, x_d_dot]), centres, gains.rbf_width)
     psi = -drift(x, model) - K2 * z2 - barrier_gradient(z1, gains.q) + alpha_dot
     if variant.use_nn:
-        psi = psi - state.W_hat.T @ O
+        psi = psi - state.W_hat @ O
     if variant.use_hysteresis_comp:
         psi = psi - jnp.tanh(z2 / gains.b1) * state.varpi_hat
     G = input_matrix(x, model)
     nu = state.omega_hat * _solve_regularised(G, gains.gamma, psi)
-    return G.T @ nu, ControlAux(z1=z1, z2=z2, psi=psi, O=O)
+    u = jnp.stack([G[0, 0] * nu[0] + G[1, 0] * nu[1], G[0, 1] * nu[0] + G[1, 1] * nu[1]])
+    return u, ControlAux(z1=z1, z2=z2, psi=psi, O=O)
 
 
 def _solve_regularised(G, gamma, rhs):
     """``(G G^T + gamma I)^{-1} rhs`` for 2x2 G by the closed-form inverse.
 
-    ``G G^T + gamma I`` is symmetric positive definite for gamma > 0.
+    ``G G^T + gamma I`` is symmetric positive definite for gamma > 0. Entries are
+    written out (no matrix products), which batches into plain vector operations.
     """
-    m = G @ G.T
-    a, b, d = m[0, 0] + gamma, m[0, 1], m[1, 1] + gamma
+    a = G[0, 0] ** 2 + G[0, 1] ** 2 + gamma
+    b = G[0, 0] * G[1, 0] + G[0, 1] * G[1, 1]
+    d = G[1, 0] ** 2 + G[1, 1] ** 2 + gamma
     det = a * d - b * b
     return jnp.stack([d * rhs[0] - b * rhs[1], a * rhs[1] - b * rhs[0]]) / det
 
@@ -215,7 +219,7 @@ def adaptive_update(
     z2, psi, O = aux.z2, aux.psi, aux.O
     W_hat, varpi_hat, omega_hat = state
     if variant.use_nn:
-        W_hat = W_hat + dt * gains.Gamma_w * (O[:, None] * z2[None, :] - gains.eta_w * W_hat)
+        W_hat = W_hat + dt * gains.Gamma_w * (z2[:, None] * O[None, :] - gains.eta_w * W_hat)
     if variant.use_hysteresis_comp:
         varpi_dot = gains.Gamma_varpi * (z2 @ jnp.tanh(z2 / gains.b1) - gains.eta_varpi * varpi_hat)
         varpi_hat = varpi_hat + dt * varpi_dot

@@ -75,6 +75,17 @@ def _inertias(theta, p: PlantParams):
     return p.Jp + mlsq, p.Jy + mlsq * jnp.cos(theta) ** 2
 
 
+def _torques(x, p: PlantParams):
+    """Pitch and yaw torques at zero input (N m) and the effective inertias (kg m^2)."""
+    theta, theta_dot, phi_dot = x[0], x[2], x[3]
+    s, c = jnp.sin(theta), jnp.cos(theta)
+    j_p, j_y = _inertias(theta, p)
+    mlsq = p.Ma * p.ln**2
+    tau_p = -p.Ma * p.g * p.ln * c - p.Dp * theta_dot - mlsq * phi_dot**2 * s * c
+    tau_y = -p.Dy * phi_dot + 2.0 * mlsq * phi_dot * theta_dot * s * c
+    return tau_p, tau_y, j_p, j_y
+
+
 def drift(x, p: PlantParams):
     """Drift acceleration F(x) of eq. (6), corrected (see module docstring).
 
@@ -85,13 +96,8 @@ def drift(x, p: PlantParams):
     Returns:
       (2,) [pitch, yaw] angular acceleration at zero input (rad/s^2).
     """
-    theta, theta_dot, phi_dot = x[0], x[2], x[3]
-    s, c = jnp.sin(theta), jnp.cos(theta)
-    j_p, j_y = _inertias(theta, p)
-    mlsq = p.Ma * p.ln**2
-    f_p = -p.Ma * p.g * p.ln * c - p.Dp * theta_dot - mlsq * phi_dot**2 * s * c
-    f_y = -p.Dy * phi_dot + 2.0 * mlsq * phi_dot * theta_dot * s * c
-    return jnp.stack([f_p / j_p, f_y / j_y])
+    tau_p, tau_y, j_p, j_y = _torques(x, p)
+    return jnp.stack([tau_p / j_p, tau_y / j_y])
 
 
 def input_matrix(x, p: PlantParams):
@@ -111,6 +117,9 @@ def input_matrix(x, p: PlantParams):
 def plant_rhs(x, u_act, plant: PlantParams):
     """Right-hand side of eqs. (1)-(2) in first-order form, eqs. (3)-(4).
 
+    Written out per axis (no 2x2 matrix product), which keeps a batch of runs a
+    set of plain vector operations.
+
     Args:
       x: (4,) state [theta, phi, theta_dot, phi_dot] (rad, rad/s).
       u_act: (2,) actuator output Phi(u) = [pitch, yaw] motor voltage (V).
@@ -119,5 +128,8 @@ def plant_rhs(x, u_act, plant: PlantParams):
     Returns:
       (4,) state derivative x_dot.
     """
-    x_ddot = drift(x, plant) + input_matrix(x, plant) @ u_act
-    return jnp.concatenate([x[2:], x_ddot])
+    p = plant
+    tau_p, tau_y, j_p, j_y = _torques(x, p)
+    theta_ddot = (tau_p + p.Kpp * u_act[0] + p.Kpy * u_act[1]) / j_p
+    phi_ddot = (tau_y + p.Kyp * u_act[0] + p.Kyy * u_act[1]) / j_y
+    return jnp.stack([x[2], x[3], theta_ddot, phi_ddot])

@@ -65,5 +65,8 @@ def rbf_activation(X, centres, width):
     Returns:
       (n_nodes,) activations in (0, 1].
     """
-    sq_dist = jnp.sum((X[None, :] - centres) ** 2, axis=-1)
-    return jnp.exp(-sq_dist / width**2)
+    # |X - c_j|^2 = |X|^2 + |c_j|^2 - 2 c_j . X: one matrix-vector product (a matrix
+    # product once batched) instead of an (n_nodes, dim) temporary; clipped at 0 against
+    # rounding so that O_j stays in (0, 1].
+    sq_dist = X @ X + jnp.sum(centres**2, axis=-1) - 2.0 * (centres @ X)
+    return jnp.exp(-jnp.maximum(sq_dist, 0.0) / width**2)
