@@ -135,13 +135,20 @@ def check_pytree(
         if _is_traced(leaf):
             continue
         value = np.asarray(leaf, dtype=float)
-        if not np.all(np.isfinite(value)):
-            raise ValueError(f"{label}={_show(value)} must be finite")
+        finite = np.isfinite(value)
+        if not np.all(finite):
+            raise ValueError(f"{_show(label, value, finite)} must be finite")
         if field in rules:
             predicate, message = rules[field]
-            if not np.all(predicate(value)):
-                raise ValueError(f"{label}={_show(value)} {message}")
+            ok = predicate(value)
+            if not np.all(ok):
+                raise ValueError(f"{_show(label, value, ok)} {message}")
 
 
-def _show(value: np.ndarray):
-    return value.item() if value.ndim == 0 else value.tolist()
+def _show(label: str, value: np.ndarray, ok: np.ndarray) -> str:
+    """``label=value``, or for a large array the first offending entry and the count."""
+    if value.size <= 8:
+        return f"{label}={value.item() if value.ndim == 0 else value.tolist()}"
+    bad = np.argwhere(~np.broadcast_to(ok, value.shape))
+    first = tuple(int(i) for i in bad[0])
+    return f"{label}[{', '.join(map(str, first))}]={value[first]} ({len(bad)} entries)"

@@ -12,7 +12,16 @@ import numpy as np  # noqa: E402
 
 from heli_jax.rollout import Trajectory  # noqa: E402
 
-__all__ = ["plot_hysteresis_loop", "plot_case", "plot_error_comparison", "save_figure"]
+__all__ = [
+    "plot_hysteresis_loop",
+    "plot_case",
+    "plot_error_comparison",
+    "plot_quantile_bands",
+    "plot_histograms",
+    "plot_failure_vs_level",
+    "plot_controller_comparison",
+    "save_figure",
+]
 
 _AXES = (("pitch", r"\theta", "11"), ("yaw", r"\phi", "12"))
 
@@ -114,5 +123,119 @@ def plot_error_comparison(trajs: dict[str, Trajectory], q, title: str):
             ax.legend(fontsize=7)
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
+    fig.suptitle(title)
+    return fig
+
+
+def plot_quantile_bands(t, z1_record, q, title: str, quantiles=(0.05, 0.5, 0.95)):
+    """5/50/95% bands of z11 and z12 over time across runs, with the bounds +-q.
+
+    Args:
+      t: (T',) times (s).
+      z1_record: (n, T', 2) tracking errors of n runs (rad).
+      q: (2,) output bounds (rad).
+    """
+    t, z1, q = np.asarray(t), np.asarray(z1_record), np.asarray(q)
+    lo, mid, hi = np.quantile(z1, quantiles, axis=0)
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
+    for i, (name, _, idx) in enumerate(_AXES):
+        ax = axes[i]
+        ax.fill_between(
+            t,
+            lo[:, i],
+            hi[:, i],
+            alpha=0.35,
+            color=f"C{i}",
+            label=f"{quantiles[0]:.0%}-{quantiles[-1]:.0%} of {len(z1)} runs",
+        )
+        ax.plot(t, mid[:, i], color=f"C{i}", lw=1.2, label="median")
+        for sign in (1, -1):
+            ax.axhline(sign * q[i], color="r", ls=":", lw=1.0)
+        ax.set_ylim(-1.1 * q[i], 1.1 * q[i])
+        ax.set_ylabel(rf"$z_{{{idx}}}$ (rad)")
+        ax.set_title(rf"{name} error, bound $\pm${q[i]:g} rad (dotted)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle(title)
+    return fig
+
+
+def plot_histograms(summary, q, u_max, title: str):
+    """Histograms of RMS z1 / q and of peak |u| per axis over the runs that stayed ok."""
+    ok = np.asarray(summary.status) == 0
+    rms = np.asarray(summary.rms_z1)[ok] / np.asarray(q)
+    peak = np.asarray(summary.max_abs_u)[ok]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    for i, (name, _, _) in enumerate(_AXES):
+        axes[0].hist(rms[:, i], bins=50, alpha=0.6, color=f"C{i}", label=name)
+        axes[1].hist(peak[:, i], bins=50, alpha=0.6, color=f"C{i}", label=name)
+    axes[0].set_xlabel("RMS z1 / q")
+    axes[1].set_xlabel("peak |u| (V)")
+    if u_max is not None:
+        axes[1].axvline(u_max, color="r", ls=":", label=f"limit {u_max:g} V")
+    for ax in axes:
+        ax.set_ylabel("runs")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"{title} ({ok.sum()} of {len(ok)} runs inside their bounds)")
+    return fig
+
+
+def plot_failure_vs_level(levels, p_fail, ci, title: str):
+    """Failure probability with 95% Clopper-Pearson intervals against the uncertainty level.
+
+    Args:
+      levels: (L,) relative uncertainty levels.
+      p_fail: (L,) observed failure fractions.
+      ci: (L, 2) interval bounds.
+    """
+    levels, p_fail, ci = np.asarray(levels), np.asarray(p_fail), np.asarray(ci)
+    fig, ax = plt.subplots(figsize=(6.5, 4.2), constrained_layout=True)
+    ax.errorbar(
+        100 * levels,
+        p_fail,
+        yerr=[p_fail - ci[:, 0], ci[:, 1] - p_fail],
+        fmt="o-",
+        capsize=4,
+        label="observed, 95% Clopper-Pearson interval",
+    )
+    ax.set_xlabel("uncertainty level (+- % on plant and hysteresis parameters)")
+    ax.set_ylabel("P(output-constraint violation)")
+    ax.set_ylim(-0.02, max(0.1, float(ci[:, 1].max()) * 1.1))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    return fig
+
+
+def plot_controller_comparison(summaries: dict, q, title: str):
+    """Box plots of RMS z1 / q and peak |u| per controller, on the same scenarios."""
+    names = list(summaries)
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), constrained_layout=True)
+    for i, (axis_name, _, _) in enumerate(_AXES):
+        data = []
+        for n in names:
+            s = summaries[n]
+            ok = np.asarray(s.status) == 0
+            data.append(np.asarray(s.rms_z1)[ok, i] / np.asarray(q)[i])
+        axes[i].boxplot(data, whis=(5, 95), showfliers=False)
+        axes[i].set_xticks(range(1, len(names) + 1), names, rotation=15)
+        axes[i].set_ylabel(f"RMS z1 / q ({axis_name})")
+        axes[i].set_title(f"{axis_name} tracking (whiskers 5-95%)")
+    peak = []
+    for n in names:
+        s = summaries[n]
+        ok = np.asarray(s.status) == 0
+        peak.append(np.asarray(s.max_abs_u)[ok].max(axis=1))
+    axes[2].boxplot(peak, whis=(5, 95), showfliers=False)
+    axes[2].set_xticks(range(1, len(names) + 1), names, rotation=15)
+    axes[2].set_ylabel("peak |u| over both motors (V)")
+    fails = ", ".join(
+        f"{n}: {int((np.asarray(s.status) != 0).sum())}" for n, s in summaries.items()
+    )
+    axes[2].set_title(f"failed runs: {fails}", fontsize=9)
+    for ax in axes:
+        ax.grid(alpha=0.3)
     fig.suptitle(title)
     return fig

@@ -172,7 +172,8 @@ def prepare_inputs(
         batch_shape,
     )
     check_pytree("reference", reference, _REFERENCE_SHAPES[type(reference)], _REFERENCE_RULES)
-    _check_hysteresis_slopes(hysteresis, batch_shape)
+    if not batch_shape:  # a batch may hold draws outside eq. (8)'s p_d > k_v (see montecarlo)
+        _check_hysteresis_slopes(hysteresis)
 
     dtype = jnp.dtype(cfg.dtype)
     gains, plant, model, hysteresis, reference = (
@@ -191,34 +192,32 @@ def _cast_fields(params, dtype):
     return type(params)(*(jnp.asarray(field, dtype) for field in params))
 
 
-def _check_hysteresis_slopes(hysteresis: HysteresisParams, batch_shape) -> None:
+def _check_hysteresis_slopes(hysteresis: HysteresisParams) -> None:
     if any(isinstance(leaf, jax.core.Tracer) for leaf in hysteresis):
         return
-
-    def per_channel(v):  # batch_shape + (1 or 2,), so that () and (2,) fields broadcast
-        v = np.asarray(v, float)
-        return v.reshape(batch_shape + (-1,))
-
-    p_d, k_v = per_channel(hysteresis.p_d), per_channel(hysteresis.k_v)
+    p_d, k_v = np.asarray(hysteresis.p_d, float), np.asarray(hysteresis.k_v, float)
     if not np.all(p_d > k_v):
         raise ValueError(
-            f"hysteresis.p_d={p_d.squeeze().tolist()} must exceed "
-            f"hysteresis.k_v={k_v.squeeze().tolist()} (eq. 8)"
+            f"hysteresis.p_d={p_d.tolist()} must exceed hysteresis.k_v={k_v.tolist()} (eq. 8)"
         )
 
 
 def _check_initial_state(x0, reference, q) -> None:
     if any(isinstance(leaf, jax.core.Tracer) for leaf in (x0, q, *reference)):
         return
-    x0_np = np.asarray(x0)
-    if not np.all(np.isfinite(x0_np)):
-        raise ValueError(f"x0={x0_np.tolist()} must be finite")
-    z1_0 = x0_np[..., :2] - np.asarray(reference(0.0)[0])
-    if not np.all(np.abs(z1_0) < np.asarray(q)):
-        raise ValueError(
-            f"x0={x0_np.tolist()} is outside the output bound: |x1(0) - x_d(0)| must be < q="
-            f"{np.asarray(q).tolist()}"
-        )
+    x0_np = np.asarray(x0).reshape(-1, 4)
+    z1_0 = x0_np[:, :2] - np.asarray(reference(0.0)[0])
+    for ok, problem in (
+        (np.all(np.isfinite(x0_np), axis=1), "must be finite"),
+        (
+            np.all(np.abs(z1_0) < np.asarray(q), axis=1),
+            f"is outside the output bound: |x1(0) - x_d(0)| must be < q={np.asarray(q).tolist()}",
+        ),
+    ):
+        if not np.all(ok):
+            i = int(np.argmin(ok))
+            where = "x0" if np.ndim(x0) == 1 else f"x0[{i}] ({int((~ok).sum())} runs)"
+            raise ValueError(f"{where}={x0_np[i].tolist()} {problem}")
 
 
 def simulate(

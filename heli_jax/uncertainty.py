@@ -12,9 +12,11 @@ A relative distribution multiplies the nominal value by ``1 + scale * xi`` with
 * ``"normal"``: ``xi ~ N(0, 1)`` (``scale`` is the relative standard deviation),
 * ``"truncnormal"``: ``xi ~ N(0, 1)`` truncated to ``[-bound, bound]``.
 
-Physical validity is the user's: a normal distribution with a large scale can make
-an inertia negative; such a scenario is reported by ``validity`` (see
-``heli_jax.montecarlo``) rather than silently resampled.
+Draws are never resampled or clipped. A wide distribution can produce a scenario
+outside the model's stated assumptions (``p_d <= k_v`` violates eq. (8)'s
+condition; a normal draw can make an inertia or ``k_l`` non-positive): such a
+scenario is simulated as drawn and marked ``in_assumptions = False``, and the
+Monte Carlo report counts them.
 """
 
 from __future__ import annotations
@@ -30,7 +32,14 @@ import jax.numpy as jnp
 from heli_jax.hysteresis import HysteresisParams
 from heli_jax.plant import PlantParams
 
-__all__ = ["Dist", "Uncertainty", "UNCERTAIN_PLANT_FIELDS", "sample_scenarios", "Scenarios"]
+__all__ = [
+    "Dist",
+    "Uncertainty",
+    "UNCERTAIN_PLANT_FIELDS",
+    "Scenarios",
+    "in_assumptions",
+    "sample_scenarios",
+]
 
 KINDS = ("uniform", "normal", "truncnormal")
 
@@ -138,6 +147,21 @@ class Scenarios(NamedTuple):
     """True hysteresis, each field (n, 2) (or (n,) without per-channel draws)."""
     x0: jax.Array
     """(n, 4) initial states."""
+    in_assumptions: jax.Array
+    """(n,) bool: positive inertias, mass and ``k_l``, and ``p_d > k_v`` on both channels."""
+
+
+def in_assumptions(plant: PlantParams, hysteresis: HysteresisParams):
+    """Whether one scenario satisfies the model's stated assumptions (a scalar bool)."""
+    checks = [
+        plant.Jp > 0,
+        plant.Jy > 0,
+        plant.Ma > 0,
+        hysteresis.k_l > 0,
+        hysteresis.p_d > hysteresis.k_v,
+        hysteresis.p_d > 0,
+    ]
+    return jnp.all(jnp.stack([jnp.all(c) for c in checks]))
 
 
 def _draw(key, dist: Dist, shape, dtype):
@@ -231,4 +255,6 @@ def sample_scenarios(
         )
 
     p, h, x0 = jax.vmap(one)(indices)
-    return Scenarios(index=indices, plant=p, hysteresis=h, x0=x0)
+    return Scenarios(
+        index=indices, plant=p, hysteresis=h, x0=x0, in_assumptions=jax.vmap(in_assumptions)(p, h)
+    )

@@ -1,0 +1,364 @@
+"""Monte Carlo studies: scenarios in chunks, sharded over devices, written as they finish.
+
+A study is ``(seed, n_runs, gains, cfg, uncertainty, model, reference)``. Scenario i is
+drawn from ``fold_in(key(seed), i)`` (see ``uncertainty.py``), so its result does not
+depend on the chunk size, on the batch layout or on the number of devices.
+
+Chunks run one after another; inside a chunk the runs are split over all local JAX
+devices with ``jax.sharding`` (on a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N``
+set before JAX is imported makes N devices of the cores). With an output folder,
+each finished chunk is written atomically to ``chunks/chunk_NNNNN.npz``; ``resume=True``
+skips the chunks already there, so an interrupted study loses at most one chunk.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from heli_jax.batch import Summary, _batch_rollout
+from heli_jax.config import SimConfig
+from heli_jax.controller import Gains
+from heli_jax.hysteresis import HysteresisParams
+from heli_jax.outputs import atomic_write_text, save_npz, to_jsonable, write_metadata
+from heli_jax.plant import PlantParams
+from heli_jax.reference import SineReference
+from heli_jax.rollout import prepare_inputs
+from heli_jax.uncertainty import Scenarios, Uncertainty, sample_scenarios
+
+__all__ = ["MonteCarloResult", "monte_carlo", "load_study"]
+
+RECORD_EVERY = 50
+"""Decimation of the recorded z1 trajectories (every 50 periods = 20 Hz at 1 kHz)."""
+
+
+class MonteCarloResult(NamedTuple):
+    """Result of ``monte_carlo``; all arrays are NumPy, leading axis n_runs."""
+
+    summary: Summary
+    """Per-run statistics (``heli_jax.batch.Summary``)."""
+    scenarios: Scenarios
+    """The scenarios that were simulated."""
+    t_record: np.ndarray
+    """(T',) times of the recorded trajectories (s)."""
+    z1_record: np.ndarray
+    """(n_record, T', 2) tracking errors of the first ``n_record`` runs (rad)."""
+    out_dir: Path | None
+    """Where the study was written, if anywhere."""
+
+
+def _study_spec(seed, n_runs, gains, cfg, uncertainty, model, reference, chunk_size, n_record):
+    return to_jsonable(
+        {
+            "seed": seed,
+            "n_runs": n_runs,
+            "chunk_size": chunk_size,
+            "n_record": n_record,
+            "record_every": RECORD_EVERY,
+            "sim_config": cfg,
+            "gains": gains,
+            "uncertainty": uncertainty.describe(),
+            "model": model,
+            "reference": reference,
+        }
+    )
+
+
+def _fingerprint(spec: dict) -> str:
+    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _check_args(seed, n_runs, chunk_size, n_record, gains, cfg):
+    if not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed={seed!r} must be a non-negative integer")
+    if not isinstance(n_runs, (int, np.integer)) or n_runs <= 0:
+        raise ValueError(f"n_runs={n_runs!r} must be a positive integer")
+    if chunk_size is not None and (
+        not isinstance(chunk_size, (int, np.integer)) or chunk_size <= 0
+    ):
+        raise ValueError(f"chunk_size={chunk_size!r} must be a positive integer or None")
+    if not isinstance(n_record, (int, np.integer)) or n_record < 0:
+        raise ValueError(f"n_record={n_record!r} must be a non-negative integer")
+    if not isinstance(cfg, SimConfig):
+        raise ValueError(f"cfg must be a SimConfig, got {type(cfg).__name__}")
+    if not isinstance(gains, Gains):
+        raise ValueError(f"gains must be a Gains, got {type(gains).__name__}")
+
+
+def _prepare_folder(out_dir: Path, spec: dict, resume: bool) -> None:
+    study_file = out_dir / "study.json"
+    if study_file.exists():
+        existing = json.loads(study_file.read_text())
+        if _fingerprint(existing) != _fingerprint(spec):
+            raise ValueError(
+                f"out_dir={str(out_dir)!r} holds another study's results "
+                "(different seed, size, gains, configuration or uncertainty); use a new folder"
+            )
+        if not resume and any((out_dir / "chunks").glob("chunk_*.npz")):
+            raise ValueError(
+                f"out_dir={str(out_dir)!r} already holds results of this study; "
+                "pass resume=True (--resume) to continue it, or use a new folder"
+            )
+    elif out_dir.exists() and any(out_dir.iterdir()):
+        raise ValueError(f"out_dir={str(out_dir)!r} is not empty and holds no study.json")
+    (out_dir / "chunks").mkdir(parents=True, exist_ok=True)
+    atomic_write_text(study_file, json.dumps(spec, indent=2, sort_keys=True) + "\n")
+
+
+class _Progress:
+    """One line per chunk on stderr: runs done, runs/s, ETA."""
+
+    def __init__(self, n_runs: int, enabled: bool):
+        self.n_runs, self.enabled = n_runs, enabled
+        self.start, self.done, self.timed = time.perf_counter(), 0, 0
+
+    def update(self, n: int, computed: bool, label: str):
+        self.done += n
+        self.timed += n if computed else 0
+        if not self.enabled:
+            return
+        elapsed = time.perf_counter() - self.start
+        rate = self.timed / elapsed if elapsed > 0 and self.timed else float("nan")
+        eta = (self.n_runs - self.done) / rate if rate == rate and rate > 0 else float("nan")
+        print(
+            f"[monte carlo] {self.done}/{self.n_runs} runs ({label}), {rate:.0f} runs/s, "
+            f"ETA {eta:.0f} s",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
+def monte_carlo(
+    seed: int,
+    n_runs: int,
+    gains: Gains,
+    cfg: SimConfig,
+    uncertainty: Uncertainty | None = None,
+    chunk_size: int | None = None,
+    *,
+    model: PlantParams | None = None,
+    reference=None,
+    out_dir: str | os.PathLike | None = None,
+    resume: bool = False,
+    n_record: int = 256,
+    progress: bool = True,
+    devices=None,
+) -> MonteCarloResult:
+    """Run ``n_runs`` uncertain scenarios of the closed loop and summarise each.
+
+    Args:
+      seed: study seed (non-negative int).
+      n_runs: number of scenarios.
+      gains: controller constants shared by all runs.
+      cfg: static settings (horizon, controller, saturation, dtype...).
+      uncertainty: scenario distribution, ``Uncertainty()`` (+-20%) by default.
+      chunk_size: runs per compiled batch (default ``min(n_runs, 1024 * devices)``),
+        rounded up to a multiple of the device count; the last chunk is padded.
+      model: the controller's nominal model, Table I by default; also the nominal
+        values the plant draws multiply.
+      reference: desired trajectory shared by all runs, ``SineReference()`` by default.
+      out_dir: if given, write ``study.json``, one ``chunks/chunk_NNNNN.npz`` per finished
+        chunk and, at the end, ``summary.csv``, ``results.npz``, ``metadata.json``.
+      resume: continue a study in ``out_dir``, skipping its finished chunks.
+      n_record: keep the decimated z1 trajectories of the first ``n_record`` runs
+        (for quantile bands).
+      progress: print one progress line per chunk on stderr.
+      devices: JAX devices to shard over (default all local devices).
+
+    Returns:
+      ``MonteCarloResult``.
+
+    Raises:
+      ValueError: bad arguments, or an ``out_dir`` that holds another study.
+    """
+    _check_args(seed, n_runs, chunk_size, n_record, gains, cfg)
+    uncertainty = Uncertainty() if uncertainty is None else uncertainty
+    if not isinstance(uncertainty, Uncertainty):
+        raise ValueError(f"uncertainty must be an Uncertainty, got {type(uncertainty).__name__}")
+    model = PlantParams() if model is None else model
+    reference = SineReference() if reference is None else reference
+    devices = list(jax.local_devices() if devices is None else devices)
+    n_dev = len(devices)
+    chunk = min(n_runs, 1024 * n_dev) if chunk_size is None else int(chunk_size)
+    chunk = -(-chunk // n_dev) * n_dev
+    n_chunks = -(-n_runs // chunk)
+    # Validate everything (gains, model, reference, initial-state range) before any work.
+    probe = sample_scenarios(
+        seed,
+        np.arange(1),
+        uncertainty,
+        plant=model,
+        q=gains.q,
+        x_d0=np.asarray(reference(0.0)[0]),
+        dtype=cfg.dtype,
+    )
+    prepare_inputs(
+        gains, cfg, probe.plant, model, probe.hysteresis, probe.x0, reference, batch_shape=(1,)
+    )
+
+    spec = _study_spec(seed, n_runs, gains, cfg, uncertainty, model, reference, chunk, n_record)
+    out = None if out_dir is None else Path(out_dir)
+    if out is not None:
+        _prepare_folder(out, spec, resume)
+
+    mesh = Mesh(np.array(devices), ("runs",))
+    sharded, replicated = (
+        NamedSharding(mesh, PartitionSpec("runs")),
+        NamedSharding(mesh, PartitionSpec()),
+    )
+    draw = jax.jit(
+        functools.partial(
+            sample_scenarios, seed, uncertainty=uncertainty, plant=model, dtype=cfg.dtype
+        )
+    )
+    x_d0 = np.asarray(reference(0.0)[0])
+    bar = _Progress(n_runs, progress)
+    parts = []
+    for c in range(n_chunks):
+        path = None if out is None else out / "chunks" / f"chunk_{c:05d}.npz"
+        n_valid = min(chunk, n_runs - c * chunk)
+        if path is not None and path.exists():
+            parts.append(_load_chunk(path))
+            bar.update(n_valid, False, f"chunk {c + 1}/{n_chunks} from disk")
+            continue
+        indices = c * chunk + np.minimum(np.arange(chunk), n_valid - 1)  # pad with the last
+        scen = draw(indices, q=gains.q, x_d0=x_d0)
+        inputs = prepare_inputs(
+            gains, cfg, scen.plant, model, scen.hysteresis, scen.x0, reference, batch_shape=(chunk,)
+        )
+        g, p, m, h, x0, ref = inputs
+        p, h, x0 = jax.device_put((p, h, x0), sharded)
+        g, m, ref = jax.device_put((g, m, ref), replicated)
+        summary, (t_rec, z1_rec, _) = _batch_rollout(cfg, RECORD_EVERY, g, p, m, h, x0, ref)
+        keep = max(0, min(n_valid, n_record - c * chunk))
+        part = _to_numpy(scen, summary, n_valid, t_rec[0], z1_rec[:keep])
+        if path is not None:
+            save_npz(path, **part)
+        parts.append(part)
+        bar.update(n_valid, True, f"chunk {c + 1}/{n_chunks}")
+
+    result = _assemble(parts, out)
+    if out is not None:
+        write_study_outputs(result, spec)
+    return result
+
+
+def _to_numpy(scen: Scenarios, summary: Summary, n_valid: int, t_rec, z1_rec) -> dict:
+    part = {
+        "index": np.asarray(scen.index)[:n_valid],
+        "t_record": np.asarray(t_rec),
+        "z1_record": np.asarray(z1_rec),
+    }
+    for name, tree in (("plant", scen.plant), ("hysteresis", scen.hysteresis)):
+        for field, value in zip(tree._fields, tree, strict=True):
+            part[f"{name}.{field}"] = np.asarray(value)[:n_valid]
+    part["x0"] = np.asarray(scen.x0)[:n_valid]
+    part["in_assumptions"] = np.asarray(scen.in_assumptions)[:n_valid]
+    for field, value in zip(Summary._fields, summary, strict=True):
+        part[f"summary.{field}"] = np.asarray(value)[:n_valid]
+    return part
+
+
+def _load_chunk(path: Path) -> dict:
+    with np.load(path) as data:
+        return {k: data[k] for k in data.files}
+
+
+def _assemble(parts: list[dict], out: Path | None) -> MonteCarloResult:
+    def cat(key):
+        return np.concatenate([p[key] for p in parts])
+
+    summary = Summary(*(cat(f"summary.{f}") for f in Summary._fields))
+    scenarios = Scenarios(
+        index=cat("index"),
+        plant=PlantParams(*(cat(f"plant.{f}") for f in PlantParams._fields)),
+        hysteresis=HysteresisParams(*(cat(f"hysteresis.{f}") for f in HysteresisParams._fields)),
+        x0=cat("x0"),
+        in_assumptions=cat("in_assumptions"),
+    )
+    return MonteCarloResult(summary, scenarios, parts[0]["t_record"], cat("z1_record"), out)
+
+
+def write_study_outputs(result: MonteCarloResult, spec: dict) -> None:
+    """``summary.csv`` (one row per run), ``results.npz``, ``metadata.json``."""
+    out = result.out_dir
+    columns, data = ["index"], [result.scenarios.index[:, None]]
+    for name, tree in (
+        ("plant", result.scenarios.plant),
+        ("hysteresis", result.scenarios.hysteresis),
+    ):
+        for field, value in zip(tree._fields, tree, strict=True):
+            value = value.reshape(len(value), -1)
+            suffixes = [""] if value.shape[1] == 1 else ["_pitch", "_yaw"]
+            columns += [f"{name}.{field}{s}" for s in suffixes]
+            data.append(value)
+    columns += [f"x0_{i}" for i in ("theta", "phi", "theta_dot", "phi_dot")]
+    data.append(result.scenarios.x0)
+    columns.append("in_assumptions")
+    data.append(result.scenarios.in_assumptions.astype(np.int64))
+    for field, value in zip(Summary._fields, result.summary, strict=True):
+        value = value.reshape(len(value), -1)
+        columns += [field] if value.shape[1] == 1 else [f"{field}_pitch", f"{field}_yaw"]
+        data.append(value)
+    formats = []
+    for d in data:
+        width = d.reshape(len(d), -1).shape[1]
+        fmt = (
+            "{:d}"
+            if np.issubdtype(d.dtype, np.integer)
+            else ("{:.9g}" if d.dtype == np.float32 else "{:.17g}")
+        )
+        formats += [fmt] * width
+    table = np.concatenate([d.reshape(len(d), -1).astype(object) for d in data], axis=1)
+    lines = [",".join(columns)]
+    for row in table:
+        lines.append(",".join(f.format(v) for f, v in zip(formats, row, strict=True)))
+    atomic_write_text(out / "summary.csv", "\n".join(lines) + "\n")
+    save_npz(
+        out / "results.npz",
+        t_record=result.t_record,
+        z1_record=result.z1_record,
+        index=result.scenarios.index,
+        x0=result.scenarios.x0,
+        in_assumptions=result.scenarios.in_assumptions,
+        **{f"summary.{f}": v for f, v in zip(Summary._fields, result.summary, strict=True)},
+        **{
+            f"plant.{f}": v
+            for f, v in zip(PlantParams._fields, result.scenarios.plant, strict=True)
+        },
+        **{
+            f"hysteresis.{f}": v
+            for f, v in zip(HysteresisParams._fields, result.scenarios.hysteresis, strict=True)
+        },
+    )
+    meta = write_metadata(out, spec, seed=spec["seed"])
+    meta["dtype"], meta["device_count"] = spec["sim_config"]["dtype"], jax.local_device_count()
+    atomic_write_text(out / "metadata.json", json.dumps(meta, indent=2) + "\n")
+
+
+def load_study(out_dir: str | os.PathLike) -> MonteCarloResult:
+    """Load a finished study's ``results.npz`` (written by ``monte_carlo``)."""
+    path = Path(out_dir) / "results.npz"
+    if not path.exists():
+        raise ValueError(f"out_dir={str(out_dir)!r} holds no results.npz")
+    with np.load(path) as d:
+        summary = Summary(*(d[f"summary.{f}"] for f in Summary._fields))
+        scen = Scenarios(
+            index=d["index"],
+            plant=PlantParams(*(d[f"plant.{f}"] for f in PlantParams._fields)),
+            hysteresis=HysteresisParams(*(d[f"hysteresis.{f}"] for f in HysteresisParams._fields)),
+            x0=d["x0"],
+            in_assumptions=d["in_assumptions"],
+        )
+        return MonteCarloResult(summary, scen, d["t_record"], d["z1_record"], Path(out_dir))
