@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -39,8 +38,8 @@ from heli_jax.uncertainty import Scenarios, Uncertainty, sample_scenarios
 
 __all__ = ["MonteCarloResult", "monte_carlo", "load_study"]
 
-RECORD_EVERY = 50
-"""Decimation of the recorded z1 trajectories (every 50 periods = 20 Hz at 1 kHz)."""
+RECORD_EVERY = 20
+"""Decimation of the recorded z1 trajectories (every 20 periods = 50 Hz at 1 kHz)."""
 
 
 class MonteCarloResult(NamedTuple):
