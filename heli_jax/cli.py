@@ -1,4 +1,4 @@
-"""Command line: ``heli-jax paper`` and ``heli-jax simulate``.
+"""Command line: ``heli-jax paper``, ``heli-jax simulate`` and ``heli-jax montecarlo``.
 
 Errors in the input (bad values, unknown names) print one line on stderr and exit
 with status 2; no traceback.
@@ -82,7 +82,83 @@ def _parser() -> argparse.ArgumentParser:
         default=(0.0, 0.0, 0.0, 0.0),
         help="initial state 'theta,phi,theta_dot,phi_dot'",
     )
+    mc = sub.add_parser("montecarlo", help="Monte Carlo robustness study with report and plots")
+    common(mc)
+    mc.add_argument("--runs", type=int, default=1024, help="number of scenarios (default 1024)")
+    mc.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
+    mc.add_argument("--controller", default="proposed", choices=sorted(VARIANTS))
+    mc.add_argument("--u-max", type=float, default=None, help="voltage limit in V (default none)")
+    mc.add_argument(
+        "--uncertainty",
+        type=float,
+        default=0.2,
+        help="relative level on every plant and hysteresis parameter (default 0.2)",
+    )
+    mc.add_argument(
+        "--distribution", default="uniform", choices=["uniform", "normal", "truncnormal"]
+    )
+    mc.add_argument(
+        "--x0-fraction",
+        type=float,
+        default=0.5,
+        help="initial angles uniform in x_d(0) +- fraction * q (default 0.5)",
+    )
+    mc.add_argument("--chunk-size", type=int, default=None, help="runs per compiled batch")
+    mc.add_argument("--resume", action="store_true", help="continue an interrupted study")
+    mc.add_argument(
+        "--sweep",
+        type=_floats,
+        default=None,
+        metavar="L1,L2,...",
+        help="also estimate P(violation) at these uncertainty levels",
+    )
+    mc.add_argument("--sweep-runs", type=int, default=None, help="runs per sweep level")
+    mc.add_argument(
+        "--compare",
+        action="store_true",
+        help="also run the paper's three controllers on the same scenarios",
+    )
+    mc.add_argument("--quiet", action="store_true", help="no progress lines")
     return parser
+
+
+def _run_montecarlo(args) -> None:
+    from heli_jax.robustness import robustness_study
+    from heli_jax.uncertainty import Uncertainty
+
+    cfg = SimConfig(
+        t_final=args.t_final,
+        dt=args.dt,
+        controller=args.controller,
+        u_max=args.u_max,
+        dtype=args.dtype,
+    )
+    uncertainty = Uncertainty(
+        plant=args.uncertainty,
+        hysteresis=args.uncertainty,
+        x0_fraction=args.x0_fraction,
+        distribution=args.distribution,
+    )
+    result = robustness_study(
+        args.out,
+        seed=args.seed,
+        n_runs=args.runs,
+        gains=parse_gains(args.gain),
+        cfg=cfg,
+        uncertainty=uncertainty,
+        chunk_size=args.chunk_size,
+        sweep_levels=args.sweep,
+        sweep_runs=args.sweep_runs,
+        compare=args.compare,
+        resume=args.resume,
+        progress=not args.quiet,
+    )
+    main = result["main"]
+    print(
+        f"{main['n_failed']} of {main['n_runs']} runs failed (95% interval "
+        f"[{main['p_fail_ci95'][0]:.3g}, {main['p_fail_ci95'][1]:.3g}]); "
+        f"report: {args.out / 'report.md'}"
+    )
 
 
 def _run_paper(args) -> None:
@@ -137,7 +213,8 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``heli-jax`` command; returns the exit status."""
     try:
         args = _parser().parse_args(argv)
-        {"paper": _run_paper, "simulate": _run_simulate}[args.command](args)
+        commands = {"paper": _run_paper, "simulate": _run_simulate, "montecarlo": _run_montecarlo}
+        commands[args.command](args)
     except ValueError as err:
         print(f"heli-jax: error: {err}", file=sys.stderr)
         return 2

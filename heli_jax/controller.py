@@ -212,6 +212,12 @@ def _solve_regularised(G, gamma, rhs):
     return jnp.stack([d * rhs[0] - b * rhs[1], a * rhs[1] - b * rhs[0]]) / det
 
 
+def _dot2(a, b):
+    """``a . b`` of two (2,) vectors, written out: batched, ``a @ b`` would become a batched
+    dot product, much slower on a CPU than two multiplies and an add."""
+    return a[0] * b[0] + a[1] * b[1]
+
+
 def adaptive_update(
     state: ControllerState, aux: ControlAux, gains: Gains, dt, variant: Variant
 ) -> ControllerState:
@@ -221,7 +227,9 @@ def adaptive_update(
     if variant.use_nn:
         W_hat = W_hat + dt * gains.Gamma_w * (z2[:, None] * O[None, :] - gains.eta_w * W_hat)
     if variant.use_hysteresis_comp:
-        varpi_dot = gains.Gamma_varpi * (z2 @ jnp.tanh(z2 / gains.b1) - gains.eta_varpi * varpi_hat)
+        varpi_dot = gains.Gamma_varpi * (
+            _dot2(z2, jnp.tanh(z2 / gains.b1)) - gains.eta_varpi * varpi_hat
+        )
         varpi_hat = varpi_hat + dt * varpi_dot
-    omega_hat = omega_hat - dt * gains.Gamma_omega * (z2 @ psi + gains.eta_omega * omega_hat)
+    omega_hat = omega_hat - dt * gains.Gamma_omega * (_dot2(z2, psi) + gains.eta_omega * omega_hat)
     return ControllerState(W_hat=W_hat, varpi_hat=varpi_hat, omega_hat=omega_hat)

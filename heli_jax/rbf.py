@@ -65,8 +65,9 @@ def rbf_activation(X, centres, width):
     Returns:
       (n_nodes,) activations in (0, 1].
     """
-    # |X - c_j|^2 = |X|^2 + |c_j|^2 - 2 c_j . X: one matrix-vector product (a matrix
-    # product once batched) instead of an (n_nodes, dim) temporary; clipped at 0 against
-    # rounding so that O_j stays in (0, 1].
-    sq_dist = X @ X + jnp.sum(centres**2, axis=-1) - 2.0 * (centres @ X)
-    return jnp.exp(-jnp.maximum(sq_dist, 0.0) / width**2)
+    # The squared distance is written as a sum over the (few) input dimensions of
+    # (X_d - c_jd)^2: batched over runs, this is one fused element-wise loop over
+    # (runs, nodes). A matrix product (|X|^2 + |c|^2 - 2 C X) would instead become
+    # several thin matrix products on a CPU (XLA splits the concatenated input), 5x slower.
+    sq_dist = sum((X[d] - centres[:, d]) ** 2 for d in range(centres.shape[1]))
+    return jnp.exp(-sq_dist / width**2)

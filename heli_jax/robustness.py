@@ -21,7 +21,7 @@ from pathlib import Path
 
 from heli_jax.config import SimConfig
 from heli_jax.controller import VARIANTS, Gains
-from heli_jax.montecarlo import monte_carlo
+from heli_jax.montecarlo import _check_args, monte_carlo
 from heli_jax.outputs import atomic_write_text, write_metadata
 from heli_jax.plotting import (
     plot_controller_comparison,
@@ -68,6 +68,7 @@ def robustness_study(
     Returns:
       The dict written to ``robustness.json``.
     """
+    _check_args(seed, n_runs, chunk_size, 0, gains, cfg)
     uncertainty = Uncertainty() if uncertainty is None else uncertainty
     if sweep_levels is not None:
         bad = [lv for lv in sweep_levels if not lv >= 0.0]
