@@ -119,12 +119,27 @@ def _parser() -> argparse.ArgumentParser:
         help="also run the paper's three controllers on the same scenarios",
     )
     mc.add_argument("--quiet", action="store_true", help="no progress lines")
+    mc.add_argument(
+        "--coordinator",
+        default=None,
+        metavar="HOST:PORT",
+        help="multi-process study: jax.distributed coordinator address",
+    )
+    mc.add_argument("--num-processes", type=int, default=None)
+    mc.add_argument("--process-id", type=int, default=None)
     return parser
 
 
 def _run_montecarlo(args) -> None:
+    import jax
+
     from heli_jax.robustness import robustness_study
     from heli_jax.uncertainty import Uncertainty
+
+    if args.coordinator is not None:
+        if args.num_processes is None or args.process_id is None:
+            raise ValueError("--coordinator needs --num-processes and --process-id")
+        jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
 
     cfg = SimConfig(
         t_final=args.t_final,
@@ -153,6 +168,9 @@ def _run_montecarlo(args) -> None:
         resume=args.resume,
         progress=not args.quiet,
     )
+    if not result:
+        print("this process's chunks are written; another process assembles the study")
+        return
     main = result["main"]
     print(
         f"{main['n_failed']} of {main['n_runs']} runs failed (95% interval "

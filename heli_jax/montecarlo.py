@@ -5,9 +5,12 @@ drawn from ``fold_in(key(seed), i)`` (see ``uncertainty.py``), so its result doe
 depend on the chunk size, on the batch layout or on the number of devices.
 
 Chunks run one after another; inside a chunk the runs are split over all local JAX
-devices with ``jax.sharding`` (on a CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=N``
-set before JAX is imported makes N devices of the cores). With an output folder,
-each finished chunk is written atomically to ``chunks/chunk_NNNNN.npz``; ``resume=True``
+devices with ``jax.sharding`` (on a CPU,
+``XLA_FLAGS=--xla_force_host_platform_device_count=N`` set before JAX is imported makes
+N devices of the cores). With several processes (``jax.distributed``), process p runs
+the chunks c with ``c % process_count == p`` into a shared ``out_dir``, and the process
+that finds every chunk written assembles the results. With an output folder, each
+finished chunk is written atomically to ``chunks/chunk_NNNNN.npz``; ``resume=True``
 skips the chunks already there, so an interrupted study loses at most one chunk.
 """
 
@@ -55,6 +58,9 @@ class MonteCarloResult(NamedTuple):
     """(n_record, T', 2) tracking errors of the first ``n_record`` runs (rad)."""
     out_dir: Path | None
     """Where the study was written, if anywhere."""
+    complete: bool = True
+    """False on a process of a multi-process study whose other chunks are not written yet
+    (the result then holds this process's chunks only)."""
 
 
 def _study_spec(seed, n_runs, gains, cfg, uncertainty, model, reference, chunk_size, n_record):
@@ -208,6 +214,8 @@ def monte_carlo(
 
     spec = _study_spec(seed, n_runs, gains, cfg, uncertainty, model, reference, chunk, n_record)
     out = None if out_dir is None else Path(out_dir)
+    if out is None and jax.process_count() > 1:
+        raise ValueError("out_dir is required for a multi-process study (a shared folder)")
     if out is not None:
         _prepare_folder(out, spec, resume)
 
@@ -223,6 +231,7 @@ def monte_carlo(
     )
     x_d0 = np.asarray(reference(0.0)[0])
     bar = _Progress(n_runs, progress)
+    process, n_processes = jax.process_index(), jax.process_count()
     parts = []
     for c in range(n_chunks):
         path = None if out is None else out / "chunks" / f"chunk_{c:05d}.npz"
@@ -230,6 +239,8 @@ def monte_carlo(
         if path is not None and path.exists():
             parts.append(_load_chunk(path))
             bar.update(n_valid, False, f"chunk {c + 1}/{n_chunks} from disk")
+            continue
+        if c % n_processes != process:  # another host's chunk (multi-host studies)
             continue
         indices = c * chunk + np.minimum(np.arange(chunk), n_valid - 1)  # pad with the last
         scen = draw(indices, q=gains.q, x_d0=x_d0)
@@ -247,6 +258,19 @@ def monte_carlo(
         parts.append(part)
         bar.update(n_valid, True, f"chunk {c + 1}/{n_chunks}")
 
+    if n_processes > 1:
+        missing = [
+            c for c in range(n_chunks) if not (out / "chunks" / f"chunk_{c:05d}.npz").exists()
+        ]
+        if missing:
+            print(
+                f"[monte carlo] process {process}: done; {len(missing)} chunk(s) of other "
+                "processes not written yet; rerun with resume=True once they are, to assemble",
+                file=sys.stderr,
+                flush=True,
+            )
+            return _assemble(parts, out)._replace(complete=False)
+        parts = [_load_chunk(out / "chunks" / f"chunk_{c:05d}.npz") for c in range(n_chunks)]
     result = _assemble(parts, out)
     if out is not None:
         write_study_outputs(result, spec)

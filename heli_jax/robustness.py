@@ -19,6 +19,8 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+import jax
+
 from heli_jax.config import SimConfig
 from heli_jax.controller import VARIANTS, Gains
 from heli_jax.montecarlo import _check_args, monte_carlo
@@ -69,6 +71,8 @@ def robustness_study(
       The dict written to ``robustness.json``.
     """
     _check_args(seed, n_runs, chunk_size, 0, gains, cfg)
+    if jax.process_count() > 1 and (sweep_levels is not None or compare):
+        raise ValueError("a multi-process run supports the main study only (no sweep, compare)")
     uncertainty = Uncertainty() if uncertainty is None else uncertainty
     if sweep_levels is not None:
         bad = [lv for lv in sweep_levels if not lv >= 0.0]
@@ -95,6 +99,8 @@ def robustness_study(
         )
 
     main = study("study", cfg, uncertainty, n_runs)
+    if not main.complete:  # another process of a multi-process study will assemble it
+        return {}
     stats = study_statistics(
         main.summary, gains.q, cfg.u_max, cfg.t_final, main.scenarios.in_assumptions
     )
