@@ -21,7 +21,7 @@ from heli_jax.config import SimConfig
 from heli_jax.controller import Gains
 from heli_jax.rollout import closed_loop, prepare_inputs
 
-__all__ = ["Summary", "simulate_batch"]
+__all__ = ["Summary", "simulate_batch", "padded_size"]
 
 
 class Summary(NamedTuple):
@@ -40,7 +40,7 @@ class Summary(NamedTuple):
     max_abs_u: ArrayLike
     """(n, 2) peak |u| (V), after saturation."""
     sat_time: ArrayLike
-    """(n, 2) time the command spent at the voltage limit (s); 0 without a limit."""
+    """(n, 2) time the applied command spent at the voltage limit (s); 0 without a limit."""
     status: ArrayLike
     """(n,) int32, see ``heli_jax.STATUS``."""
     t_fail: ArrayLike
@@ -81,7 +81,8 @@ def simulate_batch(
 
     Returns:
       ``Summary``, or ``(Summary, (t (T',), z1 (n, T', 2), u (n, T', 2)))`` with
-      ``record_every``.
+      ``record_every``. The batch is padded internally to ``padded_size(n)`` runs (see
+      there); the padding is dropped from the result.
     """
     n = _batch_size(x0)
     if record_every is not None and not (isinstance(record_every, int) and record_every >= 1):
@@ -89,7 +90,34 @@ def simulate_batch(
     gains, plant, model, hysteresis, x0, reference = prepare_inputs(
         gains, cfg, plant, model, hysteresis, x0, reference, batch_shape=(n,)
     )
-    return _batch_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, reference)
+    n_pad = padded_size(n)
+    plant, hysteresis, x0 = jax.tree.map(
+        lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], n_pad - n, axis=0)]),
+        (plant, hysteresis, x0),
+    )
+    out = _batch_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, reference)
+    if record_every is None:
+        return jax.tree.map(lambda a: a[:n], out)
+    summary, (t, z1, u) = out
+    return jax.tree.map(lambda a: a[:n], summary), (t, z1[:n], u[:n])
+
+
+LANES = 16
+"""Batches are padded to a multiple of this many runs (per device)."""
+
+
+def padded_size(n: int, devices: int = 1) -> int:
+    """Smallest multiple of ``LANES * devices`` that holds n runs.
+
+    XLA's CPU code handles the runs of a batch in SIMD groups and the remainder that
+    does not fill a group with other instructions, which round differently in the last
+    bit. Padding every device's share to whole groups puts every run in a full group,
+    so a run's numbers are bitwise the same whatever the batch size, chunk size or
+    device count. (A saturated, chattering loop would otherwise amplify a last-bit
+    difference to visible ones within a second.)
+    """
+    group = LANES * devices
+    return -(-n // group) * group
 
 
 def _batch_size(x0) -> int:
@@ -106,7 +134,11 @@ def _batch_rollout(cfg: SimConfig, record_every, gains, plant, model, hysteresis
             cfg, record_every, gains, plant_i, model, hysteresis_i, x0_i, reference
         )
 
-    return jax.vmap(one)(plant, hysteresis, x0)
+    out = jax.vmap(one)(plant, hysteresis, x0)
+    if record_every is None:
+        return out
+    summary, (t, z1, u) = out
+    return summary, (t[0], z1, u)  # the sample times are common to all runs
 
 
 def _summary_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, reference):
@@ -126,7 +158,8 @@ def _summary_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, ref
             max_z1=jnp.where(valid, jnp.maximum(acc.max_z1, jnp.abs(s.z1)), acc.max_z1),
             sum_usq=acc.sum_usq + jnp.where(valid, usq, 0.0),
             max_u=jnp.where(valid, jnp.maximum(acc.max_u, jnp.abs(s.u)), acc.max_u),
-            n_sat=acc.n_sat + jnp.where(valid & (jnp.abs(s.u) >= u_lim), 1, 0),
+            # the command of the last sample (k = n_steps) is computed but not applied
+            n_sat=acc.n_sat + jnp.where((k < cfg.n_steps) & (jnp.abs(s.u) >= u_lim), 1, 0),
         )
         return (state, acc), s
 

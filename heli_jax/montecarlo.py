@@ -29,7 +29,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from heli_jax.batch import Summary, _batch_rollout
+from heli_jax.batch import Summary, _batch_rollout, padded_size
 from heli_jax.config import SimConfig
 from heli_jax.controller import Gains
 from heli_jax.hysteresis import HysteresisParams
@@ -168,8 +168,10 @@ def monte_carlo(
       gains: controller constants shared by all runs.
       cfg: static settings (horizon, controller, saturation, dtype...).
       uncertainty: scenario distribution, ``Uncertainty()`` (+-20%) by default.
-      chunk_size: runs per compiled batch (default ``min(n_runs, 1024 * devices)``),
-        rounded up to a multiple of the device count; the last chunk is padded.
+      chunk_size: runs per chunk (default ``min(n_runs, 1024 * devices)``). The compiled
+        batch is the chunk padded to ``batch.padded_size`` (whole groups of 16 runs per
+        device, which makes results bitwise independent of the chunk size and of the
+        device count); padding runs are dropped.
       model: the controller's nominal model, Table I by default; also the nominal
         values the plant draws multiply.
       reference: desired trajectory shared by all runs, ``SineReference()`` by default.
@@ -196,7 +198,7 @@ def monte_carlo(
     devices = list(jax.local_devices() if devices is None else devices)
     n_dev = len(devices)
     chunk = min(n_runs, 1024 * n_dev) if chunk_size is None else int(chunk_size)
-    chunk = -(-chunk // n_dev) * n_dev
+    batch = padded_size(chunk, n_dev)  # compiled batch: the chunk padded to whole SIMD groups
     n_chunks = -(-n_runs // chunk)
     # Validate everything (gains, model, reference, initial-state range) before any work.
     probe = sample_scenarios(
@@ -242,17 +244,17 @@ def monte_carlo(
             continue
         if c % n_processes != process:  # another host's chunk (multi-host studies)
             continue
-        indices = c * chunk + np.minimum(np.arange(chunk), n_valid - 1)  # pad with the last
+        indices = c * chunk + np.minimum(np.arange(batch), n_valid - 1)  # pad with the last
         scen = draw(indices, q=gains.q, x_d0=x_d0)
         inputs = prepare_inputs(
-            gains, cfg, scen.plant, model, scen.hysteresis, scen.x0, reference, batch_shape=(chunk,)
+            gains, cfg, scen.plant, model, scen.hysteresis, scen.x0, reference, batch_shape=(batch,)
         )
         g, p, m, h, x0, ref = inputs
         p, h, x0 = jax.device_put((p, h, x0), sharded)
         g, m, ref = jax.device_put((g, m, ref), replicated)
         summary, (t_rec, z1_rec, _) = _batch_rollout(cfg, RECORD_EVERY, g, p, m, h, x0, ref)
         keep = max(0, min(n_valid, n_record - c * chunk))
-        part = _to_numpy(scen, summary, n_valid, t_rec[0], z1_rec[:keep])
+        part = _to_numpy(scen, summary, n_valid, t_rec, z1_rec[:keep])
         if path is not None:
             save_npz(path, **part)
         parts.append(part)

@@ -161,22 +161,30 @@ def plot_quantile_bands(t, z1_record, q, title: str, quantiles=(0.05, 0.5, 0.95)
     return fig
 
 
-def plot_histograms(summary, q, u_max, title: str):
-    """Histograms of RMS z1 / q and of peak |u| per axis over the runs that stayed ok."""
+def plot_histograms(summary, q, u_max, t_final: float, title: str):
+    """Histograms over the runs that stayed ok: RMS z1 / q, peak |u| and, with a voltage
+    limit, the fraction of the horizon spent at the limit; one colour per axis."""
     ok = np.asarray(summary.status) == 0
-    rms = np.asarray(summary.rms_z1)[ok] / np.asarray(q)
-    peak = np.asarray(summary.max_abs_u)[ok]
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
-    for i, (name, _, _) in enumerate(_AXES):
-        axes[0].hist(rms[:, i], bins=50, alpha=0.6, color=f"C{i}", label=name)
-        axes[1].hist(peak[:, i], bins=50, alpha=0.6, color=f"C{i}", label=name)
-    axes[0].set_xlabel("RMS z1 / q")
-    axes[1].set_xlabel("peak |u| (V)")
+    panels = [
+        ("RMS z1 / q", np.asarray(summary.rms_z1)[ok] / np.asarray(q)),
+        ("peak |u| (V)", np.asarray(summary.max_abs_u)[ok]),
+    ]
+    if u_max is not None:
+        panels.append(
+            ("fraction of time at the voltage limit", np.asarray(summary.sat_time)[ok] / t_final)
+        )
+    fig, axes = plt.subplots(
+        1, len(panels), figsize=(5.5 * len(panels), 4), constrained_layout=True
+    )
+    for ax, (label, values) in zip(axes, panels, strict=True):
+        for i, (name, _, _) in enumerate(_AXES):
+            ax.hist(values[:, i], bins=50, alpha=0.6, color=f"C{i}", label=name)
+        ax.set_xlabel(label)
+        ax.set_ylabel("runs")
+        ax.grid(alpha=0.3)
     if u_max is not None:
         axes[1].axvline(u_max, color="r", ls=":", label=f"limit {u_max:g} V")
     for ax in axes:
-        ax.set_ylabel("runs")
-        ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(f"{title} ({ok.sum()} of {len(ok)} runs inside their bounds)")
     return fig
@@ -210,7 +218,8 @@ def plot_failure_vs_level(levels, p_fail, ci, title: str):
 
 
 def plot_controller_comparison(summaries: dict, q, title: str):
-    """Box plots of RMS z1 / q and peak |u| per controller, on the same scenarios."""
+    """Box plots of RMS z1 / q per axis and of the RMS input per controller, on the same
+    scenarios (runs that stayed inside their bounds; the failure counts in the title)."""
     names = list(summaries)
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), constrained_layout=True)
     for i, (axis_name, _, _) in enumerate(_AXES):
@@ -223,14 +232,14 @@ def plot_controller_comparison(summaries: dict, q, title: str):
         axes[i].set_xticks(range(1, len(names) + 1), names, rotation=15)
         axes[i].set_ylabel(f"RMS z1 / q ({axis_name})")
         axes[i].set_title(f"{axis_name} tracking (whiskers 5-95%)")
-    peak = []
+    rms_u = []
     for n in names:
         s = summaries[n]
         ok = np.asarray(s.status) == 0
-        peak.append(np.asarray(s.max_abs_u)[ok].max(axis=1))
-    axes[2].boxplot(peak, whis=(5, 95), showfliers=False)
+        rms_u.append(np.sqrt(np.mean(np.asarray(s.rms_u)[ok] ** 2, axis=1)))
+    axes[2].boxplot(rms_u, whis=(5, 95), showfliers=False)
     axes[2].set_xticks(range(1, len(names) + 1), names, rotation=15)
-    axes[2].set_ylabel("peak |u| over both motors (V)")
+    axes[2].set_ylabel("RMS u over both motors (V)")
     fails = ", ".join(
         f"{n}: {int((np.asarray(s.status) != 0).sum())}" for n, s in summaries.items()
     )

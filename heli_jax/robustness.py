@@ -111,7 +111,10 @@ def robustness_study(
         ),
         out / "bands.png",
     )
-    save_figure(plot_histograms(main.summary, gains.q, cfg.u_max, title), out / "histograms.png")
+    save_figure(
+        plot_histograms(main.summary, gains.q, cfg.u_max, cfg.t_final, title),
+        out / "histograms.png",
+    )
     result = {"main": stats}
     report = report_markdown(stats, f"Monte Carlo study: {title}")
 
@@ -141,8 +144,10 @@ def robustness_study(
             out / "failure_vs_level.png",
         )
         report += "\n## Failure probability against the uncertainty level\n\n"
-        report += "| level | runs | failures | P(fail) | 95% interval | median RMS z1 / q |\n"
-        report += "|---|---|---|---|---|---|\n"
+        report += (
+            "| level | runs | failures | P(fail) | 95% interval | median RMS z1 / q "
+            "| outside assumptions |\n|---|---|---|---|---|---|---|\n"
+        )
         for r in rows:
             med = r["rms_z1_over_q"][1] if r["rms_z1_over_q"] else ["-", "-"]
             report += (
@@ -150,7 +155,7 @@ def robustness_study(
                 f"{r['p_fail']:.4f} | [{r['p_fail_ci95'][0]:.4f}, "
                 f"{r['p_fail_ci95'][1]:.4f}] | "
                 + ", ".join(f"{v:.3f}" if isinstance(v, float) else v for v in med)
-                + " |\n"
+                + f" | {r['n_outside_assumptions']} |\n"
             )
 
     if compare:

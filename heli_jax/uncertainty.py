@@ -61,6 +61,8 @@ class Dist(NamedTuple):
 def _as_dists(name: str, spec, fields, kind: str) -> tuple[tuple[str, Dist], ...]:
     if isinstance(spec, Mapping):
         items = dict(spec)
+    elif isinstance(spec, tuple):  # the normalised form stored by Uncertainty itself
+        items = dict(spec)
     else:
         items = dict.fromkeys(fields, Dist(float(spec), kind))
     out = []
@@ -85,6 +87,8 @@ class Uncertainty:
     Attributes:
       plant: relative level applied to every field of ``UNCERTAIN_PLANT_FIELDS``
         with ``distribution``, or a mapping ``field -> Dist | scale``. Default +-20%.
+        Stored normalised as a sorted tuple of ``(field, Dist)`` pairs, which is also
+        accepted.
       hysteresis: the same for ``k_l``, ``p_d``, ``k_v``. Default +-20%.
       hysteresis_per_channel: draw pitch and yaw actuators independently (default) or
         one set for both (the paper's Assumption 1).
@@ -109,7 +113,7 @@ class Uncertainty:
             ("hysteresis", HysteresisParams._fields),
         ):
             spec = getattr(self, name)
-            if not isinstance(spec, Mapping) and not float(spec) >= 0.0:
+            if not isinstance(spec, Mapping | tuple) and not float(spec) >= 0.0:
                 raise ValueError(f"{name}={spec!r} must be a non-negative relative level")
             object.__setattr__(self, name, _as_dists(name, spec, fields, self.distribution))
         if not 0.0 <= self.x0_fraction < 1.0:
