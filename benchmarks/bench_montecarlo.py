@@ -55,8 +55,9 @@ def worker_batch(n: int, dtype: str, t_final: float, repeats: int, controller: s
     sharded, rep = NamedSharding(mesh, PartitionSpec("runs")), NamedSharding(mesh, PartitionSpec())
 
     def call(gains):
-        g, p, m, h, x0, ref = prepare_inputs(gains, cfg, scen.plant, None, scen.hysteresis,
-                                             scen.x0, None, batch_shape=(n_pad,))
+        g, p, m, h, x0, ref = prepare_inputs(
+            gains, cfg, scen.plant, None, scen.hysteresis, scen.x0, None, batch_shape=(n_pad,)
+        )
         p, h, x0 = jax.device_put((p, h, x0), sharded)
         g, m, ref = jax.device_put((g, m, ref), rep)
         start = time.perf_counter()
@@ -68,11 +69,20 @@ def worker_batch(n: int, dtype: str, t_final: float, repeats: int, controller: s
     times = [call(hj.Gains(eta_w=0.2 + 0.01 * (i + 1))) for i in range(repeats)]
     median = statistics.median(times)
     return {
-        "n": n, "n_padded": n_pad, "dtype": dtype, "devices": n_dev, "t_final": t_final,
-        "steps": cfg.n_steps, "controller": controller, "first_call_s": first,
-        "compile_s": first - median, "median_s": median, "min_s": min(times),
+        "n": n,
+        "n_padded": n_pad,
+        "dtype": dtype,
+        "devices": n_dev,
+        "t_final": t_final,
+        "steps": cfg.n_steps,
+        "controller": controller,
+        "first_call_s": first,
+        "compile_s": first - median,
+        "median_s": median,
+        "min_s": min(times),
         "run_steps_per_s": n_pad * cfg.n_steps / median,
-        "recompiled": _batch_rollout._cache_size() != cache, "peak_rss_mib": _peak_rss_mib(),
+        "recompiled": _batch_rollout._cache_size() != cache,
+        "peak_rss_mib": _peak_rss_mib(),
     }
 
 
@@ -86,8 +96,9 @@ def worker_numpy(t_final: float, repeats: int, controller: str) -> dict:
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
-        reference_numpy.closed_loop(n_steps=n_steps, dt=1e-3, centres=hj.rbf_centres(),
-                                    controller=controller)
+        reference_numpy.closed_loop(
+            n_steps=n_steps, dt=1e-3, centres=hj.rbf_centres(), controller=controller
+        )
         times.append(time.perf_counter() - start)
     median = statistics.median(times)
     return {"t_final": t_final, "median_s": median, "run_steps_per_s": n_steps / median}
@@ -100,19 +111,39 @@ def worker_mc(n_runs: int, t_final: float, dtype: str) -> dict:
     from heli_jax.montecarlo import monte_carlo
 
     start = time.perf_counter()
-    r = monte_carlo(0, n_runs, hj.Gains(), hj.SimConfig(t_final=t_final, dtype=dtype),
-                    n_record=0, progress=False)
+    r = monte_carlo(
+        0,
+        n_runs,
+        hj.Gains(),
+        hj.SimConfig(t_final=t_final, dtype=dtype),
+        n_record=0,
+        progress=False,
+    )
     wall = time.perf_counter() - start
-    return {"n_runs": n_runs, "t_final": t_final, "dtype": dtype, "devices": jax.device_count(),
-            "wall_s": wall, "failed": int((r.summary.status != 0).sum()),
-            "peak_rss_mib": _peak_rss_mib()}
+    return {
+        "n_runs": n_runs,
+        "t_final": t_final,
+        "dtype": dtype,
+        "devices": jax.device_count(),
+        "wall_s": wall,
+        "failed": int((r.summary.status != 0).sum()),
+        "peak_rss_mib": _peak_rss_mib(),
+    }
 
 
 def _spawn(args: list[str], devices: int) -> dict:
-    env = dict(os.environ, JAX_PLATFORMS="cpu",
-               XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
-    out = subprocess.run([sys.executable, __file__, "--worker", *args], env=env, check=True,
-                         capture_output=True, text=True)
+    env = dict(
+        os.environ,
+        JAX_PLATFORMS="cpu",
+        XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
+    )
+    out = subprocess.run(
+        [sys.executable, __file__, "--worker", *args],
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -146,37 +177,53 @@ def main() -> None:
 
     import jax
 
-    print(f"machine: {platform.machine()} {platform.processor()}, {os.cpu_count()} cores, "
-          f"Python {platform.python_version()}, jax {jax.__version__}")
-    print(f"controller {args.controller}, {args.t_final:g} s horizon at 1 kHz, "
-          f"{args.repeats} timed calls per configuration")
+    print(
+        f"machine: {platform.machine()} {platform.processor()}, {os.cpu_count()} cores, "
+        f"Python {platform.python_version()}, jax {jax.__version__}"
+    )
+    print(
+        f"controller {args.controller}, {args.t_final:g} s horizon at 1 kHz, "
+        f"{args.repeats} timed calls per configuration"
+    )
     rows = []
-    print("| dtype | devices | n | compile (s) | median call (s) | run-steps/s | recompiled "
-          "| peak RSS (MiB) |")
+    print(
+        "| dtype | devices | n | compile (s) | median call (s) | run-steps/s | recompiled "
+        "| peak RSS (MiB) |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for dtype in args.dtypes.split(","):
         for devices in map(int, args.devices.split(",")):
             for n in map(int, args.sizes.split(",")):
-                r = _spawn(["batch", str(n), dtype, str(args.t_final), str(args.repeats),
-                            args.controller], devices)
+                r = _spawn(
+                    ["batch", str(n), dtype, str(args.t_final), str(args.repeats), args.controller],
+                    devices,
+                )
                 rows.append(r)
-                print(f"| {dtype} | {devices} | {n} | {r['compile_s']:.2f} | "
-                      f"{r['median_s']:.3f} | {r['run_steps_per_s']:.3g} | {r['recompiled']} | "
-                      f"{r['peak_rss_mib']:.0f} |", flush=True)
+                print(
+                    f"| {dtype} | {devices} | {n} | {r['compile_s']:.2f} | "
+                    f"{r['median_s']:.3f} | {r['run_steps_per_s']:.3g} | {r['recompiled']} | "
+                    f"{r['peak_rss_mib']:.0f} |",
+                    flush=True,
+                )
     numpy_res = _spawn(["numpy", "1.0", str(args.repeats), args.controller], 1)
     best = max(r["run_steps_per_s"] for r in rows)
-    print(f"plain NumPy per-run loop: {numpy_res['run_steps_per_s']:.3g} run-steps/s; "
-          f"best batched / NumPy = {best / numpy_res['run_steps_per_s']:.0f}x")
+    print(
+        f"plain NumPy per-run loop: {numpy_res['run_steps_per_s']:.3g} run-steps/s; "
+        f"best batched / NumPy = {best / numpy_res['run_steps_per_s']:.0f}x"
+    )
     mc = None
     if args.mc_runs:
         devices = max(map(int, args.devices.split(",")))
         mc = _spawn(["mc", str(args.mc_runs), str(args.mc_t_final), "float32"], devices)
-        print(f"monte_carlo {mc['n_runs']} runs x {mc['t_final']:g} s (float32, summary only, "
-              f"{mc['devices']} devices): {mc['wall_s']:.1f} s, peak RSS "
-              f"{mc['peak_rss_mib']:.0f} MiB")
+        print(
+            f"monte_carlo {mc['n_runs']} runs x {mc['t_final']:g} s (float32, summary only, "
+            f"{mc['devices']} devices): {mc['wall_s']:.1f} s, peak RSS "
+            f"{mc['peak_rss_mib']:.0f} MiB"
+        )
     if args.out:
-        args.out.write_text(json.dumps({"batch": rows, "numpy": numpy_res, "monte_carlo": mc},
-                                       indent=2) + "\n")
+        args.out.write_text(
+            json.dumps({"batch": rows, "numpy": numpy_res, "monte_carlo": mc}, indent=2) + "\n"
+        )
 
 
 if __name__ == "__main__":

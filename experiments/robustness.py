@@ -18,8 +18,19 @@ import sys
 
 from heli_jax.cli import main
 
-DEFAULTS = ["--runs", "4096", "--u-max", "24", "--dtype", "float32",
-            "--sweep", "0,0.1,0.2,0.3,0.4,0.5", "--sweep-runs", "1024", "--compare"]
+DEFAULTS = [
+    "--runs",
+    "4096",
+    "--u-max",
+    "24",
+    "--dtype",
+    "float32",
+    "--sweep",
+    "0,0.1,0.2,0.3,0.4,0.5",
+    "--sweep-runs",
+    "1024",
+    "--compare",
+]
 
 if __name__ == "__main__":
     sys.exit(main(["montecarlo", *DEFAULTS, *sys.argv[1:]]))

@@ -10,14 +10,18 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 from heli_jax.barrier import barrier_gradient, blf  # noqa: E402
+from heli_jax.batch import Summary, simulate_batch  # noqa: E402
 from heli_jax.config import SimConfig  # noqa: E402
 from heli_jax.controller import VARIANTS as CONTROLLERS  # noqa: E402
 from heli_jax.controller import ControllerState, Gains  # noqa: E402
 from heli_jax.hysteresis import HysteresisParams, hysteresis_response, hysteresis_step  # noqa: E402
+from heli_jax.montecarlo import MonteCarloResult, load_study, monte_carlo  # noqa: E402
 from heli_jax.plant import PlantParams, drift, input_matrix, plant_rhs  # noqa: E402
 from heli_jax.rbf import rbf_activation, rbf_centres  # noqa: E402
 from heli_jax.reference import SetpointReference, SineReference  # noqa: E402
+from heli_jax.robustness import robustness_study  # noqa: E402
 from heli_jax.rollout import STATUS, Trajectory, simulate  # noqa: E402
+from heli_jax.uncertainty import Dist, Scenarios, Uncertainty, sample_scenarios  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -25,9 +29,14 @@ __all__ = [
     "CONTROLLERS",
     "STATUS",
     "ControllerState",
+    "Dist",
     "Gains",
     "HysteresisParams",
+    "MonteCarloResult",
     "PlantParams",
+    "Scenarios",
+    "Summary",
+    "Uncertainty",
     "SetpointReference",
     "SimConfig",
     "SineReference",
@@ -38,8 +47,13 @@ __all__ = [
     "hysteresis_response",
     "hysteresis_step",
     "input_matrix",
+    "load_study",
+    "monte_carlo",
     "plant_rhs",
     "rbf_activation",
     "rbf_centres",
+    "robustness_study",
+    "sample_scenarios",
     "simulate",
+    "simulate_batch",
 ]

@@ -183,19 +183,22 @@ def robustness_study(
         report += "\n## The paper's controllers on the same scenarios\n\n"
         report += (
             "| controller | failures | median RMS z1 / q | 95% RMS z1 / q "
-            "| median peak abs u (V) |\n|---|---|---|---|---|\n"
+            "| median peak abs u (V) | median RMS u (V) | median time at the limit |\n"
+            "|---|---|---|---|---|---|---|\n"
         )
         for name, s in rows.items():
             q50 = s["rms_z1_over_q"][1] if s["rms_z1_over_q"] else ["-", "-"]
             q95 = s["rms_z1_over_q"][2] if s["rms_z1_over_q"] else ["-", "-"]
             u50 = s["max_abs_u"][1] if s["max_abs_u"] else ["-", "-"]
+            rms_u50 = s["rms_u"][1] if s["rms_u"] else ["-", "-"]
+            sat50 = s["sat_fraction"][1] if s["sat_fraction"] else ["-", "-"]
 
             def cell(v, fmt):
                 return ", ".join(format(x, fmt) if isinstance(x, float) else x for x in v)
 
             report += (
                 f"| {name} | {s['n_failed']} | {cell(q50, '.3f')} | {cell(q95, '.3f')}"
-                f" | {cell(u50, '.1f')} |\n"
+                f" | {cell(u50, '.1f')} | {cell(rms_u50, '.2f')} | {cell(sat50, '.3f')} |\n"
             )
 
     atomic_write_text(out / "robustness.json", json.dumps(result, indent=2) + "\n")
