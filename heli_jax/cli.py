@@ -26,7 +26,9 @@ def _floats(text: str) -> tuple[float, ...]:
     try:
         return tuple(float(v) for v in text.split(","))
     except ValueError:
-        raise ValueError(f"expected comma-separated numbers, got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, got {text!r}"
+        ) from None
 
 
 def parse_gains(items: list[str]) -> Gains:
@@ -130,6 +132,18 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _sim_config(args, **extra) -> SimConfig:
+    """The ``SimConfig`` of a ``simulate`` or ``montecarlo`` command line."""
+    return SimConfig(
+        t_final=args.t_final,
+        dt=args.dt,
+        controller=args.controller,
+        u_max=args.u_max,
+        dtype=args.dtype,
+        **extra,
+    )
+
+
 def _run_montecarlo(args) -> None:
     import jax
 
@@ -141,13 +155,7 @@ def _run_montecarlo(args) -> None:
             raise ValueError("--coordinator needs --num-processes and --process-id")
         jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
 
-    cfg = SimConfig(
-        t_final=args.t_final,
-        dt=args.dt,
-        controller=args.controller,
-        u_max=args.u_max,
-        dtype=args.dtype,
-    )
+    cfg = _sim_config(args)
     uncertainty = Uncertainty(
         plant=args.uncertainty,
         hysteresis=args.uncertainty,
@@ -195,14 +203,7 @@ def _run_simulate(args) -> None:
     from heli_jax.rollout import prepare_inputs, simulate
 
     gains = parse_gains(args.gain)
-    cfg = SimConfig(
-        t_final=args.t_final,
-        dt=args.dt,
-        controller=args.controller,
-        u_max=args.u_max,
-        dtype=args.dtype,
-        n_substeps=args.substeps,
-    )
+    cfg = _sim_config(args, n_substeps=args.substeps)
     reference = (
         SineReference()
         if args.reference == "sine"
@@ -233,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
         args = _parser().parse_args(argv)
         commands = {"paper": _run_paper, "simulate": _run_simulate, "montecarlo": _run_montecarlo}
         commands[args.command](args)
-    except ValueError as err:
+    except (ValueError, argparse.ArgumentTypeError) as err:
         print(f"heli-jax: error: {err}", file=sys.stderr)
         return 2
     return 0

@@ -55,9 +55,13 @@ def reproduce_paper(
       gains: controller constants (default Section IV's).
       log: progress sink (one line per step).
 
+    The steady-state RMS error is taken over the second half of the horizon (10-20 s
+    for the paper's 20 s).
+
     Returns:
       The metrics dict written to ``metrics.json``.
     """
+    t_steady = t_final / 2
     configs = {
         name: SimConfig(t_final=t_final, dt=dt, controller=ctrl, dtype=dtype)
         for name, (ctrl, _, _) in PAPER_CASES.items()
@@ -65,7 +69,7 @@ def reproduce_paper(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_metadata(
-        out, {"cases": configs, "gains": gains, "reference": SineReference(), "t_steady": 10.0}
+        out, {"cases": configs, "gains": gains, "reference": SineReference(), "t_steady": t_steady}
     )
 
     t_loop = np.linspace(0.0, 4.0 * np.pi / 2.3 * 2, 4001)
@@ -85,7 +89,7 @@ def reproduce_paper(
     for name, (_, fig_name, title) in PAPER_CASES.items():
         start = time.perf_counter()
         traj = simulate(gains, configs[name])
-        rows[name] = trajectory_metrics(traj)
+        rows[name] = trajectory_metrics(traj, t_steady)
         trajs[name] = traj
         save_figure(plot_case(traj, gains.q, title), out / fig_name)
         log(
@@ -119,9 +123,10 @@ def reproduce_paper(
     }
     result = {"cases": rows, "rms_z1_steady_ratio_to_case1": ratios}
     atomic_write_text(out / "metrics.json", json.dumps(result, indent=2) + "\n")
-    table = metrics_markdown({f"{n} ({PAPER_CASES[n][0]})": m for n, m in rows.items()})
+    table = metrics_markdown({f"{n} ({PAPER_CASES[n][0]})": m for n, m in rows.items()}, t_steady)
     ratio_lines = "".join(
-        f"- RMS z1 over 10-20 s, {name} / case1: pitch {r[0]:.3f}, yaw {r[1]:.3f}\n"
+        f"- RMS z1 over {t_steady:g}-{t_final:g} s, {name} / case1: pitch {r[0]:.3f}, "
+        f"yaw {r[1]:.3f}\n"
         for name, r in ratios.items()
     )
     atomic_write_text(out / "metrics.md", table + "\n" + ratio_lines)
