@@ -1,8 +1,9 @@
 """Monte Carlo studies: scenarios in chunks, sharded over devices, written as they finish.
 
 A study is ``(seed, n_runs, gains, cfg, uncertainty, model, reference)``. Scenario i is
-drawn from ``fold_in(key(seed), i)`` (see ``uncertainty.py``), so its result does not
-depend on the chunk size, on the batch layout or on the number of devices.
+drawn from ``fold_in(key(seed), i)`` (see ``uncertainty.py``), in float64 whatever the
+study's dtype, so it is the same helicopter in every study of that seed, and its result
+does not depend on the chunk size, on the batch layout or on the number of devices.
 
 Chunks run one after another; inside a chunk the runs are split over all local JAX
 devices with ``jax.sharding`` (on a CPU,
@@ -208,7 +209,6 @@ def monte_carlo(
         plant=model,
         q=gains.q,
         x_d0=np.asarray(reference(0.0)[0]),
-        dtype=cfg.dtype,
     )
     prepare_inputs(
         gains, cfg, probe.plant, model, probe.hysteresis, probe.x0, reference, batch_shape=(1,)
@@ -226,11 +226,9 @@ def monte_carlo(
         NamedSharding(mesh, PartitionSpec("runs")),
         NamedSharding(mesh, PartitionSpec()),
     )
-    draw = jax.jit(
-        functools.partial(
-            sample_scenarios, seed, uncertainty=uncertainty, plant=model, dtype=cfg.dtype
-        )
-    )
+    # Scenarios are always drawn in float64 (and rounded to cfg.dtype for the simulation),
+    # so scenario i is the same helicopter in a float32 and in a float64 study.
+    draw = jax.jit(functools.partial(sample_scenarios, seed, uncertainty=uncertainty, plant=model))
     x_d0 = np.asarray(reference(0.0)[0])
     bar = _Progress(n_runs, progress)
     process, n_processes = jax.process_index(), jax.process_count()
