@@ -269,19 +269,9 @@ class LoopState(NamedTuple):
     """() failure time (s), +inf while ok."""
 
 
-class Sample(NamedTuple):
-    """What one control period records; ``Trajectory`` stacks these over time."""
-
-    t: ArrayLike
-    x: ArrayLike
-    x_d: ArrayLike
-    z1: ArrayLike
-    z2: ArrayLike
-    u: ArrayLike
-    u_act: ArrayLike
-    W_hat_norm: ArrayLike
-    varpi_hat: ArrayLike
-    omega_hat: ArrayLike
+Sample = NamedTuple("Sample", [(name, ArrayLike) for name in Trajectory._fields[:-2]])
+Sample.__doc__ = """What one control period records: the fields of ``Trajectory`` (one sample
+of each) but ``status`` and ``t_fail``; ``Trajectory`` stacks these over time."""
 
 
 def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference):
