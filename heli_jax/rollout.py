@@ -301,9 +301,7 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference):
         x, u_act_prev, u_prev, ctrl, status, t_fail = state
         alive = status == 0
         t = k.astype(dtype) * dt
-        # The reference is shared by every run of a batch; the barrier keeps XLA from fusing
-        # its sin/cos into the batched loops, where they would be recomputed per element.
-        ref = jax.lax.optimization_barrier(reference(t))
+        ref = reference(t)
         u, aux = control_law(x, ref, ctrl, gains, model, centres, variant)
         if cfg.u_max is not None:
             u = jnp.clip(u, -cfg.u_max, cfg.u_max)
@@ -316,9 +314,7 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference):
         # check of their own: an element-wise test over them would double the cost of a step.
         checked = (x_next, u_act, aux.z2, aux.psi, ctrl_next.varpi_hat, ctrl_next.omega_hat)
         finite = functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in checked])
-        z1_next = x_next[:2] - jax.lax.optimization_barrier(
-            reference((k + 1).astype(dtype) * dt)[0]
-        )
+        z1_next = x_next[:2] - reference((k + 1).astype(dtype) * dt)[0]
         ok = (finite & jnp.all(inside_bound(z1_next, gains.q))) | (k >= n_steps)
         fails_now = alive & ~ok
         keep = alive & ok
