@@ -7,7 +7,7 @@ Layout of the output folder::
     report.md  robustness.json  metadata.json
     bands.png  histograms.png  [failure_vs_level.png]  [controllers.png]
     study/                      the main study (monte_carlo output, resumable)
-    sweep/level_XXX/            one study per uncertainty level (with sweep_levels)
+    sweep/level_NNNN/           one study per uncertainty level, NNNN in per mille
     controllers/NAME/           one study per controller (with compare)
 """
 

@@ -310,7 +310,7 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference):
         x_next = rk4(lambda s: plant_rhs(s, u_act, plant), dt, cfg.n_substeps)(x)
 
         # W_hat_next = (1 - dt Gamma_w eta_w) W_hat + dt Gamma_w z2 O^T is finite when W_hat, z2
-        # and O are (O is in (0, 1] for a finite x), so the (n_nodes, 2) weights need no
+        # and O are (O is in (0, 1] for a finite x), so the (2, n_nodes) weights need no
         # check of their own: an element-wise test over them would double the cost of a step.
         checked = (x_next, u_act, aux.z2, aux.psi, ctrl_next.varpi_hat, ctrl_next.omega_hat)
         finite = functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in checked])
