@@ -277,20 +277,42 @@ def monte_carlo(
     return result
 
 
-def _to_numpy(scen: Scenarios, summary: Summary, n_valid: int, t_rec, z1_rec) -> dict:
-    part = {
-        "index": np.asarray(scen.index)[:n_valid],
-        "t_record": np.asarray(t_rec),
-        "z1_record": np.asarray(z1_rec),
+def _flatten(scenarios: Scenarios, summary: Summary, t_record, z1_record) -> dict:
+    """A study (or a chunk of one) as a flat dict of NumPy arrays: the layout of the chunk
+    files and of ``results.npz``."""
+    flat = {
+        "index": scenarios.index,
+        "x0": scenarios.x0,
+        "in_assumptions": scenarios.in_assumptions,
+        "t_record": t_record,
+        "z1_record": z1_record,
     }
-    for name, tree in (("plant", scen.plant), ("hysteresis", scen.hysteresis)):
-        for field, value in zip(tree._fields, tree, strict=True):
-            part[f"{name}.{field}"] = np.asarray(value)[:n_valid]
-    part["x0"] = np.asarray(scen.x0)[:n_valid]
-    part["in_assumptions"] = np.asarray(scen.in_assumptions)[:n_valid]
-    for field, value in zip(Summary._fields, summary, strict=True):
-        part[f"summary.{field}"] = np.asarray(value)[:n_valid]
-    return part
+    for name, tree in (
+        ("plant", scenarios.plant),
+        ("hysteresis", scenarios.hysteresis),
+        ("summary", summary),
+    ):
+        flat |= {f"{name}.{f}": v for f, v in zip(tree._fields, tree, strict=True)}
+    return {k: np.asarray(v) for k, v in flat.items()}
+
+
+def _unflatten(flat, out: Path | None) -> MonteCarloResult:
+    """Inverse of ``_flatten``."""
+    scenarios = Scenarios(
+        index=flat["index"],
+        plant=PlantParams(*(flat[f"plant.{f}"] for f in PlantParams._fields)),
+        hysteresis=HysteresisParams(*(flat[f"hysteresis.{f}"] for f in HysteresisParams._fields)),
+        x0=flat["x0"],
+        in_assumptions=flat["in_assumptions"],
+    )
+    summary = Summary(*(flat[f"summary.{f}"] for f in Summary._fields))
+    return MonteCarloResult(summary, scenarios, flat["t_record"], flat["z1_record"], out)
+
+
+def _to_numpy(scen: Scenarios, summary: Summary, n_valid: int, t_rec, z1_rec) -> dict:
+    """One chunk's flat arrays, without its padding runs."""
+    valid = jax.tree.map(lambda a: np.asarray(a)[:n_valid], (scen, summary))
+    return _flatten(*valid, t_rec, z1_rec)
 
 
 def _load_chunk(path: Path) -> dict:
@@ -299,18 +321,8 @@ def _load_chunk(path: Path) -> dict:
 
 
 def _assemble(parts: list[dict], out: Path | None) -> MonteCarloResult:
-    def cat(key):
-        return np.concatenate([p[key] for p in parts])
-
-    summary = Summary(*(cat(f"summary.{f}") for f in Summary._fields))
-    scenarios = Scenarios(
-        index=cat("index"),
-        plant=PlantParams(*(cat(f"plant.{f}") for f in PlantParams._fields)),
-        hysteresis=HysteresisParams(*(cat(f"hysteresis.{f}") for f in HysteresisParams._fields)),
-        x0=cat("x0"),
-        in_assumptions=cat("in_assumptions"),
-    )
-    return MonteCarloResult(summary, scenarios, parts[0]["t_record"], cat("z1_record"), out)
+    flat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "t_record"}
+    return _unflatten(flat | {"t_record": parts[0]["t_record"]}, out)  # shared time axis
 
 
 def write_study_outputs(result: MonteCarloResult, spec: dict) -> None:
@@ -350,24 +362,14 @@ def write_study_outputs(result: MonteCarloResult, spec: dict) -> None:
     atomic_write_text(out / "summary.csv", "\n".join(lines) + "\n")
     save_npz(
         out / "results.npz",
-        t_record=result.t_record,
-        z1_record=result.z1_record,
-        index=result.scenarios.index,
-        x0=result.scenarios.x0,
-        in_assumptions=result.scenarios.in_assumptions,
-        **{f"summary.{f}": v for f, v in zip(Summary._fields, result.summary, strict=True)},
-        **{
-            f"plant.{f}": v
-            for f, v in zip(PlantParams._fields, result.scenarios.plant, strict=True)
-        },
-        **{
-            f"hysteresis.{f}": v
-            for f, v in zip(HysteresisParams._fields, result.scenarios.hysteresis, strict=True)
-        },
+        **_flatten(result.scenarios, result.summary, result.t_record, result.z1_record),
     )
-    meta = write_metadata(out, spec, seed=spec["seed"])
-    meta["dtype"], meta["device_count"] = spec["sim_config"]["dtype"], jax.local_device_count()
-    atomic_write_text(out / "metadata.json", json.dumps(meta, indent=2) + "\n")
+    write_metadata(
+        out,
+        spec,
+        seed=spec["seed"],
+        extra={"dtype": spec["sim_config"]["dtype"], "device_count": jax.local_device_count()},
+    )
 
 
 def load_study(out_dir: str | os.PathLike) -> MonteCarloResult:
@@ -375,13 +377,5 @@ def load_study(out_dir: str | os.PathLike) -> MonteCarloResult:
     path = Path(out_dir) / "results.npz"
     if not path.exists():
         raise ValueError(f"out_dir={str(out_dir)!r} holds no results.npz")
-    with np.load(path) as d:
-        summary = Summary(*(d[f"summary.{f}"] for f in Summary._fields))
-        scen = Scenarios(
-            index=d["index"],
-            plant=PlantParams(*(d[f"plant.{f}"] for f in PlantParams._fields)),
-            hysteresis=HysteresisParams(*(d[f"hysteresis.{f}"] for f in HysteresisParams._fields)),
-            x0=d["x0"],
-            in_assumptions=d["in_assumptions"],
-        )
-        return MonteCarloResult(summary, scen, d["t_record"], d["z1_record"], Path(out_dir))
+    with np.load(path) as data:
+        return _unflatten({k: data[k] for k in data.files}, Path(out_dir))

@@ -116,8 +116,10 @@ def to_jsonable(obj):
     return arr.item() if arr.ndim == 0 else arr.tolist()
 
 
-def write_metadata(out_dir: str | os.PathLike, config: dict, seed: int | None = None) -> dict:
-    """Write ``metadata.json`` (config, seed, provenance) into ``out_dir``; return it."""
-    meta = {"config": to_jsonable(config), "seed": seed, **provenance()}
+def write_metadata(
+    out_dir: str | os.PathLike, config: dict, seed: int | None = None, extra: dict | None = None
+) -> dict:
+    """Write ``metadata.json`` (config, seed, provenance, ``extra``) into ``out_dir``."""
+    meta = {"config": to_jsonable(config), "seed": seed, **provenance(), **(extra or {})}
     atomic_write_text(Path(out_dir) / "metadata.json", json.dumps(meta, indent=2) + "\n")
     return meta
