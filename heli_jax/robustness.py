@@ -38,6 +38,13 @@ from heli_jax.uncertainty import Uncertainty
 __all__ = ["robustness_study"]
 
 
+def _cell(stats: dict, key: str, level: int, fmt: str) -> str:
+    """One quantile row ``[pitch, yaw]`` of ``study_statistics`` as a table cell; ``-`` when
+    no run stayed ok."""
+    values = stats[key][level] if stats[key] else ["-", "-"]
+    return ", ".join(format(v, fmt) if isinstance(v, float) else v for v in values)
+
+
 def robustness_study(
     out_dir: str | os.PathLike,
     *,
@@ -98,12 +105,15 @@ def robustness_study(
             progress=progress,
         )
 
+    def stats_of(r):
+        return study_statistics(
+            r.summary, gains.q, cfg.u_max, cfg.t_final, r.scenarios.in_assumptions
+        )
+
     main = study("study", cfg, uncertainty, n_runs)
     if not main.complete:  # another process of a multi-process study will assemble it
         return {}
-    stats = study_statistics(
-        main.summary, gains.q, cfg.u_max, cfg.t_final, main.scenarios.in_assumptions
-    )
+    stats = stats_of(main)
     title = f"{cfg.controller} controller, {n_runs} runs, seed {seed}"
     save_figure(
         plot_quantile_bands(
@@ -129,10 +139,7 @@ def robustness_study(
                 uncertainty.scaled(level / base),
                 runs,
             )
-            s = study_statistics(
-                r.summary, gains.q, cfg.u_max, cfg.t_final, r.scenarios.in_assumptions
-            )
-            rows.append({"level": level, **s})
+            rows.append({"level": level, **stats_of(r)})
         result["sweep"] = rows
         save_figure(
             plot_failure_vs_level(
@@ -149,13 +156,11 @@ def robustness_study(
             "| outside assumptions |\n|---|---|---|---|---|---|---|\n"
         )
         for r in rows:
-            med = r["rms_z1_over_q"][1] if r["rms_z1_over_q"] else ["-", "-"]
             report += (
                 f"| {r['level']:.0%} | {r['n_runs']} | {r['n_failed']} | "
                 f"{r['p_fail']:.4f} | [{r['p_fail_ci95'][0]:.4f}, "
-                f"{r['p_fail_ci95'][1]:.4f}] | "
-                + ", ".join(f"{v:.3f}" if isinstance(v, float) else v for v in med)
-                + f" | {r['n_outside_assumptions']} |\n"
+                f"{r['p_fail_ci95'][1]:.4f}] | {_cell(r, 'rms_z1_over_q', 1, '.3f')} "
+                f"| {r['n_outside_assumptions']} |\n"
             )
 
     if compare:
@@ -172,9 +177,7 @@ def robustness_study(
                 )
             )
             summaries[name] = r.summary
-            rows[name] = study_statistics(
-                r.summary, gains.q, cfg.u_max, cfg.t_final, r.scenarios.in_assumptions
-            )
+            rows[name] = stats_of(r)
         result["controllers"] = rows
         save_figure(
             plot_controller_comparison(summaries, gains.q, f"Same {n_runs} scenarios, seed {seed}"),
@@ -187,18 +190,10 @@ def robustness_study(
             "|---|---|---|---|---|---|---|\n"
         )
         for name, s in rows.items():
-            q50 = s["rms_z1_over_q"][1] if s["rms_z1_over_q"] else ["-", "-"]
-            q95 = s["rms_z1_over_q"][2] if s["rms_z1_over_q"] else ["-", "-"]
-            u50 = s["max_abs_u"][1] if s["max_abs_u"] else ["-", "-"]
-            rms_u50 = s["rms_u"][1] if s["rms_u"] else ["-", "-"]
-            sat50 = s["sat_fraction"][1] if s["sat_fraction"] else ["-", "-"]
-
-            def cell(v, fmt):
-                return ", ".join(format(x, fmt) if isinstance(x, float) else x for x in v)
-
             report += (
-                f"| {name} | {s['n_failed']} | {cell(q50, '.3f')} | {cell(q95, '.3f')}"
-                f" | {cell(u50, '.1f')} | {cell(rms_u50, '.2f')} | {cell(sat50, '.3f')} |\n"
+                f"| {name} | {s['n_failed']} | {_cell(s, 'rms_z1_over_q', 1, '.3f')} "
+                f"| {_cell(s, 'rms_z1_over_q', 2, '.3f')} | {_cell(s, 'max_abs_u', 1, '.1f')} "
+                f"| {_cell(s, 'rms_u', 1, '.2f')} | {_cell(s, 'sat_fraction', 1, '.3f')} |\n"
             )
 
     atomic_write_text(out / "robustness.json", json.dumps(result, indent=2) + "\n")
