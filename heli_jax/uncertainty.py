@@ -59,9 +59,7 @@ class Dist(NamedTuple):
 
 
 def _as_dists(name: str, spec, fields, kind: str) -> tuple[tuple[str, Dist], ...]:
-    if isinstance(spec, Mapping):
-        items = dict(spec)
-    elif isinstance(spec, tuple):  # the normalised form stored by Uncertainty itself
+    if isinstance(spec, Mapping | tuple):  # a tuple: the normalised form Uncertainty stores
         items = dict(spec)
     else:
         items = dict.fromkeys(fields, Dist(float(spec), kind))
