@@ -21,7 +21,7 @@ from heli_jax.config import SimConfig
 from heli_jax.controller import Gains
 from heli_jax.rollout import closed_loop, prepare_inputs
 
-__all__ = ["Summary", "simulate_batch", "padded_size"]
+__all__ = ["Summary", "simulate_batch", "padded_size", "summary_rollout"]
 
 
 class Summary(NamedTuple):
@@ -41,6 +41,10 @@ class Summary(NamedTuple):
     """(n, 2) peak |u| (V), after saturation."""
     sat_time: ArrayLike
     """(n, 2) time the applied command spent at the voltage limit (s); 0 without a limit."""
+    mean_abs_du: ArrayLike
+    """(n, 2) mean |u_k - u_(k-1)| over the applied commands k = 0..n_steps-1, with
+    u_(-1) = 0 (V per period): a measure of chattering (a period-2 oscillation between the
+    limits gives ~u_max, smooth tracking of Section IV's sine ~1e-3)."""
     status: ArrayLike
     """(n,) int32, see ``heli_jax.STATUS``."""
     t_fail: ArrayLike
@@ -53,6 +57,7 @@ class _Acc(NamedTuple):
     sum_usq: ArrayLike
     max_u: ArrayLike
     n_sat: ArrayLike
+    sum_du: ArrayLike
 
 
 def simulate_batch(
@@ -130,8 +135,8 @@ def _batch_size(x0) -> int:
 @functools.partial(jax.jit, static_argnums=(0, 1))
 def _batch_rollout(cfg: SimConfig, record_every, gains, plant, model, hysteresis, x0, reference):
     def one(plant_i, hysteresis_i, x0_i):
-        return _summary_rollout(
-            cfg, record_every, gains, plant_i, model, hysteresis_i, x0_i, reference
+        return summary_rollout(
+            cfg, gains, plant_i, model, hysteresis_i, x0_i, reference, record_every=record_every
         )
 
     out = jax.vmap(one)(plant, hysteresis, x0)
@@ -141,7 +146,44 @@ def _batch_rollout(cfg: SimConfig, record_every, gains, plant, model, hysteresis
     return summary, (t[0], z1, u)  # the sample times are common to all runs
 
 
-def _summary_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, reference):
+def summary_rollout(
+    cfg: SimConfig,
+    gains,
+    plant,
+    model,
+    hysteresis,
+    x0,
+    reference,
+    *,
+    record_every: int | None = None,
+    checkpoint_every: int | None = None,
+    truncate_every: int | None = None,
+):
+    """One run's ``Summary`` (unbatched fields) from prepared inputs (``prepare_inputs``).
+
+    The building block of ``simulate_batch`` (which ``vmap``s it) and of gradient-based
+    tuning. Two static options shape reverse-mode differentiation and leave the values
+    unchanged (bitwise):
+
+    * ``checkpoint_every = B``: the scan runs as ``ceil(T / B)`` blocks of B periods, each
+      under ``jax.checkpoint``; the backward pass stores the loop state at block
+      boundaries and recomputes one block at a time, so memory grows like ``T / B + B``
+      steps instead of T (B ~ sqrt(T) is the usual choice).
+    * ``truncate_every = W``: truncated backpropagation through time. The gradient does not
+      flow through the loop state across the boundaries ``t = j W dt`` (``stop_gradient`` on
+      the carry); each window still sees the gains directly. It bounds the growth of
+      gradients in a loop whose linearisation is unstable (a saturated, chattering loop)
+      at the price of a bias. W must be a multiple of B when both are set.
+
+    Args:
+      cfg: static settings.
+      gains, plant, model, hysteresis, x0, reference: one scenario, prepared.
+      record_every: also return ``(t, z1, u)`` sampled every ``record_every`` periods;
+        not combined with the two gradient options.
+
+    Returns:
+      ``Summary`` with scalar / (2,) fields, or ``(Summary, record)``.
+    """
     dtype = jnp.dtype(cfg.dtype)
     init, step = closed_loop(cfg, gains, plant, model, hysteresis, reference)
     n_samples = cfg.n_steps + 1
@@ -150,42 +192,84 @@ def _summary_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, ref
 
     def accumulate(carry, k):
         state, acc = carry
+        u_prev = state.u
         state, s = step(state, k)
         valid = k < n_samples
+        applied = k < cfg.n_steps  # the command of the last sample is computed, not applied
         z1sq, usq = s.z1**2, s.u**2
         acc = _Acc(
             sum_z1sq=acc.sum_z1sq + jnp.where(valid, z1sq, 0.0),
             max_z1=jnp.where(valid, jnp.maximum(acc.max_z1, jnp.abs(s.z1)), acc.max_z1),
             sum_usq=acc.sum_usq + jnp.where(valid, usq, 0.0),
             max_u=jnp.where(valid, jnp.maximum(acc.max_u, jnp.abs(s.u)), acc.max_u),
-            # the command of the last sample (k = n_steps) is computed but not applied
-            n_sat=acc.n_sat + jnp.where((k < cfg.n_steps) & (jnp.abs(s.u) >= u_lim), 1, 0),
+            n_sat=acc.n_sat + jnp.where(applied & (jnp.abs(s.u) >= u_lim), 1, 0),
+            sum_du=acc.sum_du + jnp.where(applied, jnp.abs(s.u - u_prev), 0.0),
         )
         return (state, acc), s
 
-    acc0 = _Acc(zeros2, zeros2, zeros2, zeros2, jnp.zeros(2, jnp.int32))
+    acc0 = _Acc(zeros2, zeros2, zeros2, zeros2, jnp.zeros(2, jnp.int32), zeros2)
     carry0 = (init(x0), acc0)
-    if record_every is None:
-        (state, acc), _ = jax.lax.scan(
-            lambda c, k: (accumulate(c, k)[0], None), carry0, jnp.arange(n_samples)
-        )
-        record = None
-    else:
-        n_blocks = -(-n_samples // record_every)
+    record = None
+    if record_every is not None:
+        if checkpoint_every is not None or truncate_every is not None:
+            raise ValueError("record_every cannot be combined with checkpoint_every/truncate_every")
 
-        def block(carry, b):
+        def record_block(carry, b):
             ks = b * record_every + jnp.arange(record_every)
             carry, samples = jax.lax.scan(accumulate, carry, ks)
             return carry, (samples.t[0], samples.z1[0], samples.u[0])
 
-        (state, acc), record = jax.lax.scan(block, carry0, jnp.arange(n_blocks))
+        n_blocks = -(-n_samples // record_every)
+        (state, acc), record = jax.lax.scan(record_block, carry0, jnp.arange(n_blocks))
+    else:
+        state, acc = _scan_blocks(accumulate, carry0, n_samples, checkpoint_every, truncate_every)
     summary = Summary(
         rms_z1=jnp.sqrt(acc.sum_z1sq / n_samples),
         max_abs_z1=acc.max_z1,
         rms_u=jnp.sqrt(acc.sum_usq / n_samples),
         max_abs_u=acc.max_u,
         sat_time=acc.n_sat.astype(dtype) * cfg.dt,
+        mean_abs_du=acc.sum_du / cfg.n_steps,
         status=state.status,
         t_fail=state.t_fail,
     )
     return summary if record is None else (summary, record)
+
+
+def _scan_blocks(accumulate, carry0, n_samples: int, checkpoint_every, truncate_every):
+    """Run ``accumulate`` over k = 0..n_samples-1 (padded to whole blocks; ``accumulate``
+    ignores k >= n_samples) with the checkpointing / truncation of ``summary_rollout``."""
+    for name, value in (("checkpoint_every", checkpoint_every), ("truncate_every", truncate_every)):
+        if value is not None and not (isinstance(value, int) and value >= 1):
+            raise ValueError(f"{name}={value!r} must be a positive integer or None")
+    if checkpoint_every is None and truncate_every is None:
+        carry, _ = jax.lax.scan(
+            lambda c, k: (accumulate(c, k)[0], None), carry0, jnp.arange(n_samples)
+        )
+        return carry
+    block_len = checkpoint_every or truncate_every
+    if truncate_every is not None and truncate_every % block_len:
+        raise ValueError(
+            f"truncate_every={truncate_every} must be a multiple of checkpoint_every={block_len}"
+        )
+    per_window = 1 if truncate_every is None else truncate_every // block_len
+
+    def block(carry, b):
+        if truncate_every is not None:
+            state, acc = carry
+            state = jax.lax.cond(
+                b % per_window == 0,
+                lambda s: jax.tree.map(jax.lax.stop_gradient, s),
+                lambda s: s,
+                state,
+            )
+            carry = (state, acc)
+        ks = b * block_len + jnp.arange(block_len)
+        carry, _ = jax.lax.scan(lambda c, k: (accumulate(c, k)[0], None), carry, ks)
+        return carry, None
+
+    if checkpoint_every is not None:
+        block = jax.checkpoint(block)
+    n_blocks = -(-n_samples // block_len)
+    carry, _ = jax.lax.scan(block, carry0, jnp.arange(n_blocks))
+    return carry

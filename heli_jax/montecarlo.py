@@ -18,8 +18,6 @@ skips the chunks already there, so an interrupted study loses at most one chunk.
 from __future__ import annotations
 
 import functools
-import hashlib
-import json
 import os
 import sys
 import time
@@ -34,7 +32,13 @@ from heli_jax.batch import Summary, _batch_rollout, padded_size
 from heli_jax.config import SimConfig
 from heli_jax.controller import Gains
 from heli_jax.hysteresis import HysteresisParams
-from heli_jax.outputs import atomic_write_text, save_npz, to_jsonable, write_metadata
+from heli_jax.outputs import (
+    atomic_write_text,
+    claim_folder,
+    save_npz,
+    to_jsonable,
+    write_metadata,
+)
 from heli_jax.plant import PlantParams
 from heli_jax.reference import SineReference
 from heli_jax.rollout import prepare_inputs
@@ -81,10 +85,6 @@ def _study_spec(seed, n_runs, gains, cfg, uncertainty, model, reference, chunk_s
     )
 
 
-def _fingerprint(spec: dict) -> str:
-    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
-
-
 def _check_args(seed, n_runs, chunk_size, n_record, gains, cfg):
     if not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed={seed!r} must be a non-negative integer")
@@ -100,26 +100,6 @@ def _check_args(seed, n_runs, chunk_size, n_record, gains, cfg):
         raise ValueError(f"cfg must be a SimConfig, got {type(cfg).__name__}")
     if not isinstance(gains, Gains):
         raise ValueError(f"gains must be a Gains, got {type(gains).__name__}")
-
-
-def _prepare_folder(out_dir: Path, spec: dict, resume: bool) -> None:
-    study_file = out_dir / "study.json"
-    if study_file.exists():
-        existing = json.loads(study_file.read_text())
-        if _fingerprint(existing) != _fingerprint(spec):
-            raise ValueError(
-                f"out_dir={str(out_dir)!r} holds another study's results "
-                "(different seed, size, gains, configuration or uncertainty); use a new folder"
-            )
-        if not resume and any((out_dir / "chunks").glob("chunk_*.npz")):
-            raise ValueError(
-                f"out_dir={str(out_dir)!r} already holds results of this study; "
-                "pass resume=True (--resume) to continue it, or use a new folder"
-            )
-    elif out_dir.exists() and any(out_dir.iterdir()):
-        raise ValueError(f"out_dir={str(out_dir)!r} is not empty and holds no study.json")
-    (out_dir / "chunks").mkdir(parents=True, exist_ok=True)
-    atomic_write_text(study_file, json.dumps(spec, indent=2, sort_keys=True) + "\n")
 
 
 class _Progress:
@@ -219,7 +199,9 @@ def monte_carlo(
     if out is None and jax.process_count() > 1:
         raise ValueError("out_dir is required for a multi-process study (a shared folder)")
     if out is not None:
-        _prepare_folder(out, spec, resume)
+        started = any((out / "chunks").glob("chunk_*.npz"))
+        claim_folder(out, "study.json", spec, resume, started, "study")
+        (out / "chunks").mkdir(exist_ok=True)
 
     mesh = Mesh(np.array(devices), ("runs",))
     sharded, replicated = (

@@ -8,6 +8,7 @@ revision of the source tree, so that a figure can always be traced back.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import importlib.metadata
 import io
 import json
@@ -27,6 +28,7 @@ __all__ = [
     "provenance",
     "to_jsonable",
     "write_metadata",
+    "claim_folder",
 ]
 
 _PACKAGES = ("heli-jax", "jax", "jaxlib", "numpy", "optax", "matplotlib", "scipy")
@@ -123,3 +125,38 @@ def write_metadata(
     meta = {"config": to_jsonable(config), "seed": seed, **provenance(), **(extra or {})}
     atomic_write_text(Path(out_dir) / "metadata.json", json.dumps(meta, indent=2) + "\n")
     return meta
+
+
+def _fingerprint(spec: dict) -> str:
+    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def claim_folder(
+    out_dir: Path, spec_name: str, spec: dict, resume: bool, started: bool, what: str
+) -> None:
+    """Make ``out_dir`` the home of the job described by ``spec`` (a JSON-able dict).
+
+    A new or empty folder gets ``spec_name`` written into it. A folder already holding
+    ``spec_name`` is accepted only for the same spec (compared by content), and, when
+    the job has ``started`` writing results there, only with ``resume``.
+
+    Raises:
+      ValueError: another job's folder, results present without ``resume``, or a
+        non-empty folder without ``spec_name``.
+    """
+    spec_file = out_dir / spec_name
+    if spec_file.exists():
+        if _fingerprint(json.loads(spec_file.read_text())) != _fingerprint(spec):
+            raise ValueError(
+                f"out_dir={str(out_dir)!r} holds another {what}'s results (different "
+                "configuration, seed or size); use a new folder"
+            )
+        if not resume and started:
+            raise ValueError(
+                f"out_dir={str(out_dir)!r} already holds results of this {what}; "
+                "pass resume=True (--resume) to continue it, or use a new folder"
+            )
+    elif out_dir.exists() and any(out_dir.iterdir()):
+        raise ValueError(f"out_dir={str(out_dir)!r} is not empty and holds no {spec_name}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(spec_file, json.dumps(spec, indent=2, sort_keys=True) + "\n")

@@ -29,15 +29,18 @@ def _run(tree, i):
 
 def _numpy_summary(z1, u, dt, u_max):
     """The documented statistics of one recorded run, in NumPy: RMS and peaks over all T
-    samples; time at the limit over the T - 1 applied commands (the last is not applied)."""
+    samples; time at the limit and mean |du| over the T - 1 applied commands (the last is not
+    applied), the first change measured from u = 0."""
     z1, u = np.asarray(z1, float), np.asarray(u, float)
     lim = np.inf if u_max is None else u_max
+    applied = np.concatenate([np.zeros((1, 2)), u[:-1]])
     return {
         "rms_z1": np.sqrt(np.mean(z1**2, axis=0)),
         "max_abs_z1": np.max(np.abs(z1), axis=0),
         "rms_u": np.sqrt(np.mean(u**2, axis=0)),
         "max_abs_u": np.max(np.abs(u), axis=0),
         "sat_time": np.count_nonzero(np.abs(u[:-1]) >= lim, axis=0) * dt,
+        "mean_abs_du": np.mean(np.abs(np.diff(applied, axis=0)), axis=0),
     }
 
 
