@@ -170,10 +170,11 @@ def summary_rollout(
       boundaries and recomputes one block at a time, so memory grows like ``T / B + B``
       steps instead of T (B ~ sqrt(T) is the usual choice).
     * ``truncate_every = W``: truncated backpropagation through time. The gradient does not
-      flow through the loop state across the boundaries ``t = j W dt`` (``stop_gradient`` on
-      the carry); each window still sees the gains directly. It bounds the growth of
-      gradients in a loop whose linearisation is unstable (a saturated, chattering loop)
-      at the price of a bias. W must be a multiple of B when both are set.
+      flow through the loop state across the boundaries ``t = j W dt``, j >= 1
+      (``stop_gradient`` on the carry); each window still sees the gains directly, and
+      the first one the initial state's dependence on them (``omega_hat0``...). It
+      bounds the growth of gradients in a loop whose linearisation is unstable (a
+      saturated, chattering loop) at the price of a bias. W must be a multiple of B when both are set.
 
     Args:
       cfg: static settings.
@@ -258,7 +259,7 @@ def _scan_blocks(accumulate, carry0, n_samples: int, checkpoint_every, truncate_
         if truncate_every is not None:
             state, acc = carry
             state = jax.lax.cond(
-                b % per_window == 0,
+                (b > 0) & (b % per_window == 0),
                 lambda s: jax.tree.map(jax.lax.stop_gradient, s),
                 lambda s: s,
                 state,

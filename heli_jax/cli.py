@@ -1,4 +1,4 @@
-"""Command line: ``heli-jax paper``, ``heli-jax simulate`` and ``heli-jax montecarlo``.
+"""Command line: ``heli-jax paper``, ``simulate``, ``montecarlo`` and ``tune``.
 
 Errors in the input (bad values, unknown names) print one line on stderr and exit
 with status 2; no traceback.
@@ -31,8 +31,8 @@ def _floats(text: str) -> tuple[float, ...]:
         ) from None
 
 
-def parse_gains(items: list[str]) -> Gains:
-    """``["k=40,40", "b1=0.2"]`` -> ``Gains`` with those fields replaced."""
+def parse_gains(items: list[str], base: Gains | None = None) -> Gains:
+    """``["k=40,40", "b1=0.2"]`` -> ``base`` (default ``Gains()``) with those fields replaced."""
     updates = {}
     for item in items:
         name, sep, value = item.partition("=")
@@ -42,7 +42,15 @@ def parse_gains(items: list[str]) -> Gains:
             raise ValueError(f"unknown gain {name!r}; choose from {', '.join(Gains._fields)}")
         values = _floats(value)
         updates[name] = values[0] if len(values) == 1 else values
-    return Gains()._replace(**updates)
+    return (Gains() if base is None else base)._replace(**updates)
+
+
+def _gains(args) -> Gains:
+    """The gains of a command line: ``--gains FILE`` (default the paper's), then ``--gain``."""
+    from heli_jax.gains_io import load_gains
+
+    base = None if args.gains is None else load_gains(args.gains)
+    return parse_gains(args.gain, base)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -60,6 +68,13 @@ def _parser() -> argparse.ArgumentParser:
             default=[],
             metavar="NAME=V[,V]",
             help="override a Gains field, e.g. --gain k=40,40 (repeatable)",
+        )
+        p.add_argument(
+            "--gains",
+            type=Path,
+            default=None,
+            metavar="FILE",
+            help="start from the gains in this JSON file (hj.save_gains / heli-jax tune)",
         )
 
     paper = sub.add_parser("paper", help="reproduce Fig. 2, Cases 1-3 and Fig. 8 with metrics")
@@ -129,6 +144,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     mc.add_argument("--num-processes", type=int, default=None)
     mc.add_argument("--process-id", type=int, default=None)
+
+    tune = sub.add_parser("tune", help="robust gain tuning by gradient through the simulator")
+    tune.add_argument("--config", required=True, type=Path, help="tuning TOML file")
+    tune.add_argument("--out", required=True, type=Path, help="output folder (created)")
+    tune.add_argument("--resume", action="store_true", help="continue an interrupted tuning run")
+    tune.add_argument("--quiet", action="store_true", help="no progress lines")
     return parser
 
 
@@ -166,7 +187,7 @@ def _run_montecarlo(args) -> None:
         args.out,
         seed=args.seed,
         n_runs=args.runs,
-        gains=parse_gains(args.gain),
+        gains=_gains(args),
         cfg=cfg,
         uncertainty=uncertainty,
         chunk_size=args.chunk_size,
@@ -191,7 +212,7 @@ def _run_paper(args) -> None:
     from heli_jax.paper import reproduce_paper
 
     reproduce_paper(
-        args.out, t_final=args.t_final, dt=args.dt, dtype=args.dtype, gains=parse_gains(args.gain)
+        args.out, t_final=args.t_final, dt=args.dt, dtype=args.dtype, gains=_gains(args)
     )
 
 
@@ -202,7 +223,7 @@ def _run_simulate(args) -> None:
     from heli_jax.reference import SetpointReference, SineReference
     from heli_jax.rollout import prepare_inputs, simulate
 
-    gains = parse_gains(args.gain)
+    gains = _gains(args)
     cfg = _sim_config(args, n_substeps=args.substeps)
     reference = (
         SineReference()
@@ -228,11 +249,28 @@ def _run_simulate(args) -> None:
     )
 
 
+def _run_tune(args) -> None:
+    from heli_jax.tuning import load_tune_config, tune, tuning_report
+
+    config = load_tune_config(args.config)
+    result = tune(config, args.out, resume=args.resume, progress=not args.quiet)
+    summary = tuning_report(result, config, args.out)
+    print(
+        f"validation objective {summary['initial']:.4g} -> {summary['best']:.4g} "
+        f"(step {summary['best_step']}); gains: {args.out / 'gains.json'}"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``heli-jax`` command; returns the exit status."""
     try:
         args = _parser().parse_args(argv)
-        commands = {"paper": _run_paper, "simulate": _run_simulate, "montecarlo": _run_montecarlo}
+        commands = {
+            "paper": _run_paper,
+            "simulate": _run_simulate,
+            "montecarlo": _run_montecarlo,
+            "tune": _run_tune,
+        }
         commands[args.command](args)
     except (ValueError, argparse.ArgumentTypeError) as err:
         print(f"heli-jax: error: {err}", file=sys.stderr)

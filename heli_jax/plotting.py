@@ -20,6 +20,9 @@ __all__ = [
     "plot_histograms",
     "plot_failure_vs_level",
     "plot_controller_comparison",
+    "plot_tuning_history",
+    "plot_gain_trajectories",
+    "plot_tuner_comparison",
     "save_figure",
 ]
 
@@ -246,5 +249,75 @@ def plot_controller_comparison(summaries: dict, q, title: str):
     axes[2].set_title(f"failed runs: {fails}", fontsize=9)
     for ax in axes:
         ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    return fig
+
+
+def _series(history: list[dict], key: str):
+    rows = [r for r in history if r.get(key) not in (None, "")]
+    return rows, np.array([float(r[key]) for r in rows])
+
+
+def plot_tuning_history(history: list[dict], title: str):
+    """Training and validation objective against the iteration and against compute.
+
+    Args:
+      history: rows of a tuning run (``step``, ``objective``, ``validation``, ``run_steps``).
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), constrained_layout=True)
+    for key, label, style in (
+        ("objective", "training batch", "-"),
+        ("validation", "held-out validation", "o-"),
+    ):
+        rows, values = _series(history, key)
+        axes[0].plot([r["step"] for r in rows], values, style, label=label)
+        axes[1].plot([float(r["run_steps"]) for r in rows], values, style, label=label)
+    axes[0].set_xlabel("iteration")
+    axes[1].set_xlabel("simulated run-steps (training)")
+    axes[1].set_xscale("symlog", linthresh=1e6)
+    for ax in axes:
+        ax.set_ylabel("objective")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8)
+    fig.suptitle(title)
+    return fig
+
+
+def plot_gain_trajectories(history: list[dict], labels: list[str], title: str):
+    """Each tuned gain over the iterations, relative to its initial value (log scale)."""
+    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    steps = [r["step"] for r in history]
+    for i, label in enumerate(labels):
+        values = np.array([float(r[label]) for r in history])
+        ax.plot(
+            steps, values / values[0], label=label, color=f"C{i % 10}", ls="-" if i < 10 else "--"
+        )
+    ax.set_yscale("log")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("gain / initial gain")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, ncol=2)
+    ax.set_title(title)
+    return fig
+
+
+def plot_tuner_comparison(curves: dict, title: str):
+    """Best-so-far objective of several tuners against simulated run-steps and wall time.
+
+    Args:
+      curves: name -> ``(run_steps (m,), wall_s (m,), best_objective (m,))``.
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), constrained_layout=True)
+    for name, (steps, wall, best) in curves.items():
+        axes[0].plot(steps, best, label=name)
+        axes[1].plot(wall, best, label=name)
+    axes[0].set_xlabel("simulated run-steps")
+    axes[1].set_xlabel("wall time (s)")
+    for ax in axes:
+        ax.set_ylabel("best objective so far")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8)
     fig.suptitle(title)
     return fig

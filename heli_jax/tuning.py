@@ -1,0 +1,766 @@
+"""Robust gain tuning by gradient descent through the simulator (optax).
+
+The tuner minimises ``objective.aggregate`` of the per-run costs ``objective.run_cost``
+over a Monte Carlo batch of uncertain scenarios, with respect to a user-chosen subset
+of ``Gains`` (``Parametrisation``). One iteration:
+
+1. draw ``n_train`` scenarios (fresh ones each iteration, or one fixed sample);
+2. per run, the cost J_i and its gradient g_i with respect to the parameters theta
+   (reverse mode through a checkpointed scan, or forward mode);
+3. the aggregate's weights w_i = d aggregate / d J_i (1/n for the mean, 1/m on the m
+   worst runs for CVaR, a softmax for the smooth maximum);
+4. the gradient sum_i w_i clip(g_i), where ``clip`` rescales a run's gradient to at
+   most ``per_run_clip`` times the batch's median run-gradient norm and drops a
+   non-finite one (both counted);
+5. an optax update (Adam by default, global-norm clipping, constant or cosine schedule).
+
+Why per-run clipping (measured, see the README's "Tuning the gains"): where the 24 V
+limit is active the paper's loop can fall into a period-2 oscillation between the
+limits; its linearisation is unstable, and the exact gradient of a 20 s cost of such
+a run grows like 1.4^k over k periods (1e19 to 1e93 were measured) while the cost
+itself stays bounded. One such run would otherwise set the whole update.
+Truncated backpropagation (``truncate``) bounds the growth too, but biases every run.
+
+Every iterate satisfies the theorem's condition (51) (``k_i > 0``, ``K2_i > 1/2``,
+positive adaptation rates and leakages) by construction of the parametrisation.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+import sys
+import time
+import tomllib
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from heli_jax.batch import summary_rollout
+from heli_jax.config import SimConfig
+from heli_jax.controller import VECTOR_GAINS, Gains
+from heli_jax.gains_io import gains_from_dict, save_gains
+from heli_jax.objective import CostWeights, aggregate, run_cost
+from heli_jax.outputs import (
+    atomic_write_text,
+    claim_folder,
+    save_npz,
+    to_jsonable,
+    write_metadata,
+)
+from heli_jax.reference import SineReference
+from heli_jax.rollout import prepare_inputs
+from heli_jax.uncertainty import Uncertainty, sample_scenarios
+
+__all__ = [
+    "TUNABLE",
+    "DEFAULT_TUNABLE",
+    "Parametrisation",
+    "TuneConfig",
+    "TuneResult",
+    "load_tune_config",
+    "Objective",
+    "combine_run_gradients",
+    "tune",
+    "tuning_report",
+]
+
+TUNABLE = tuple(f for f in Gains._fields if f != "q")
+"""Gains a tuner may change: all but the output bound ``q``, which is the specification."""
+
+DEFAULT_TUNABLE = (
+    "k",
+    "K2",
+    "Gamma_w",
+    "Gamma_varpi",
+    "Gamma_omega",
+    "eta_w",
+    "eta_varpi",
+    "eta_omega",
+)
+"""The design constants of the paper's Section IV (k and K2 per axis): 10 parameters."""
+
+_LOWER = {"K2": 0.5}
+"""Lower bounds other than 0: theorem (51) needs K2 - I/2 > 0."""
+_FREE = ("varpi_hat0",)
+"""Gains without a sign constraint (identity parametrisation)."""
+POSITIVITY = ("log", "softplus")
+
+
+@dataclasses.dataclass(frozen=True)
+class Parametrisation:
+    """Unconstrained parameters theta for a subset of ``Gains``.
+
+    ``gain = lower + exp(theta)`` (``"log"``) or ``lower + softplus(theta)``
+    (``"softplus"``), with ``lower = 1/2`` for K2 and 0 otherwise; ``varpi_hat0`` is
+    unconstrained (``gain = theta``). Vector gains (k, K2) get one parameter per axis.
+
+    Attributes:
+      names: the tuned fields of ``Gains``, in order.
+      positivity: ``"log"`` or ``"softplus"``.
+    """
+
+    names: tuple[str, ...] = DEFAULT_TUNABLE
+    positivity: str = "log"
+
+    def __post_init__(self):
+        names = tuple(self.names)
+        object.__setattr__(self, "names", names)
+        if not names:
+            raise ValueError("tunable is empty; name at least one gain")
+        for name in names:
+            if name == "q":
+                raise ValueError(
+                    "tunable gain 'q' is the output-constraint specification, not a design gain"
+                )
+            if name not in TUNABLE:
+                raise ValueError(f"tunable gain {name!r} is unknown; choose from {list(TUNABLE)}")
+        if len(set(names)) != len(names):
+            raise ValueError(f"tunable={list(names)} names a gain twice")
+        if self.positivity not in POSITIVITY:
+            raise ValueError(f"positivity={self.positivity!r} must be one of {POSITIVITY}")
+
+    def _forward(self, name, theta):
+        if name in _FREE:
+            return theta
+        pos = jnp.exp(theta) if self.positivity == "log" else jax.nn.softplus(theta)
+        return _LOWER.get(name, 0.0) + pos
+
+    def init(self, gains: Gains) -> dict:
+        """theta of ``gains`` (a dict name -> float64 array, (2,) for k and K2).
+
+        Raises:
+          ValueError: a tuned gain at or below its lower bound (non-positive, or K2 <= 1/2).
+        """
+        theta = {}
+        for name in self.names:
+            value = np.asarray(getattr(gains, name), float)
+            if name in VECTOR_GAINS:
+                value = np.broadcast_to(value, (2,)).copy()
+            if name in _FREE:
+                theta[name] = jnp.asarray(value)
+                continue
+            excess = value - _LOWER.get(name, 0.0)
+            if not np.all(np.isfinite(value)) or np.any(excess <= 0):
+                bound = "1/2 (theorem (51))" if name in _LOWER else "0"
+                raise ValueError(
+                    f"initial gain {name}={value.tolist()} must be finite and above {bound}"
+                )
+            inverse = (
+                np.log(excess) if self.positivity == "log" else excess + np.log(-np.expm1(-excess))
+            )
+            theta[name] = jnp.asarray(inverse)
+        return theta
+
+    def gains(self, theta: dict, base: Gains) -> Gains:
+        """``base`` with the tuned fields replaced by their values at ``theta``."""
+        return base._replace(**{n: self._forward(n, theta[n]) for n in self.names})
+
+    def labels(self) -> list[str]:
+        """One label per scalar parameter: ``k_pitch``, ``k_yaw``, ``Gamma_w``..."""
+        out = []
+        for name in self.names:
+            out += [f"{name}_pitch", f"{name}_yaw"] if name in VECTOR_GAINS else [name]
+        return out
+
+
+_OPTIMISERS = ("adam", "sgd")
+_SCHEDULES = ("constant", "cosine")
+_MODES = ("reverse", "forward")
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    """Everything that defines a tuning run (the sections of a ``tune`` TOML file).
+
+    Attributes:
+      sim: the closed loop being tuned.
+      uncertainty: scenario distribution (training and validation).
+      initial: starting gains (the paper's by default); untuned fields keep these values.
+      parametrisation: tuned gains and their positivity transform.
+      weights: per-run cost and aggregate.
+      steps: optimiser iterations.
+      optimiser: ``"adam"`` or ``"sgd"`` (momentum 0.9).
+      learning_rate: peak step size in theta (for ``"log"``, 0.05 ~ 5% per step).
+      schedule: ``"constant"`` or ``"cosine"`` (decay to 10% over ``steps``).
+      clip_norm: global-norm clip of the aggregated gradient (None: none).
+      grad_mode: ``"reverse"`` (checkpointed scan) or ``"forward"`` (one JVP per parameter).
+      checkpoint_every: periods per checkpointed block in reverse mode; None picks
+        ~sqrt(n_steps); 0 disables checkpointing.
+      truncate: truncated-backpropagation window (s), None for the full horizon.
+      per_run_clip: largest norm of one run's gradient, as a multiple of the median over
+        the batch (scale-free; None: no clipping).
+      n_train: scenarios per iteration.
+      fresh: draw new training scenarios each iteration (else one fixed sample).
+      seed: training seed; validation_seed: the held-out scenarios' seed (must differ).
+      n_validation: held-out scenarios; validate_every: iterations between validations.
+    """
+
+    sim: SimConfig = SimConfig(t_final=20.0, dt=1e-3, controller="proposed", u_max=24.0)
+    uncertainty: Uncertainty = Uncertainty()
+    initial: Gains = Gains()
+    parametrisation: Parametrisation = Parametrisation()
+    weights: CostWeights = CostWeights()
+    steps: int = 60
+    optimiser: str = "adam"
+    learning_rate: float = 0.05
+    schedule: str = "constant"
+    clip_norm: float | None = None
+    grad_mode: str = "reverse"
+    checkpoint_every: int | None = None
+    truncate: float | None = None
+    per_run_clip: float | None = 10.0
+    n_train: int = 64
+    fresh: bool = True
+    seed: int = 0
+    n_validation: int = 256
+    validation_seed: int = 1
+    validate_every: int = 10
+
+    def __post_init__(self):
+        for name, kind in (
+            ("sim", SimConfig),
+            ("uncertainty", Uncertainty),
+            ("initial", Gains),
+            ("parametrisation", Parametrisation),
+            ("weights", CostWeights),
+        ):
+            if not isinstance(getattr(self, name), kind):
+                raise ValueError(f"{name} must be a {kind.__name__}")
+        for name in ("steps", "n_train", "n_validation", "validate_every"):
+            _positive_int(name, getattr(self, name))
+        for name in ("seed", "validation_seed"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 0):
+                raise ValueError(f"{name}={value!r} must be a non-negative integer")
+        if self.seed == self.validation_seed:
+            raise ValueError(
+                f"validation_seed={self.validation_seed} equals seed: validation scenarios "
+                "must be held out"
+            )
+        _choice("optimiser", self.optimiser, _OPTIMISERS)
+        _choice("schedule", self.schedule, _SCHEDULES)
+        _choice("grad_mode", self.grad_mode, _MODES)
+        _positive_float("learning_rate", self.learning_rate)
+        for name in ("clip_norm", "per_run_clip", "truncate"):
+            if getattr(self, name) is not None:
+                _positive_float(name, getattr(self, name))
+        if self.checkpoint_every is not None and not (
+            isinstance(self.checkpoint_every, int) and self.checkpoint_every >= 0
+        ):
+            raise ValueError(f"checkpoint_every={self.checkpoint_every!r} must be an integer >= 0")
+        if self.truncate is not None:
+            ratio = self.truncate / self.sim.dt
+            if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * ratio:
+                raise ValueError(
+                    f"truncate={self.truncate!r} must be a positive multiple of dt={self.sim.dt}"
+                )
+        if self.grad_mode == "forward" and self.truncate is not None:
+            raise ValueError("truncate applies to grad_mode='reverse' only")
+        self.parametrisation.init(self.initial)  # initial gains inside the constraints
+        prepare_inputs(self.initial, self.sim, None, None, None, None, None)
+
+    def blocks(self) -> tuple[int | None, int | None]:
+        """``(checkpoint_every, truncate_every)`` in periods for ``summary_rollout``."""
+        n_samples = self.sim.n_steps + 1
+        auto = math.isqrt(n_samples - 1) + 1
+        truncate = None if self.truncate is None else round(self.truncate / self.sim.dt)
+        if self.grad_mode == "forward" or self.checkpoint_every == 0:
+            return None, truncate
+        block = self.checkpoint_every or auto
+        if truncate is not None:  # a block must divide the truncation window
+            block = max(d for d in range(1, min(block, truncate) + 1) if truncate % d == 0)
+        return block, truncate
+
+
+def _positive_int(name, value):
+    if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+        raise ValueError(f"{name}={value!r} must be a positive integer")
+
+
+def _positive_float(name, value):
+    if (
+        not (
+            isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        )
+        or value <= 0
+    ):
+        raise ValueError(f"{name}={value!r} must be a positive number")
+
+
+def _choice(name, value, options):
+    if value not in options:
+        raise ValueError(f"{name}={value!r} is unknown; choose one of {list(options)}")
+
+
+_SECTIONS = {
+    "simulation": {f.name for f in dataclasses.fields(SimConfig)},
+    "uncertainty": {f.name for f in dataclasses.fields(Uncertainty)},
+    "initial": set(Gains._fields),
+    "tunable": {"names", "positivity"},
+    "cost": {f.name for f in dataclasses.fields(CostWeights)},
+    "optimiser": {"steps", "name", "learning_rate", "schedule", "clip_norm"},
+    "gradient": {"mode", "checkpoint_every", "truncate", "per_run_clip"},
+    "scenarios": {"n_train", "fresh", "seed", "n_validation", "validation_seed", "validate_every"},
+}
+
+
+def load_tune_config(path: str | os.PathLike) -> TuneConfig:
+    """Read a ``TuneConfig`` from TOML (see ``tuning/configs/robust.toml``).
+
+    Sections ``[simulation]`` (``SimConfig`` fields), ``[uncertainty]`` (``Uncertainty``
+    fields, float levels), ``[initial]`` (``Gains`` overrides of the paper's values),
+    ``[tunable]`` (``names``, ``positivity``), ``[cost]`` (``CostWeights``),
+    ``[optimiser]`` (``steps``, ``name``, ``learning_rate``, ``schedule``, ``clip_norm``),
+    ``[gradient]`` (``mode``, ``checkpoint_every``, ``truncate``, ``per_run_clip``),
+    ``[scenarios]`` (``n_train``, ``fresh``, ``seed``, ``n_validation``,
+    ``validation_seed``, ``validate_every``). Omitted keys take ``TuneConfig``'s
+    defaults; ``"none"`` stands for None.
+
+    Raises:
+      ValueError: a missing or malformed file, an unknown section or key (named), or
+        a value ``TuneConfig`` refuses.
+    """
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"config file {str(path)!r} does not exist") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ValueError(f"config file {str(path)!r} is not valid TOML: {err}") from None
+    for section, table in doc.items():
+        if section not in _SECTIONS or not isinstance(table, dict):
+            raise ValueError(f"config file {str(path)!r}: unknown section [{section}]")
+        for key in table:
+            if key not in _SECTIONS[section]:
+                raise ValueError(f"config file {str(path)!r}: unknown key [{section}].{key}")
+    doc = {s: {k: (None if v == "none" else v) for k, v in t.items()} for s, t in doc.items()}
+    base = TuneConfig()
+    sim = dataclasses.replace(base.sim, **doc.get("simulation", {}))
+    opt = doc.get("optimiser", {})
+    grad = doc.get("gradient", {})
+    scen = doc.get("scenarios", {})
+    tunable = doc.get("tunable", {})
+    return TuneConfig(
+        sim=sim,
+        uncertainty=Uncertainty(**doc.get("uncertainty", {})),
+        initial=gains_from_dict(doc.get("initial", {}), source=f"[initial] of {str(path)!r}"),
+        parametrisation=Parametrisation(
+            names=tuple(tunable.get("names", DEFAULT_TUNABLE)),
+            positivity=tunable.get("positivity", "log"),
+        ),
+        weights=CostWeights(**doc.get("cost", {})),
+        steps=opt.get("steps", base.steps),
+        optimiser=opt.get("name", base.optimiser),
+        learning_rate=opt.get("learning_rate", base.learning_rate),
+        schedule=opt.get("schedule", base.schedule),
+        clip_norm=opt.get("clip_norm", base.clip_norm),
+        grad_mode=grad.get("mode", base.grad_mode),
+        checkpoint_every=grad.get("checkpoint_every", base.checkpoint_every),
+        truncate=grad.get("truncate", base.truncate),
+        per_run_clip=grad.get("per_run_clip", base.per_run_clip),
+        **{k: scen.get(k, getattr(base, k)) for k in _SECTIONS["scenarios"]},
+    )
+
+
+def combine_run_gradients(costs, grads: dict, weights: CostWeights, per_run_clip):
+    """The aggregate's gradient from per-run costs (n,) and gradients (leaves (n, ...)).
+
+    ``sum_i w_i c_i g_i`` with ``w = d aggregate / d costs`` and ``c_i`` = 0 for a
+    non-finite g_i, ``min(1, L / |g_i|)`` with ``L = per_run_clip * median_j |g_j|``
+    (median over the finite ones), 1 without clipping.
+
+    Returns:
+      ``(gradient, info)``; ``info`` holds ``costs``, ``grad_norms`` (n,) before
+      clipping, ``n_clipped`` and ``n_dropped``.
+    """
+    w = jax.grad(aggregate)(costs, weights)
+    norms = jnp.sqrt(sum(jnp.sum(g.reshape(g.shape[0], -1) ** 2, axis=1) for g in grads.values()))
+    finite = jnp.isfinite(norms)
+    limit = jnp.inf
+    if per_run_clip is not None:
+        limit = per_run_clip * jnp.nanmedian(jnp.where(finite, norms, jnp.nan))
+    clipped = finite & (norms > limit)
+    scale = jnp.where(clipped, limit / jnp.where(clipped, norms, 1.0), jnp.where(finite, 1.0, 0.0))
+    coef = w * scale
+    total = {
+        name: jnp.tensordot(coef, jnp.where(_column(finite, g.ndim), g, 0.0), axes=1)
+        for name, g in grads.items()
+    }
+    info = {
+        "costs": costs,
+        "grad_norms": norms,
+        "n_clipped": jnp.sum(clipped),
+        "n_dropped": jnp.sum(~finite),
+    }
+    return total, info
+
+
+def _column(mask, ndim: int):
+    return mask.reshape((-1,) + (1,) * (ndim - 1))
+
+
+class Objective:
+    """The tuning objective on scenarios, as jitted functions of theta.
+
+    ``value(theta, seed, indices)`` returns ``(aggregate, per-run costs, Summary)``;
+    ``value_and_grad(theta, seed, indices)`` returns ``(aggregate, gradient, info)``
+    with the estimator of the module docstring (``info``: per-run costs, per-run
+    gradient norms before clipping, the number of dropped non-finite gradients).
+    ``run_steps(n)`` counts the simulated run-steps of n runs (the compute unit of the
+    tuner comparison).
+    """
+
+    def __init__(self, config: TuneConfig, reference=None, model=None):
+        self.config = config
+        self.reference = SineReference() if reference is None else reference
+        self.model = model
+        cfg = config.sim
+        self._x_d0 = np.asarray(self.reference(0.0)[0])
+        base, _, model_p, _, _, ref_p = prepare_inputs(
+            config.initial, cfg, None, model, None, None, self.reference
+        )
+        self._base, self._model, self._ref = base, model_p, ref_p
+        checkpoint_every, truncate_every = config.blocks()
+        param, weights = config.parametrisation, config.weights
+
+        def one_cost(theta, plant, hysteresis, x0, options):
+            gains = param.gains(theta, self._base)
+            gains = gains._replace(
+                **{f: jnp.asarray(getattr(gains, f), cfg.dtype) for f in param.names}
+            )
+            summary = summary_rollout(
+                cfg, gains, plant, self._model, hysteresis, x0, self._ref, **options
+            )
+            return run_cost(summary, gains.q, cfg.u_max, cfg.t_final, weights), summary
+
+        grad_options = {"checkpoint_every": checkpoint_every, "truncate_every": truncate_every}
+
+        def value(theta, plant, hysteresis, x0):
+            costs, summary = jax.vmap(one_cost, (None, 0, 0, 0, None))(
+                theta, plant, hysteresis, x0, {}
+            )
+            return aggregate(costs, weights), costs, summary
+
+        def per_run(theta, plant, hysteresis, x0):
+            if config.grad_mode == "reverse":
+                f = jax.value_and_grad(
+                    lambda th: one_cost(th, plant, hysteresis, x0, grad_options)[0]
+                )
+                return f(theta)
+            jac, cost = jax.jacfwd(
+                lambda th: (lambda c: (c, c))(one_cost(th, plant, hysteresis, x0, grad_options)[0]),
+                has_aux=True,
+            )(theta)
+            return cost, jac
+
+        def value_and_grad(theta, plant, hysteresis, x0):
+            costs, grads = jax.vmap(per_run, (None, 0, 0, 0))(theta, plant, hysteresis, x0)
+            total, info = combine_run_gradients(costs, grads, weights, config.per_run_clip)
+            return aggregate(costs, weights), total, info
+
+        self._value = jax.jit(value)
+        self._value_and_grad = jax.jit(value_and_grad)
+
+    def scenarios(self, seed: int, indices):
+        """Prepared (plant, hysteresis, x0) of scenarios ``indices`` of ``seed``."""
+        cfg = self.config
+        scen = sample_scenarios(
+            seed, indices, cfg.uncertainty, plant=self.model, q=cfg.initial.q, x_d0=self._x_d0
+        )
+        n = len(indices)
+        _, plant, _, hyst, x0, _ = prepare_inputs(
+            cfg.initial,
+            cfg.sim,
+            scen.plant,
+            self.model,
+            scen.hysteresis,
+            scen.x0,
+            self.reference,
+            batch_shape=(n,),
+        )
+        return plant, hyst, x0
+
+    def value(self, theta, seed: int, indices):
+        return self._value(theta, *self.scenarios(seed, indices))
+
+    def value_and_grad(self, theta, seed: int, indices):
+        return self._value_and_grad(theta, *self.scenarios(seed, indices))
+
+    def run_steps(self, n_runs: int) -> int:
+        return n_runs * (self.config.sim.n_steps + 1)
+
+
+class TuneResult(NamedTuple):
+    """What ``tune`` returns."""
+
+    gains: Gains
+    """The best gains by validation objective (the initial gains included)."""
+    final_gains: Gains
+    """The gains of the last iterate."""
+    history: list
+    """One dict per iteration (the rows of ``history.csv``)."""
+    out_dir: Path | None
+
+
+_HISTORY_FIELDS = (
+    "step",
+    "objective",
+    "validation",
+    "grad_norm",
+    "n_clipped",
+    "n_dropped",
+    "run_steps",
+    "wall_s",
+)
+
+
+def _optimiser(config: TuneConfig):
+    lr = config.learning_rate
+    if config.schedule == "cosine":
+        lr = optax.cosine_decay_schedule(lr, config.steps, alpha=0.1)
+    opt = optax.adam(lr) if config.optimiser == "adam" else optax.sgd(lr, momentum=0.9)
+    if config.clip_norm is not None:
+        opt = optax.chain(optax.clip_by_global_norm(config.clip_norm), opt)
+    return opt
+
+
+def _flat(theta: dict, param: Parametrisation) -> np.ndarray:
+    return np.concatenate([np.atleast_1d(np.asarray(theta[n], float)) for n in param.names])
+
+
+def _spec(config: TuneConfig) -> dict:
+    return to_jsonable(config)
+
+
+def tune(
+    config: TuneConfig,
+    out_dir: str | os.PathLike | None = None,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    reference=None,
+) -> TuneResult:
+    """Tune the gains of ``config.sim``'s controller; see the module docstring.
+
+    With ``out_dir``: writes ``tune.json`` (the configuration), ``history.csv`` (one row
+    per iteration: objective, validation objective, gradient norm, clipped / dropped
+    runs, cumulative simulated run-steps, wall time, gains), ``state.npz`` (theta,
+    optimiser state, best-so-far: what ``resume`` continues from) after every
+    iteration, and at the end ``gains.json`` (best by validation, loadable with
+    ``hj.load_gains``), ``final_gains.json`` and ``metadata.json``.
+
+    Raises:
+      ValueError: a bad configuration, or an ``out_dir`` holding another tuning run.
+    """
+    if not isinstance(config, TuneConfig):
+        raise ValueError(f"config must be a TuneConfig, got {type(config).__name__}")
+    out = None if out_dir is None else Path(out_dir)
+    spec = _spec(config)
+    if out is not None:
+        claim_folder(out, "tune.json", spec, resume, (out / "state.npz").exists(), "tuning run")
+    objective = Objective(config, reference=reference)
+    param = config.parametrisation
+    opt = _optimiser(config)
+    theta = param.init(config.initial)
+    opt_state = opt.init(theta)
+    best = {"validation": math.inf, "theta": theta, "step": -1}
+    history: list[dict] = []
+    start = 0
+    state_file = None if out is None else out / "state.npz"
+    if state_file is not None and resume and state_file.exists():
+        theta, opt_state, best, history, start = _load_state(state_file, opt_state, param)
+    run_steps = history[-1]["run_steps"] if history else 0
+    wall0 = history[-1]["wall_s"] if history else 0.0
+    val_indices = np.arange(config.n_validation)
+    clock = time.perf_counter() - wall0
+    for step in range(start, config.steps + 1):
+        row = {"step": step}
+        if step % config.validate_every == 0 or step == config.steps:
+            row["validation"] = float(
+                objective.value(theta, config.validation_seed, val_indices)[0]
+            )
+            if row["validation"] < best["validation"]:
+                best = {"validation": row["validation"], "theta": theta, "step": step}
+        if step < config.steps:
+            first = step * config.n_train if config.fresh else 0
+            value, grad, info = objective.value_and_grad(
+                theta, config.seed, first + np.arange(config.n_train)
+            )
+            run_steps += objective.run_steps(config.n_train)
+            row |= {
+                "objective": float(value),
+                "grad_norm": float(np.linalg.norm(_flat(grad, param))),
+                "n_clipped": int(info["n_clipped"]),
+                "n_dropped": int(info["n_dropped"]),
+            }
+        # a row's gains are those its objective and validation were evaluated at
+        row |= {"run_steps": run_steps, "wall_s": time.perf_counter() - clock}
+        row |= dict(zip(param.labels(), _natural(theta, param, config.initial), strict=True))
+        history.append(row)
+        if step < config.steps:
+            updates, opt_state = opt.update(grad, opt_state, theta)
+            theta = optax.apply_updates(theta, updates)
+        if out is not None:
+            _save_state(state_file, theta, opt_state, best, history, step + 1, param)
+            _write_history(out / "history.csv", history, param)
+        if progress:
+            _print_progress(row, config.steps)
+    best_gains = _as_numpy(param.gains(best["theta"], config.initial))
+    final_gains = _as_numpy(param.gains(theta, config.initial))
+    if out is not None:
+        info = {"validation_objective": best["validation"], "step": best["step"], "tune": spec}
+        save_gains(out / "gains.json", best_gains, info)
+        save_gains(out / "final_gains.json", final_gains, {"step": config.steps, "tune": spec})
+        write_metadata(
+            out, spec, seed=config.seed, extra={"validation_seed": config.validation_seed}
+        )
+    return TuneResult(best_gains, final_gains, history, out)
+
+
+def _natural(theta: dict, param: Parametrisation, base: Gains) -> np.ndarray:
+    """The tuned gains' values at theta, flat (one entry per label)."""
+    gains = param.gains(theta, base)
+    return np.concatenate(
+        [np.atleast_1d(np.asarray(getattr(gains, n), float)) for n in param.names]
+    )
+
+
+def _as_numpy(gains: Gains) -> Gains:
+    return Gains(*(np.asarray(v, float) for v in gains))
+
+
+def _unflat(vector, param: Parametrisation) -> dict:
+    theta, i = {}, 0
+    for name in param.names:
+        size = 2 if name in VECTOR_GAINS else 1
+        chunk = jnp.asarray(np.asarray(vector[i : i + size], float))
+        theta[name] = chunk if size == 2 else chunk[0]
+        i += size
+    return theta
+
+
+def _save_state(path: Path, theta, opt_state, best, history, next_step: int, param) -> None:
+    leaves = jax.tree.leaves(opt_state)
+    save_npz(
+        path,
+        theta=_flat(theta, param),
+        best_theta=_flat(best["theta"], param),
+        best_validation=best["validation"],
+        best_step=best["step"],
+        next_step=next_step,
+        history=json.dumps(history),
+        **{f"opt_{i}": leaf for i, leaf in enumerate(leaves)},
+    )
+
+
+def _load_state(path: Path, opt_state_template, param: Parametrisation):
+    with np.load(path) as data:
+        treedef = jax.tree.structure(opt_state_template)
+        leaves = [jnp.asarray(data[f"opt_{i}"]) for i in range(treedef.num_leaves)]
+        history = json.loads(str(data["history"]))
+        best = {
+            "validation": float(data["best_validation"]),
+            "theta": _unflat(data["best_theta"], param),
+            "step": int(data["best_step"]),
+        }
+        theta = _unflat(data["theta"], param)
+        next_step = int(data["next_step"])
+    return theta, jax.tree.unflatten(treedef, leaves), best, history, next_step
+
+
+def _write_history(path: Path, history: list[dict], param: Parametrisation) -> None:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=[*_HISTORY_FIELDS, *param.labels()], restval="")
+    writer.writeheader()
+    writer.writerows(history)
+    atomic_write_text(path, buffer.getvalue())
+
+
+def _print_progress(row: dict, steps: int) -> None:
+    parts = [f"[tune] step {row['step']}/{steps}"]
+    if "objective" in row:
+        parts.append(f"objective {row['objective']:.4g}")
+    if "validation" in row:
+        parts.append(f"validation {row['validation']:.4g}")
+    if row.get("n_clipped"):
+        parts.append(f"{row['n_clipped']} runs clipped")
+    if row.get("n_dropped"):
+        parts.append(f"{row['n_dropped']} non-finite dropped")
+    wall = row["wall_s"]
+    done = row["step"] + 1
+    parts.append(f"{wall:.0f} s, ETA {wall / done * max(steps - row['step'], 0):.0f} s")
+    print(", ".join(parts), file=sys.stderr, flush=True)
+
+
+def tuning_report(result: TuneResult, config: TuneConfig, out_dir, reference=None) -> dict:
+    """Figures and ``tuning.md`` for a finished tuning run in ``out_dir``.
+
+    ``history.png`` (objective against iteration and compute), ``gains.png`` (per-gain
+    trajectories), ``bands_initial.png`` / ``bands_tuned.png`` (5/50/95% bands of z1 on the
+    validation scenarios with the initial and the tuned gains).
+
+    Returns:
+      ``{"initial": validation objective at step 0, "best": ..., "best_step": ...}``.
+    """
+    from heli_jax.batch import simulate_batch
+    from heli_jax.plotting import (
+        plot_gain_trajectories,
+        plot_quantile_bands,
+        plot_tuning_history,
+        save_figure,
+    )
+
+    out = Path(out_dir)
+    param = config.parametrisation
+    rows = [r for r in result.history if r.get("validation") not in (None, "")]
+    best = min(rows, key=lambda r: r["validation"])
+    save_figure(plot_tuning_history(result.history, "Tuning objective"), out / "history.png")
+    save_figure(
+        plot_gain_trajectories(result.history, param.labels(), "Tuned gains"), out / "gains.png"
+    )
+    objective = Objective(config, reference=reference)
+    plant, hyst, x0 = objective.scenarios(config.validation_seed, np.arange(config.n_validation))
+    for name, gains in (("initial", config.initial), ("tuned", result.gains)):
+        _, (t, z1, _) = simulate_batch(
+            gains,
+            config.sim,
+            plant=plant,
+            hysteresis=hyst,
+            x0=x0,
+            reference=reference,
+            record_every=20,
+        )
+        save_figure(
+            plot_quantile_bands(
+                t,
+                z1,
+                np.asarray(config.initial.q),
+                f"{name} gains, {config.n_validation} validation scenarios",
+            ),
+            out / f"bands_{name}.png",
+        )
+    lines = [
+        "# Tuning run",
+        "",
+        f"Validation objective ({config.weights.aggregate}, {config.n_validation} held-out "
+        f"scenarios, seed {config.validation_seed}): {rows[0]['validation']:.4g} at step 0, "
+        f"best {best['validation']:.4g} at step {best['step']}.",
+        "",
+        "| gain | initial | tuned |",
+        "|---|---|---|",
+    ]
+    lines += [
+        f"| {label} | {float(result.history[0][label]):.4g} | {float(best[label]):.4g} |"
+        for label in param.labels()
+    ]
+    atomic_write_text(out / "tuning.md", "\n".join(lines) + "\n")
+    return {"initial": rows[0]["validation"], "best": best["validation"], "best_step": best["step"]}
