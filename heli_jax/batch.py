@@ -19,7 +19,7 @@ from jax.typing import ArrayLike
 
 from heli_jax.config import SimConfig
 from heli_jax.controller import Gains
-from heli_jax.rollout import closed_loop, prepare_inputs
+from heli_jax.rollout import closed_loop, noise_keys, prepare_inputs
 
 __all__ = ["Summary", "simulate_batch", "padded_size"]
 
@@ -65,11 +65,13 @@ def simulate_batch(
     model=None,
     reference=None,
     record_every: int | None = None,
+    noise_key=None,
 ):
     """Simulate n scenarios and return their per-run ``Summary``.
 
     Args:
-      gains: shared controller constants (unbatched; may be traced).
+      gains: shared controller constants (unbatched; may be traced): ``Gains``, or the
+        baseline's gains for ``cfg.controller`` in ``"lqr"``, ``"pd"``, ``"smc"``.
       cfg: static settings.
       plant: true plants, every field with a leading axis n.
       hysteresis: true hysteresis, every field (n,) or (n, 2).
@@ -78,6 +80,9 @@ def simulate_batch(
       reference: shared reference (unbatched), ``SineReference()`` by default.
       record_every: if set, also return the decimated trajectory: samples
         ``z1``, ``u`` at ``t = j * record_every * dt``.
+      noise_key: sensor-noise seeds (with ``cfg.hardware`` noise only): an (n,) array of
+        keys, one per run, or one int / key from which run i gets ``fold_in(key, i)``
+        (default seed 0).
 
     Returns:
       ``Summary``, or ``(Summary, (t (T',), z1 (n, T', 2), u (n, T', 2)))`` with
@@ -90,12 +95,13 @@ def simulate_batch(
     gains, plant, model, hysteresis, x0, reference = prepare_inputs(
         gains, cfg, plant, model, hysteresis, x0, reference, batch_shape=(n,)
     )
+    keys = noise_keys(cfg, noise_key, n)
     n_pad = padded_size(n)
-    plant, hysteresis, x0 = jax.tree.map(
+    plant, hysteresis, x0, keys = jax.tree.map(
         lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], n_pad - n, axis=0)]),
-        (plant, hysteresis, x0),
+        (plant, hysteresis, x0, keys),
     )
-    out = _batch_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, reference)
+    out = _batch_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, reference, keys)
     if record_every is None:
         return jax.tree.map(lambda a: a[:n], out)
     summary, (t, z1, u) = out
@@ -128,22 +134,24 @@ def _batch_size(x0) -> int:
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
-def _batch_rollout(cfg: SimConfig, record_every, gains, plant, model, hysteresis, x0, reference):
-    def one(plant_i, hysteresis_i, x0_i):
+def _batch_rollout(
+    cfg: SimConfig, record_every, gains, plant, model, hysteresis, x0, reference, noise_key=None
+):
+    def one(plant_i, hysteresis_i, x0_i, key_i):
         return _summary_rollout(
-            cfg, record_every, gains, plant_i, model, hysteresis_i, x0_i, reference
+            cfg, record_every, gains, plant_i, model, hysteresis_i, x0_i, reference, key_i
         )
 
-    out = jax.vmap(one)(plant, hysteresis, x0)
+    out = jax.vmap(one)(plant, hysteresis, x0, noise_key)
     if record_every is None:
         return out
     summary, (t, z1, u) = out
     return summary, (t[0], z1, u)  # the sample times are common to all runs
 
 
-def _summary_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, reference):
+def _summary_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, reference, noise_key):
     dtype = jnp.dtype(cfg.dtype)
-    init, step = closed_loop(cfg, gains, plant, model, hysteresis, reference)
+    init, step = closed_loop(cfg, gains, plant, model, hysteresis, reference, noise_key)
     n_samples = cfg.n_steps + 1
     zeros2 = jnp.zeros(2, dtype)
     u_lim = jnp.inf if cfg.u_max is None else cfg.u_max

@@ -17,7 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["SimConfig", "DTYPES", "check_pytree"]
+from heli_jax.hardware import AERO_ENCODER_COUNTS, Hardware
+
+__all__ = ["SimConfig", "DTYPES", "PRESETS", "preset", "check_pytree"]
 
 DTYPES = ("float64", "float32")
 
@@ -30,14 +32,20 @@ class SimConfig:
       t_final: horizon (s), a positive multiple of ``dt``.
       dt: control period (s) = zero-order-hold period of the command.
       controller: one of ``heli_jax.CONTROLLERS``: ``"proposed"`` (Case 1),
-        ``"no_hysteresis_comp"`` (Case 2), ``"adaptive"`` (Case 3).
+        ``"no_hysteresis_comp"`` (Case 2), ``"adaptive"`` (Case 3), or a baseline
+        (``"lqr"``, ``"pd"``, ``"smc"``, see ``heli_jax.baselines``).
       u_max: symmetric voltage limit (V) applied to the command before the
         actuator hysteresis, or ``None`` for none (the paper's Section IV);
         Section V's hardware limit is 24 V.
       dtype: ``"float64"`` (reference) or ``"float32"`` (fast path).
       n_substeps: RK4 steps of the plant per control period (>= 1).
+      plant_dt: plant integration step (s), or ``None`` for ``dt / n_substeps``; when
+        given, ``dt`` must be a whole multiple of it and ``n_substeps`` is set to
+        ``dt / plant_dt`` (leave ``n_substeps`` at 1 or give the same number).
       n_nodes: number of RBF nodes (64 in the paper).
       rbf_centre_range: half-width of the box holding the RBF centres.
+      hardware: sensing and actuation effects (``heli_jax.hardware.Hardware``), all off
+        by default.
     """
 
     t_final: float = 20.0
@@ -48,9 +56,11 @@ class SimConfig:
     n_substeps: int = 1
     n_nodes: int = 64
     rbf_centre_range: float = 1.0
+    plant_dt: float | None = None
+    hardware: Hardware = Hardware()
 
     def __post_init__(self):
-        from heli_jax.controller import VARIANTS
+        from heli_jax.baselines import CONTROLLERS
 
         _require(_finite(self.dt) and self.dt > 0, "dt", self.dt, "must be a positive number")
         _require(
@@ -64,10 +74,10 @@ class SimConfig:
             f"must be a positive multiple of dt={self.dt}",
         )
         _require(
-            self.controller in VARIANTS,
+            self.controller in CONTROLLERS,
             "controller",
             self.controller,
-            f"is unknown; choose one of {sorted(VARIANTS)}",
+            f"is unknown; choose one of {list(CONTROLLERS)}",
         )
         _require(
             self.u_max is None or (_finite(self.u_max) and self.u_max > 0),
@@ -87,11 +97,73 @@ class SimConfig:
             self.rbf_centre_range,
             "must be positive",
         )
+        _require(
+            isinstance(self.hardware, Hardware),
+            "hardware",
+            self.hardware,
+            "must be a heli_jax.hardware.Hardware",
+        )
+        if self.plant_dt is not None:
+            _require(
+                _finite(self.plant_dt) and self.plant_dt > 0,
+                "plant_dt",
+                self.plant_dt,
+                "must be None or a positive number (s)",
+            )
+            ratio = self.dt / self.plant_dt
+            _require(
+                round(ratio) >= 1 and abs(ratio - round(ratio)) <= 1e-9 * ratio,
+                "plant_dt",
+                self.plant_dt,
+                f"must divide the control period dt={self.dt} a whole number of times",
+            )
+            _require(
+                self.n_substeps in (1, round(ratio)),
+                "n_substeps",
+                self.n_substeps,
+                f"contradicts plant_dt={self.plant_dt} (dt / plant_dt = {round(ratio)})",
+            )
+            object.__setattr__(self, "n_substeps", round(ratio))
 
     @property
     def n_steps(self) -> int:
         """Number of control periods in the horizon."""
         return round(self.t_final / self.dt)
+
+
+HARDWARE = Hardware(
+    delay=True,
+    encoder_counts=AERO_ENCODER_COUNTS,
+    velocity_cutoff=50.0,
+    angle_noise=5e-4,
+    disturbance=(0.005, 0.002),
+)
+"""Effects of the ``"hardware"`` preset (see ``PRESETS``)."""
+
+PRESETS = {
+    "ideal": {},
+    "hardware": {"dt": 2e-3, "plant_dt": 5e-4, "u_max": 24.0, "hardware": HARDWARE},
+}
+"""Named settings of ``SimConfig``:
+
+* ``"ideal"``: the paper's Section IV: 1 kHz, exact state, no voltage limit.
+* ``"hardware"``: a Quanser AERO on a 500 Hz digital controller (Section V): 24 V limit,
+  plant integrated at 2 kHz, one sample of computation delay, 2048-count encoders, rates
+  from a 50 Hz filtered derivative of the encoder angles, 0.5 mrad (1/6 count) of angle
+  noise (vibration of the body), a constant input torque of 5 mN m in pitch (7% of the
+  gravity torque, an unmodelled imbalance) and 2 mN m in yaw (cable drag).
+"""
+
+
+def preset(name: str, **overrides) -> SimConfig:
+    """``SimConfig`` of a named preset (``PRESETS``), with any field overridden.
+
+    ``preset("hardware", controller="lqr", t_final=5.0)``. Raises ``ValueError`` for an
+    unknown name (and for invalid overrides, as ``SimConfig`` does).
+    """
+    if name not in PRESETS:
+        raise ValueError(f"preset={name!r} is unknown; choose one of {list(PRESETS)}")
+    return SimConfig(**(PRESETS[name] | overrides))
 
 
 def _finite(value) -> bool:

@@ -114,7 +114,7 @@ def input_matrix(x, p: PlantParams):
     return jnp.stack([jnp.stack([p.Kpp / j_p, p.Kpy / j_p]), jnp.stack([p.Kyp / j_y, p.Kyy / j_y])])
 
 
-def plant_rhs(x, u_act, plant: PlantParams):
+def plant_rhs(x, u_act, plant: PlantParams, torque=None):
     """Right-hand side of eqs. (1)-(2) in first-order form, eqs. (3)-(4).
 
     Written out per axis (no 2x2 matrix product), which keeps a batch of runs a
@@ -124,12 +124,16 @@ def plant_rhs(x, u_act, plant: PlantParams):
       x: (4,) state [theta, phi, theta_dot, phi_dot] (rad, rad/s).
       u_act: (2,) actuator output Phi(u) = [pitch, yaw] motor voltage (V).
       plant: the (true) plant parameters.
+      torque: optional (2,) external input torque [pitch, yaw] (N m) added to the
+        right-hand sides of eqs. (1)-(2) (a disturbance); ``None`` for none.
 
     Returns:
       (4,) state derivative x_dot.
     """
     p = plant
     tau_p, tau_y, j_p, j_y = _torques(x, p)
+    if torque is not None:
+        tau_p, tau_y = tau_p + torque[0], tau_y + torque[1]
     theta_ddot = (tau_p + p.Kpp * u_act[0] + p.Kpy * u_act[1]) / j_p
     phi_ddot = (tau_y + p.Kyp * u_act[0] + p.Kyy * u_act[1]) / j_y
     return jnp.stack([x[2], x[3], theta_ddot, phi_ddot])

@@ -2,12 +2,20 @@
 
 One control period ``[t_k, t_k+1)``, ``t_k = k dt`` from the integer index k:
 
-1. the controller samples ``x_k`` and ``x_d(t_k)`` and computes ``u_k`` (eqs. 20-33);
+1. the controller samples ``x_k`` (exactly, or through the sensors of
+   ``SimConfig.hardware``: quantised, noisy angles, estimated rates) and ``x_d(t_k)``
+   and computes ``u_k`` (eqs. 20-33, or a baseline of ``baselines.py``);
 2. the command is saturated to ``[-u_max, u_max]`` if ``SimConfig.u_max`` is set;
-3. the actuator output moves exactly along the hysteresis (8) from
+3. the command applied over the period is ``u_k``, or ``u_{k-1}`` with the one-sample
+   computation delay of ``Hardware.delay``;
+4. the actuator output moves exactly along the hysteresis (8) from
    ``(u_{k-1}, u_act_{k-1})`` to ``u_act_k`` and is held over the period;
-4. the adaptive laws (34)-(36) advance one Euler step;
-5. the true plant is integrated by RK4 to ``x_{k+1}``.
+5. the adaptive laws (34)-(36) advance one Euler step;
+6. the true plant (plus any disturbance torque) is integrated by RK4 to ``x_{k+1}``
+   in ``n_substeps`` steps of the plant step ``dt / n_substeps``.
+
+Every hardware effect is a static switch: with all off the step is the ideal loop,
+operation for operation. The output constraint is checked on the *true* state.
 
 Output constraint. If ``x_{k+1}`` leaves ``|z_1i| < q_i`` or any state goes
 non-finite, the run is flagged (``status`` 1 or 2, ``t_fail = t_{k+1}``) and
@@ -29,6 +37,7 @@ import numpy as np
 from jax.typing import ArrayLike
 
 from heli_jax.barrier import inside_bound
+from heli_jax.baselines import BASELINES, gains_type
 from heli_jax.config import SimConfig, check_pytree
 from heli_jax.controller import (
     VARIANTS,
@@ -38,6 +47,13 @@ from heli_jax.controller import (
     adaptive_update,
     control_law,
     init_controller_state,
+)
+from heli_jax.hardware import (
+    SensorState,
+    disturbance_torque,
+    filter_coefficient,
+    filtered_derivative,
+    quantise,
 )
 from heli_jax.hysteresis import HysteresisParams, hysteresis_step
 from heli_jax.integrator import rk4
@@ -49,6 +65,7 @@ __all__ = [
     "Trajectory",
     "STATUS",
     "LoopState",
+    "HardwareState",
     "Sample",
     "closed_loop",
     "simulate",
@@ -149,8 +166,13 @@ def prepare_inputs(
     hysteresis = HysteresisParams() if hysteresis is None else hysteresis
     reference = SineReference() if reference is None else reference
     x0 = np.zeros(batch_shape + (4,)) if x0 is None else x0
+    kind = gains_type(cfg.controller)
+    if not isinstance(gains, kind):
+        raise ValueError(
+            f"gains must be a {kind.__name__} for controller={cfg.controller!r}, "
+            f"got {type(gains).__name__}"
+        )
     for name, value, kind in (
-        ("gains", gains, Gains),
         ("plant", plant, PlantParams),
         ("model", model, PlantParams),
         ("hysteresis", hysteresis, HysteresisParams),
@@ -161,7 +183,12 @@ def prepare_inputs(
         raise ValueError(f"reference must be one of {[r.__name__ for r in _REFERENCE_SHAPES]}")
 
     vec = ((), (2,))
-    check_pytree("gains", gains, {f: vec for f in VECTOR_GAINS}, _GAIN_RULES)
+    baseline = BASELINES.get(cfg.controller)
+    if baseline is None:
+        gain_shapes, gain_rules = {f: vec for f in VECTOR_GAINS}, _GAIN_RULES
+    else:
+        gain_shapes, gain_rules = baseline.shapes, baseline.rules
+    check_pytree("gains", gains, gain_shapes, gain_rules)
     check_pytree("plant", plant, {}, _PLANT_RULES, batch_shape)
     check_pytree("model", model, {}, _PLANT_RULES)
     check_pytree(
@@ -179,7 +206,8 @@ def prepare_inputs(
     gains, plant, model, hysteresis, reference = (
         _cast_fields(p, dtype) for p in (gains, plant, model, hysteresis, reference)
     )
-    gains = gains._replace(**{f: jnp.broadcast_to(getattr(gains, f), (2,)) for f in VECTOR_GAINS})
+    per_axis = [f for f, shapes in gain_shapes.items() if shapes == vec]
+    gains = gains._replace(**{f: jnp.broadcast_to(getattr(gains, f), (2,)) for f in per_axis})
     x0 = jnp.asarray(x0, dtype)
     if x0.shape != batch_shape + (4,):
         raise ValueError(f"x0 has shape {x0.shape}; expected {batch_shape + (4,)}")
@@ -221,7 +249,7 @@ def _check_initial_state(x0, reference, q) -> None:
 
 
 def simulate(
-    gains: Gains = Gains(),
+    gains=Gains(),
     cfg: SimConfig = SimConfig(),
     *,
     plant=None,
@@ -229,11 +257,14 @@ def simulate(
     hysteresis=None,
     x0=None,
     reference=None,
+    noise_key=None,
 ) -> Trajectory:
     """Simulate the closed loop of the paper for one scenario.
 
     Args:
-      gains: controller design constants (``Gains``), any leaf may be traced.
+      gains: controller design constants: ``Gains`` for the paper's controllers, the
+        baseline's NamedTuple (``baselines.default_gains``) for ``"lqr"``, ``"pd"``,
+        ``"smc"``; any leaf may be traced.
       cfg: static settings (``SimConfig``).
       plant: true plant parameters; default Table I.
       model: the controller's nominal model of the plant; default Table I
@@ -241,6 +272,8 @@ def simulate(
       hysteresis: true actuator hysteresis; default Section IV's.
       x0: (4,) initial state; default zeros (Section IV).
       reference: ``SineReference()`` (default, Section IV) or ``SetpointReference``.
+      noise_key: seed of the sensor noise (``cfg.hardware.angle_noise`` /
+        ``rate_noise``): an int or a ``jax.random.key``; default 0. Unused without noise.
 
     Returns:
       ``Trajectory`` with T = cfg.n_steps + 1 samples.
@@ -249,7 +282,42 @@ def simulate(
       ValueError: naming the field, for invalid or inconsistent inputs.
     """
     inputs = prepare_inputs(gains, cfg, plant, model, hysteresis, x0, reference)
-    return _rollout(cfg, *inputs)
+    return _rollout(cfg, *inputs, noise_keys(cfg, noise_key))
+
+
+def noise_keys(cfg: SimConfig, noise_key, n: int | None = None):
+    """The per-run noise key(s) of a rollout, ``None`` when ``cfg`` draws no noise.
+
+    Args:
+      cfg: settings (``cfg.hardware.noisy`` decides).
+      noise_key: ``None`` (seed 0), an int seed, or a key; for a batch, an (n,) array of
+        keys (one per run) or a single seed/key from which run i gets ``fold_in(key, i)``.
+      n: batch size, or ``None`` for one run.
+    """
+    if not cfg.hardware.noisy:
+        return None
+    if noise_key is None or isinstance(noise_key, (int, np.integer)):
+        if isinstance(noise_key, (int, np.integer)) and noise_key < 0:
+            raise ValueError(f"noise_key={noise_key!r} must be a non-negative integer or a key")
+        noise_key = jax.random.key(0 if noise_key is None else int(noise_key))
+    if not jnp.issubdtype(getattr(noise_key, "dtype", None), jax.dtypes.prng_key):
+        raise ValueError(f"noise_key must be an int seed or a jax.random.key, got {noise_key!r}")
+    if n is None or noise_key.shape == (n,):
+        if noise_key.shape != (() if n is None else (n,)):
+            raise ValueError(f"noise_key has shape {noise_key.shape}; expected ()")
+        return noise_key
+    if noise_key.shape != ():
+        raise ValueError(f"noise_key has shape {noise_key.shape}; expected () or ({n},)")
+    return jax.vmap(lambda i: jax.random.fold_in(noise_key, i))(jnp.arange(n, dtype=jnp.uint32))
+
+
+class HardwareState(NamedTuple):
+    """Carry of the hardware effects; a field is ``None`` when its effect is off."""
+
+    pending: ArrayLike | None
+    """(2,) command computed at the previous sample, applied in this period (delay)."""
+    sensor: SensorState | None
+    """State of the velocity filter."""
 
 
 class LoopState(NamedTuple):
@@ -260,13 +328,15 @@ class LoopState(NamedTuple):
     u_act: ArrayLike
     """(2,) actuator output of the previous period (V)."""
     u: ArrayLike
-    """(2,) command of the previous period (V)."""
+    """(2,) command applied in the previous period (V)."""
     ctrl: ControllerState
-    """Adaptive states."""
+    """Controller states (``ControllerState``; a baseline's own, or ``()``)."""
     status: ArrayLike
     """() int32 status (``STATUS``)."""
     t_fail: ArrayLike
     """() failure time (s), +inf while ok."""
+    hw: HardwareState = HardwareState(None, None)
+    """Hardware-effect states."""
 
 
 Sample = NamedTuple("Sample", [(name, ArrayLike) for name in Trajectory._fields[:-2]])
@@ -274,10 +344,11 @@ Sample.__doc__ = """What one control period records: the fields of ``Trajectory`
 of each) but ``status`` and ``t_fail``; ``Trajectory`` stacks these over time."""
 
 
-def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference):
+def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, noise_key=None):
     """The closed loop as a pair of pure functions for ``lax.scan``.
 
-    Args: prepared inputs (see ``prepare_inputs``), unbatched.
+    Args: prepared inputs (see ``prepare_inputs``), unbatched, and the run's noise key
+      (``noise_keys``; ``None`` without sensor noise).
 
     Returns:
       ``(init, step)``: ``init(x0) -> LoopState`` and ``step(state, k) -> (state,
@@ -287,32 +358,84 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference):
     dtype = jnp.dtype(cfg.dtype)
     dt = jnp.asarray(cfg.dt, dtype)
     n_steps = cfg.n_steps
-    variant = VARIANTS[cfg.controller]
-    centres = jnp.asarray(rbf_centres(cfg.n_nodes, 8, cfg.rbf_centre_range), dtype)
+    hw = cfg.hardware
+    baseline = BASELINES.get(cfg.controller)
+    if baseline is None:
+        variant = VARIANTS[cfg.controller]
+        centres = jnp.asarray(rbf_centres(cfg.n_nodes, 8, cfg.rbf_centre_range), dtype)
+    if hw.noisy and noise_key is None:
+        raise ValueError("noise_key is required when cfg.hardware draws sensor noise")
+    if hw.velocity_cutoff is not None:
+        pole = jnp.asarray(filter_coefficient(hw.velocity_cutoff, cfg.dt), dtype)
+
+    def read_angles(x):
+        return x[:2] if hw.encoder_counts is None else quantise(x[:2], hw.encoder_counts)
 
     def init(x0) -> LoopState:
         zeros2 = jnp.zeros(2, dtype)
-        ctrl0 = init_controller_state(gains, cfg.n_nodes, variant, dtype)
+        if baseline is None:
+            ctrl0 = init_controller_state(gains, cfg.n_nodes, variant, dtype)
+        else:
+            ctrl0 = baseline.init(dtype)
+        hw0 = HardwareState(
+            pending=zeros2 if hw.delay else None,
+            sensor=None if hw.velocity_cutoff is None else SensorState(read_angles(x0), zeros2),
+        )
         return LoopState(
-            x0, zeros2, zeros2, ctrl0, jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, dtype)
+            x0, zeros2, zeros2, ctrl0, jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, dtype), hw0
         )
 
+    def measure(x, k, sensor):
+        """The state the controller sees at t_k, and the next filter state."""
+        if hw.ideal_sensing:
+            return x, sensor
+        if hw.noisy:
+            noise = jax.random.normal(jax.random.fold_in(noise_key, k), (4,), dtype)
+        angles, rates = read_angles(x), x[2:]
+        if hw.angle_noise > 0:
+            angles = angles + hw.angle_noise * noise[:2]
+        if hw.velocity_cutoff is not None:
+            rates, sensor = filtered_derivative(angles, sensor, pole, dt)
+        elif hw.rate_noise > 0:
+            rates = rates + hw.rate_noise * noise[2:]
+        return jnp.concatenate([angles, rates]), sensor
+
+    def control(x_meas, ref, ctrl):
+        """Command, recorded errors, next controller state, values to check, records."""
+        if baseline is None:
+            u, aux = control_law(x_meas, ref, ctrl, gains, model, centres, variant)
+            ctrl_next = adaptive_update(ctrl, aux, gains, dt, variant)
+            checked = (aux.z2, aux.psi, ctrl_next.varpi_hat, ctrl_next.omega_hat)
+            records = (jnp.linalg.norm(ctrl.W_hat), ctrl.varpi_hat, ctrl.omega_hat)
+            return u, aux.z1, aux.z2, ctrl_next, checked, records
+        u, e2, ctrl_next = baseline.law(x_meas, ref, ctrl, gains, model, dt)
+        zero = jnp.zeros((), dtype)
+        z1 = x_meas[:2] - ref[0]
+        return u, z1, e2, ctrl_next, (e2, u, *jax.tree.leaves(ctrl_next)), (zero, zero, zero)
+
     def step(state: LoopState, k):
-        x, u_act_prev, u_prev, ctrl, status, t_fail = state
+        x, u_act_prev, u_prev, ctrl, status, t_fail, hw_state = state
         alive = status == 0
         t = k.astype(dtype) * dt
         ref = reference(t)
-        u, aux = control_law(x, ref, ctrl, gains, model, centres, variant)
+        x_meas, sensor_next = measure(x, k, hw_state.sensor)
+        u, z1, z2, ctrl_next, checked_ctrl, records = control(x_meas, ref, ctrl)
+        if not hw.ideal_sensing:  # record the true tracking error, not the measured one
+            z1 = x[:2] - ref[0]
         if cfg.u_max is not None:
             u = jnp.clip(u, -cfg.u_max, cfg.u_max)
+        if hw.delay:
+            u, pending_next = hw_state.pending, u
+        else:
+            pending_next = None
         u_act = hysteresis_step(u_act_prev, u_prev, u, hysteresis)
-        ctrl_next = adaptive_update(ctrl, aux, gains, dt, variant)
-        x_next = rk4(lambda s: plant_rhs(s, u_act, plant), dt, cfg.n_substeps)(x)
+        torque = disturbance_torque(hw, t) if hw.disturbed else None
+        x_next = rk4(lambda s: plant_rhs(s, u_act, plant, torque), dt, cfg.n_substeps)(x)
 
         # W_hat_next = (1 - dt Gamma_w eta_w) W_hat + dt Gamma_w z2 O^T is finite when W_hat, z2
         # and O are (O is in (0, 1] for a finite x), so the (2, n_nodes) weights need no
         # check of their own: an element-wise test over them would double the cost of a step.
-        checked = (x_next, u_act, aux.z2, aux.psi, ctrl_next.varpi_hat, ctrl_next.omega_hat)
+        checked = (x_next, u_act, *checked_ctrl)
         finite = functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in checked])
         z1_next = x_next[:2] - reference((k + 1).astype(dtype) * dt)[0]
         ok = (finite & jnp.all(inside_bound(z1_next, gains.q))) | (k >= n_steps)
@@ -322,8 +445,9 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference):
         applied = alive & jnp.all(jnp.isfinite(u)) & jnp.all(jnp.isfinite(u_act))
         u_rec = jnp.where(applied, u, u_prev)
         u_act_rec = jnp.where(applied, u_act, u_act_prev)
-        x_c, ctrl_c = jax.tree.map(
-            lambda a, b: jnp.where(keep, a, b), (x_next, ctrl_next), (x, ctrl)
+        hw_next = HardwareState(pending_next, sensor_next)
+        x_c, ctrl_c, hw_c = jax.tree.map(
+            lambda a, b: jnp.where(keep, a, b), (x_next, ctrl_next, hw_next), (x, ctrl, hw_state)
         )
         state_next = LoopState(
             x_c,
@@ -332,18 +456,20 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference):
             ctrl_c,
             jnp.where(fails_now, jnp.where(finite, 1, 2), status).astype(jnp.int32),
             jnp.where(fails_now, (k + 1).astype(dtype) * dt, t_fail),
+            hw_c,
         )
+        W_hat_norm, varpi_hat, omega_hat = records
         sample = Sample(
             t=t,
             x=x,
             x_d=ref[0],
-            z1=aux.z1,
-            z2=aux.z2,
+            z1=z1,
+            z2=z2,
             u=u_rec,
             u_act=u_act_rec,
-            W_hat_norm=jnp.linalg.norm(ctrl.W_hat),
-            varpi_hat=ctrl.varpi_hat,
-            omega_hat=ctrl.omega_hat,
+            W_hat_norm=W_hat_norm,
+            varpi_hat=varpi_hat,
+            omega_hat=omega_hat,
         )
         return state_next, sample
 
@@ -351,7 +477,9 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference):
 
 
 @functools.partial(jax.jit, static_argnums=0)
-def _rollout(cfg: SimConfig, gains, plant, model, hysteresis, x0, reference) -> Trajectory:
-    init, step = closed_loop(cfg, gains, plant, model, hysteresis, reference)
+def _rollout(
+    cfg: SimConfig, gains, plant, model, hysteresis, x0, reference, noise_key=None
+) -> Trajectory:
+    init, step = closed_loop(cfg, gains, plant, model, hysteresis, reference, noise_key)
     state, samples = jax.lax.scan(step, init(x0), jnp.arange(cfg.n_steps + 1))
     return Trajectory(*samples, status=state.status, t_fail=state.t_fail)
