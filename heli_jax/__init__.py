@@ -10,10 +10,19 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 from heli_jax.barrier import barrier_gradient, blf  # noqa: E402
+from heli_jax.baselines import (  # noqa: E402
+    BASELINES,
+    LQRGains,
+    PDGains,
+    SMCGains,
+    default_gains,
+    lqr_gains,
+)
 from heli_jax.batch import Summary, simulate_batch  # noqa: E402
-from heli_jax.config import SimConfig  # noqa: E402
+from heli_jax.config import PRESETS, SimConfig, preset  # noqa: E402
 from heli_jax.controller import VARIANTS as CONTROLLERS  # noqa: E402
 from heli_jax.controller import ControllerState, Gains  # noqa: E402
+from heli_jax.hardware import Hardware, quantise  # noqa: E402
 from heli_jax.hysteresis import HysteresisParams, hysteresis_response, hysteresis_step  # noqa: E402
 from heli_jax.montecarlo import MonteCarloResult, load_study, monte_carlo  # noqa: E402
 from heli_jax.plant import PlantParams, drift, input_matrix, plant_rhs  # noqa: E402
@@ -26,7 +35,17 @@ from heli_jax.uncertainty import Dist, Scenarios, Uncertainty, sample_scenarios 
 __version__ = "0.1.0"
 
 __all__ = [
+    "BASELINES",
     "CONTROLLERS",
+    "PRESETS",
+    "Hardware",
+    "LQRGains",
+    "PDGains",
+    "SMCGains",
+    "default_gains",
+    "lqr_gains",
+    "preset",
+    "quantise",
     "STATUS",
     "ControllerState",
     "Dist",

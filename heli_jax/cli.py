@@ -11,8 +11,10 @@ import json
 import sys
 from pathlib import Path
 
-from heli_jax.config import SimConfig
-from heli_jax.controller import VARIANTS, Gains
+import numpy as np
+
+from heli_jax.baselines import CONTROLLERS, default_gains
+from heli_jax.config import PRESETS, SimConfig, preset
 
 __all__ = ["main"]
 
@@ -31,18 +33,27 @@ def _floats(text: str) -> tuple[float, ...]:
         ) from None
 
 
-def parse_gains(items: list[str]) -> Gains:
-    """``["k=40,40", "b1=0.2"]`` -> ``Gains`` with those fields replaced."""
+def parse_gains(items: list[str], controller: str = "proposed"):
+    """``["k=40,40", "b1=0.2"]`` -> the default gains of ``controller`` with those fields
+    replaced (a matrix field such as the LQR's ``K`` takes its entries row by row)."""
+    gains = default_gains(controller)
     updates = {}
     for item in items:
         name, sep, value = item.partition("=")
         if not sep:
             raise ValueError(f"--gain {item!r} must look like NAME=VALUE[,VALUE]")
-        if name not in Gains._fields:
-            raise ValueError(f"unknown gain {name!r}; choose from {', '.join(Gains._fields)}")
+        if name not in gains._fields:
+            raise ValueError(
+                f"unknown gain {name!r} for controller {controller!r}; "
+                f"choose from {', '.join(gains._fields)}"
+            )
         values = _floats(value)
-        updates[name] = values[0] if len(values) == 1 else values
-    return Gains()._replace(**updates)
+        shape = np.shape(getattr(gains, name))
+        if len(shape) == 2 and len(values) == np.prod(shape):
+            updates[name] = np.reshape(values, shape)
+        else:
+            updates[name] = values[0] if len(values) == 1 else values
+    return gains._replace(**updates)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -52,24 +63,41 @@ def _parser() -> argparse.ArgumentParser:
     def common(p):
         p.add_argument("--out", required=True, type=Path, help="output folder (created)")
         p.add_argument("--t-final", type=float, default=20.0, help="horizon in s (default 20)")
-        p.add_argument("--dt", type=float, default=1e-3, help="control period in s (default 1e-3)")
+        p.add_argument(
+            "--dt", type=float, default=None, help="control period in s (default: the preset's)"
+        )
         p.add_argument("--dtype", default="float64", choices=["float64", "float32"])
         p.add_argument(
             "--gain",
             action="append",
             default=[],
             metavar="NAME=V[,V]",
-            help="override a Gains field, e.g. --gain k=40,40 (repeatable)",
+            help="override a gains field, e.g. --gain k=40,40 (repeatable)",
+        )
+        p.add_argument(
+            "--preset",
+            default="ideal",
+            choices=list(PRESETS),
+            help="ideal (Section IV, 1 kHz, 1 ms) or hardware (Section V: 500 Hz, 24 V, "
+            "delay, encoders, estimated rates, noise, disturbance)",
         )
 
-    paper = sub.add_parser("paper", help="reproduce Fig. 2, Cases 1-3 and Fig. 8 with metrics")
+    paper = sub.add_parser(
+        "paper",
+        help="reproduce Fig. 2, Cases 1-3 and Fig. 8 with metrics (--preset hardware: "
+        "Section V's Cases 1-2 with the hardware preset, beside the ideal loop)",
+    )
     common(paper)
 
     sim = sub.add_parser("simulate", help="one configurable closed-loop run")
     common(sim)
-    sim.add_argument("--controller", default="proposed", choices=sorted(VARIANTS))
-    sim.add_argument("--u-max", type=float, default=None, help="voltage limit in V (default none)")
-    sim.add_argument("--substeps", type=int, default=1, help="RK4 steps per control period")
+    sim.add_argument("--controller", default="proposed", choices=list(CONTROLLERS))
+    sim.add_argument(
+        "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
+    )
+    sim.add_argument(
+        "--substeps", type=int, default=None, help="RK4 steps per control period (preset's)"
+    )
     sim.add_argument("--reference", default="sine", choices=["sine", "setpoint"])
     sim.add_argument(
         "--target",
@@ -88,8 +116,10 @@ def _parser() -> argparse.ArgumentParser:
     common(mc)
     mc.add_argument("--runs", type=int, default=1024, help="number of scenarios (default 1024)")
     mc.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
-    mc.add_argument("--controller", default="proposed", choices=sorted(VARIANTS))
-    mc.add_argument("--u-max", type=float, default=None, help="voltage limit in V (default none)")
+    mc.add_argument("--controller", default="proposed", choices=list(CONTROLLERS))
+    mc.add_argument(
+        "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
+    )
     mc.add_argument(
         "--uncertainty",
         type=float,
@@ -132,15 +162,19 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _sim_config(args, **extra) -> SimConfig:
-    """The ``SimConfig`` of a ``simulate`` or ``montecarlo`` command line."""
-    return SimConfig(
+def _sim_config(args) -> SimConfig:
+    """The ``SimConfig`` of a ``simulate`` or ``montecarlo`` command line: the preset, with
+    the options given on the line replacing its values."""
+    overrides = {"dt": args.dt, "u_max": args.u_max}
+    if getattr(args, "substeps", None) is not None:  # the plant step is then dt / substeps
+        overrides |= {"n_substeps": args.substeps, "plant_dt": None}
+    overrides = {k: v for k, v in overrides.items() if v is not None or k == "plant_dt"}
+    return preset(
+        args.preset,
         t_final=args.t_final,
-        dt=args.dt,
         controller=args.controller,
-        u_max=args.u_max,
         dtype=args.dtype,
-        **extra,
+        **overrides,
     )
 
 
@@ -166,7 +200,7 @@ def _run_montecarlo(args) -> None:
         args.out,
         seed=args.seed,
         n_runs=args.runs,
-        gains=parse_gains(args.gain),
+        gains=parse_gains(args.gain, args.controller),
         cfg=cfg,
         uncertainty=uncertainty,
         chunk_size=args.chunk_size,
@@ -188,11 +222,17 @@ def _run_montecarlo(args) -> None:
 
 
 def _run_paper(args) -> None:
-    from heli_jax.paper import reproduce_paper
+    from heli_jax.paper import reproduce_hardware, reproduce_paper
 
-    reproduce_paper(
-        args.out, t_final=args.t_final, dt=args.dt, dtype=args.dtype, gains=parse_gains(args.gain)
-    )
+    gains = parse_gains(args.gain)
+    if args.preset == "hardware":
+        if args.dt is not None:
+            raise ValueError("--dt does not apply to --preset hardware (its loop runs at 500 Hz)")
+        SimConfig(t_final=args.t_final, dtype=args.dtype, **PRESETS["hardware"])  # validate
+        reproduce_hardware(args.out, t_final=args.t_final, dtype=args.dtype, gains=gains)
+        return
+    dt = 1e-3 if args.dt is None else args.dt
+    reproduce_paper(args.out, t_final=args.t_final, dt=dt, dtype=args.dtype, gains=gains)
 
 
 def _run_simulate(args) -> None:
@@ -202,8 +242,8 @@ def _run_simulate(args) -> None:
     from heli_jax.reference import SetpointReference, SineReference
     from heli_jax.rollout import prepare_inputs, simulate
 
-    gains = parse_gains(args.gain)
-    cfg = _sim_config(args, n_substeps=args.substeps)
+    gains = parse_gains(args.gain, args.controller)
+    cfg = _sim_config(args)
     reference = (
         SineReference()
         if args.reference == "sine"

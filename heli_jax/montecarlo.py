@@ -30,15 +30,15 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from heli_jax.baselines import gains_type
 from heli_jax.batch import Summary, _batch_rollout, padded_size
 from heli_jax.config import SimConfig
-from heli_jax.controller import Gains
 from heli_jax.hysteresis import HysteresisParams
 from heli_jax.outputs import atomic_write_text, save_npz, to_jsonable, write_metadata
 from heli_jax.plant import PlantParams
 from heli_jax.reference import SineReference
 from heli_jax.rollout import prepare_inputs
-from heli_jax.uncertainty import Scenarios, Uncertainty, sample_scenarios
+from heli_jax.uncertainty import Scenarios, Uncertainty, sample_scenarios, scenario_noise_keys
 
 __all__ = ["MonteCarloResult", "monte_carlo", "load_study"]
 
@@ -98,8 +98,12 @@ def _check_args(seed, n_runs, chunk_size, n_record, gains, cfg):
         raise ValueError(f"n_record={n_record!r} must be a non-negative integer")
     if not isinstance(cfg, SimConfig):
         raise ValueError(f"cfg must be a SimConfig, got {type(cfg).__name__}")
-    if not isinstance(gains, Gains):
-        raise ValueError(f"gains must be a Gains, got {type(gains).__name__}")
+    kind = gains_type(cfg.controller)
+    if not isinstance(gains, kind):
+        raise ValueError(
+            f"gains must be a {kind.__name__} for controller={cfg.controller!r}, "
+            f"got {type(gains).__name__}"
+        )
 
 
 def _prepare_folder(out_dir: Path, spec: dict, resume: bool) -> None:
@@ -148,7 +152,7 @@ class _Progress:
 def monte_carlo(
     seed: int,
     n_runs: int,
-    gains: Gains,
+    gains,
     cfg: SimConfig,
     uncertainty: Uncertainty | None = None,
     chunk_size: int | None = None,
@@ -166,8 +170,11 @@ def monte_carlo(
     Args:
       seed: study seed (non-negative int).
       n_runs: number of scenarios.
-      gains: controller constants shared by all runs.
-      cfg: static settings (horizon, controller, saturation, dtype...).
+      gains: controller constants shared by all runs (``Gains``, or the baseline's gains
+        for ``cfg.controller`` in ``"lqr"``, ``"pd"``, ``"smc"``).
+      cfg: static settings (horizon, controller, saturation, dtype, hardware effects...).
+        Sensor noise of scenario i is seeded by ``uncertainty.scenario_noise_keys(seed, [i])``,
+        a key of its own scenario key, so it too is independent of the chunking.
       uncertainty: scenario distribution, ``Uncertainty()`` (+-20%) by default.
       chunk_size: runs per chunk (default ``min(n_runs, 1024 * devices)``). The compiled
         batch is the chunk padded to ``batch.padded_size`` (whole groups of 16 runs per
@@ -248,9 +255,10 @@ def monte_carlo(
             gains, cfg, scen.plant, model, scen.hysteresis, scen.x0, reference, batch_shape=(batch,)
         )
         g, p, m, h, x0, ref = inputs
-        p, h, x0 = jax.device_put((p, h, x0), sharded)
         g, m, ref = jax.device_put((g, m, ref), replicated)
-        summary, (t_rec, z1_rec, _) = _batch_rollout(cfg, RECORD_EVERY, g, p, m, h, x0, ref)
+        keys = scenario_noise_keys(seed, indices) if cfg.hardware.noisy else None
+        p, h, x0, keys = jax.device_put((p, h, x0, keys), sharded)
+        summary, (t_rec, z1_rec, _) = _batch_rollout(cfg, RECORD_EVERY, g, p, m, h, x0, ref, keys)
         keep = max(0, min(n_valid, n_record - c * chunk))
         part = _to_numpy(scen, summary, n_valid, t_rec, z1_rec[:keep])
         if path is not None:

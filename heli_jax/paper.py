@@ -1,4 +1,5 @@
-"""Reproduction of the paper's Section IV: Fig. 2, Cases 1-3 (Figs. 3, 4, 9) and Fig. 8."""
+"""Reproduction of the paper's Section IV (Fig. 2, Cases 1-3: Figs. 3, 4, 9, and Fig. 8) and of
+its Section V experiments (Cases 1-2: Figs. 6, 7, 8) with the ``"hardware"`` preset."""
 
 from __future__ import annotations
 
@@ -10,16 +11,22 @@ from pathlib import Path
 
 import numpy as np
 
-from heli_jax.config import SimConfig
+from heli_jax.config import PRESETS, SimConfig, preset
 from heli_jax.controller import Gains
 from heli_jax.hysteresis import HysteresisParams, hysteresis_response
 from heli_jax.metrics import metrics_markdown, trajectory_metrics
 from heli_jax.outputs import atomic_write_text, save_npz, write_metadata
-from heli_jax.plotting import plot_case, plot_error_comparison, plot_hysteresis_loop, save_figure
+from heli_jax.plotting import (
+    plot_case,
+    plot_error_comparison,
+    plot_error_overlay,
+    plot_hysteresis_loop,
+    save_figure,
+)
 from heli_jax.reference import SineReference
 from heli_jax.rollout import simulate
 
-__all__ = ["PAPER_CASES", "reproduce_paper"]
+__all__ = ["PAPER_CASES", "HARDWARE_CASES", "reproduce_paper", "reproduce_hardware"]
 
 PAPER_CASES = {
     "case1": ("proposed", "fig3_case1.png", "Case 1: proposed control (Fig. 3)"),
@@ -31,6 +38,16 @@ PAPER_CASES = {
     "case3": ("adaptive", "fig9_case3.png", "Case 3: adaptive control, no NN (Fig. 9)"),
 }
 """Case name -> (controller, figure file, title)."""
+
+HARDWARE_CASES = {
+    "case1": ("proposed", "fig6_case1_hardware.png", "Case 1: proposed control (Fig. 6)"),
+    "case2": (
+        "no_hysteresis_comp",
+        "fig7_case2_hardware.png",
+        "Case 2: without hysteresis compensation (Fig. 7)",
+    ),
+}
+"""Section V's experiments: case name -> (controller, figure file, title)."""
 
 
 def reproduce_paper(
@@ -127,6 +144,109 @@ def reproduce_paper(
     ratio_lines = "".join(
         f"- RMS z1 over {t_steady:g}-{t_final:g} s, {name} / case1: pitch {r[0]:.3f}, "
         f"yaw {r[1]:.3f}\n"
+        for name, r in ratios.items()
+    )
+    atomic_write_text(out / "metrics.md", table + "\n" + ratio_lines)
+    log(f"wrote {out / 'metrics.md'}, {out / 'metrics.json'}")
+    return result
+
+
+def reproduce_hardware(
+    out_dir: str | os.PathLike,
+    *,
+    t_final: float = 20.0,
+    dtype: str = "float64",
+    gains: Gains = Gains(),
+    log: Callable[[str], None] = print,
+) -> dict:
+    """Section V's Cases 1-2 under the ``"hardware"`` preset, beside the ideal-sensing runs.
+
+    Each case runs twice: with ``preset("hardware")`` (500 Hz, 24 V, delay, encoders,
+    filtered-derivative rates, noise, disturbance; see ``config.PRESETS``) and with
+    ``preset("ideal")`` (Section IV's loop). Writes ``fig6_case1_hardware.png``,
+    ``fig7_case2_hardware.png``, ``fig8_error_comparison_hardware.png`` (Case 1 against
+    Case 2 on hardware), ``ideal_vs_hardware.png``, ``metrics.md``, ``metrics.json``,
+    ``trajectories.npz`` and ``metadata.json`` into ``out_dir``.
+
+    Returns:
+      The metrics dict written to ``metrics.json``: ``cases`` keyed
+      ``"<case> <preset>"`` and the hardware / ideal ratios of the steady RMS error.
+    """
+    t_steady = t_final / 2
+    configs = {
+        (name, kind): preset(kind, t_final=t_final, controller=ctrl, dtype=dtype)
+        for name, (ctrl, _, _) in HARDWARE_CASES.items()
+        for kind in ("ideal", "hardware")
+    }
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_metadata(
+        out,
+        {
+            "cases": {f"{n} {k}": c for (n, k), c in configs.items()},
+            "presets": PRESETS,
+            "gains": gains,
+            "reference": SineReference(),
+            "t_steady": t_steady,
+        },
+        seed=0,
+    )
+    trajs, rows = {}, {}
+    for (name, kind), cfg in configs.items():
+        start = time.perf_counter()
+        traj = simulate(gains, cfg, noise_key=0)
+        key = f"{name} {kind}"
+        rows[key] = trajectory_metrics(traj, t_steady)
+        trajs[key] = traj
+        message = f"{key}: {time.perf_counter() - start:.1f} s, status {rows[key]['status_text']}"
+        if kind == "hardware":
+            fig_name, title = HARDWARE_CASES[name][1:]
+            save_figure(plot_case(traj, gains.q, f"{title}, hardware preset"), out / fig_name)
+            message += f", wrote {out / fig_name}"
+        log(message)
+
+    save_figure(
+        plot_error_comparison(
+            {
+                "with hysteresis compensation (Case 1)": trajs["case1 hardware"],
+                "without hysteresis compensation (Case 2)": trajs["case2 hardware"],
+            },
+            gains.q,
+            "Tracking error with and without hysteresis compensation, hardware preset (Fig. 8)",
+        ),
+        out / "fig8_error_comparison_hardware.png",
+    )
+    save_figure(
+        plot_error_overlay(
+            {f"Case 1, {kind}": trajs[f"case1 {kind}"] for kind in ("ideal", "hardware")},
+            gains.q,
+            "Case 1: ideal sensing (Section IV loop) against the hardware preset",
+        ),
+        out / "ideal_vs_hardware.png",
+    )
+    save_npz(
+        out / "trajectories.npz",
+        **{
+            f"{name.replace(' ', '_')}_{field}": getattr(tr, field)
+            for name, tr in trajs.items()
+            for field in ("t", "x", "x_d", "z1", "u", "u_act")
+        },
+    )
+    ratios = {
+        name: (
+            np.asarray(rows[f"{name} hardware"]["rms_z1_steady"])
+            / np.asarray(rows[f"{name} ideal"]["rms_z1_steady"])
+        ).tolist()
+        for name in HARDWARE_CASES
+    }
+    result = {"cases": rows, "rms_z1_steady_ratio_hardware_to_ideal": ratios}
+    atomic_write_text(out / "metrics.json", json.dumps(result, indent=2) + "\n")
+    table = metrics_markdown(
+        {f"{k} ({HARDWARE_CASES[k.split()[0]][0]})": m for k, m in rows.items()}, t_steady
+    )
+    ratio_lines = "".join(
+        f"- RMS z1 over {t_steady:g}-{t_final:g} s, {name} hardware / ideal: pitch {r[0]:.2f}, "
+        f"yaw {r[1]:.2f}\n"
         for name, r in ratios.items()
     )
     atomic_write_text(out / "metrics.md", table + "\n" + ratio_lines)

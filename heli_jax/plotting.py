@@ -16,6 +16,7 @@ __all__ = [
     "plot_hysteresis_loop",
     "plot_case",
     "plot_error_comparison",
+    "plot_error_overlay",
     "plot_quantile_bands",
     "plot_histograms",
     "plot_failure_vs_level",
@@ -123,6 +124,26 @@ def plot_error_comparison(trajs: dict[str, Trajectory], q, title: str):
             ax.legend(fontsize=7)
     for ax in axes[-1]:
         ax.set_xlabel("t (s)")
+    fig.suptitle(title)
+    return fig
+
+
+def plot_error_overlay(trajs: dict[str, Trajectory], q, title: str):
+    """Tracking errors of several runs overlaid, one panel per axis, with the bounds +-q;
+    the runs may have different sample times (e.g. ideal and hardware control rates)."""
+    q = np.asarray(q)
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True, constrained_layout=True)
+    for i, (name, _, idx) in enumerate(_AXES):
+        ax = axes[i]
+        for j, (label, traj) in enumerate(trajs.items()):
+            ax.plot(
+                np.asarray(traj.t), np.asarray(traj.z1)[:, i], lw=0.9, color=f"C{j}", label=label
+            )
+        ax.set_ylabel(rf"$z_{{{idx}}}$ (rad)")
+        ax.set_title(f"{name} error (bound $\\pm${float(q[i]):g} rad off scale)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[-1].set_xlabel("t (s)")
     fig.suptitle(title)
     return fig
 

@@ -39,6 +39,7 @@ __all__ = [
     "Scenarios",
     "in_assumptions",
     "sample_scenarios",
+    "scenario_noise_keys",
 ]
 
 KINDS = ("uniform", "normal", "truncnormal")
@@ -220,6 +221,14 @@ def sample_scenario(
         _field_key(key, "x0.rates"), (2,), dtype, -1.0, 1.0
     )
     return plant_out, hyst_out, jnp.concatenate([angles, rates])
+
+
+def scenario_noise_keys(seed: int, indices):
+    """(n,) sensor-noise keys of scenarios ``indices`` of ``seed``: a key derived from each
+    scenario's own key ``fold_in(key(seed), i)`` (not from its batch position)."""
+    base = jax.random.key(seed)
+    indices = jnp.asarray(indices, jnp.uint32)
+    return jax.vmap(lambda i: _field_key(jax.random.fold_in(base, i), "sensor.noise"))(indices)
 
 
 def sample_scenarios(
