@@ -241,7 +241,7 @@ def test_bad_hardware_input_names_the_field(make, field):
     [
         (["simulate", "--preset", "lab"], "preset"),
         (["simulate", "--controller", "lqr", "--gain", "k=1"], "'k'"),
-        (["simulate", "--preset", "hardware", "--dt", "1.2e-3"], "plant_dt"),
+        (["simulate", "--preset", "hardware", "--dt", "1.25e-3"], "plant_dt"),
         (["montecarlo", "--controller", "pid"], "controller"),
         (["paper", "--preset", "hardware", "--dt", "1e-3"], "--dt"),
     ],
