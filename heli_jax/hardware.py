@@ -52,6 +52,8 @@ __all__ = [
     "filter_coefficient",
     "filtered_derivative",
     "disturbance_torque",
+    "read_angles",
+    "measure",
     "AERO_ENCODER_COUNTS",
 ]
 
@@ -202,6 +204,43 @@ def filtered_derivative(y, state: SensorState, a, dt):
     """
     v = a * state.v + (1.0 - a) * (y - state.y_prev) / dt
     return v, SensorState(y_prev=y, v=v)
+
+
+def read_angles(hardware: Hardware, x):
+    """(2,) angles an encoder reads from the (4,) state: quantised, or exact (rad)."""
+    if hardware.encoder_counts is None:
+        return x[:2]
+    return quantise(x[:2], hardware.encoder_counts)
+
+
+def measure(hardware: Hardware, x, k, sensor: SensorState | None, noise_key, pole, dt):
+    """The state the controller sees at ``t_k`` (module docstring), and the filter state.
+
+    Args:
+      hardware: the settings (static).
+      x: (4,) true state at ``t_k``.
+      k: () integer sample index; the noise of sample k is drawn from
+        ``fold_in(noise_key, k)`` (4 standard normals: angles, then rates).
+      sensor: velocity-filter state (``None`` without ``velocity_cutoff``).
+      noise_key: the run's key (unused without noise).
+      pole: filter pole ``filter_coefficient(velocity_cutoff, dt)``, or ``None``.
+      dt: sample period (s).
+
+    Returns:
+      ``(x_meas (4,), sensor_next)``. With ideal sensing ``x`` itself is returned.
+    """
+    if hardware.ideal_sensing:
+        return x, sensor
+    if hardware.noisy:
+        noise = jax.random.normal(jax.random.fold_in(noise_key, k), (4,), x.dtype)
+    angles, rates = read_angles(hardware, x), x[2:]
+    if hardware.angle_noise > 0:
+        angles = angles + hardware.angle_noise * noise[:2]
+    if hardware.velocity_cutoff is not None:
+        rates, sensor = filtered_derivative(angles, sensor, pole, dt)
+    elif hardware.rate_noise > 0:
+        rates = rates + hardware.rate_noise * noise[2:]
+    return jnp.concatenate([angles, rates]), sensor
 
 
 def disturbance_torque(hardware: Hardware, t):

@@ -52,8 +52,8 @@ from heli_jax.hardware import (
     SensorState,
     disturbance_torque,
     filter_coefficient,
-    filtered_derivative,
-    quantise,
+    measure,
+    read_angles,
 )
 from heli_jax.hysteresis import HysteresisParams, hysteresis_step
 from heli_jax.integrator import rk4
@@ -80,7 +80,11 @@ class Trajectory(NamedTuple):
     """Sampled closed-loop trajectory, T = n_steps + 1 samples at ``t_k = k dt``.
 
     ``u[k]`` and ``u_act[k]`` are the (saturated) command and the actuator output
-    applied over ``[t_k, t_k+1)``; the last sample's are computed but not applied.
+    applied over ``[t_k, t_k+1)``; the last sample's are computed but not applied. With
+    ``Hardware.delay`` the command applied at ``t_k`` is the one computed at ``t_{k-1}``.
+    ``z1`` is the true tracking error; ``z2`` is the controller's (from the measured state).
+    For a baseline controller ``z2`` is the rate error ``x_2 - x_d_dot`` and
+    ``W_hat_norm``, ``varpi_hat``, ``omega_hat`` are 0.
     """
 
     t: ArrayLike
@@ -90,9 +94,9 @@ class Trajectory(NamedTuple):
     x_d: ArrayLike
     """(T, 2) desired angles (rad)."""
     z1: ArrayLike
-    """(T, 2) tracking error x_1 - x_d (rad)."""
+    """(T, 2) tracking error x_1 - x_d of the true state (rad)."""
     z2: ArrayLike
-    """(T, 2) velocity error x_2 - alpha (rad/s)."""
+    """(T, 2) velocity error x_2 - alpha as the controller computed it (rad/s)."""
     u: ArrayLike
     """(T, 2) command [V_p, V_y] after saturation (V)."""
     u_act: ArrayLike
@@ -365,11 +369,9 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
         centres = jnp.asarray(rbf_centres(cfg.n_nodes, 8, cfg.rbf_centre_range), dtype)
     if hw.noisy and noise_key is None:
         raise ValueError("noise_key is required when cfg.hardware draws sensor noise")
+    pole = None
     if hw.velocity_cutoff is not None:
         pole = jnp.asarray(filter_coefficient(hw.velocity_cutoff, cfg.dt), dtype)
-
-    def read_angles(x):
-        return x[:2] if hw.encoder_counts is None else quantise(x[:2], hw.encoder_counts)
 
     def init(x0) -> LoopState:
         zeros2 = jnp.zeros(2, dtype)
@@ -379,26 +381,11 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
             ctrl0 = baseline.init(dtype)
         hw0 = HardwareState(
             pending=zeros2 if hw.delay else None,
-            sensor=None if hw.velocity_cutoff is None else SensorState(read_angles(x0), zeros2),
+            sensor=None if hw.velocity_cutoff is None else SensorState(read_angles(hw, x0), zeros2),
         )
         return LoopState(
             x0, zeros2, zeros2, ctrl0, jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, dtype), hw0
         )
-
-    def measure(x, k, sensor):
-        """The state the controller sees at t_k, and the next filter state."""
-        if hw.ideal_sensing:
-            return x, sensor
-        if hw.noisy:
-            noise = jax.random.normal(jax.random.fold_in(noise_key, k), (4,), dtype)
-        angles, rates = read_angles(x), x[2:]
-        if hw.angle_noise > 0:
-            angles = angles + hw.angle_noise * noise[:2]
-        if hw.velocity_cutoff is not None:
-            rates, sensor = filtered_derivative(angles, sensor, pole, dt)
-        elif hw.rate_noise > 0:
-            rates = rates + hw.rate_noise * noise[2:]
-        return jnp.concatenate([angles, rates]), sensor
 
     def control(x_meas, ref, ctrl):
         """Command, recorded errors, next controller state, values to check, records."""
@@ -418,7 +405,7 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
         alive = status == 0
         t = k.astype(dtype) * dt
         ref = reference(t)
-        x_meas, sensor_next = measure(x, k, hw_state.sensor)
+        x_meas, sensor_next = measure(hw, x, k, hw_state.sensor, noise_key, pole, dt)
         u, z1, z2, ctrl_next, checked_ctrl, records = control(x_meas, ref, ctrl)
         if not hw.ideal_sensing:  # record the true tracking error, not the measured one
             z1 = x[:2] - ref[0]
