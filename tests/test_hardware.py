@@ -281,3 +281,14 @@ def test_cli_simulate_baseline_with_hardware_preset(tmp_path, capsys):
     argv = ["simulate", "--out", str(out), "--preset", "hardware", "--controller", "lqr"]
     assert main([*argv, "--t-final", "0.5"]) == 0
     assert "status: ok" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("section", ["Hardware-realistic loop", "Baselines and comparison"])
+def test_readme_examples_run(section):
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    start = text.index(f"## {section}\n")
+    body = text[start : text.find("\n## ", start + 1)]
+    block = body.split("```python\n")[1].split("```")[0]
+    exec(compile("import heli_jax as hj\n" + block, section, "exec"), {})
