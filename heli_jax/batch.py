@@ -19,7 +19,7 @@ from jax.typing import ArrayLike
 
 from heli_jax.config import SimConfig
 from heli_jax.controller import Gains
-from heli_jax.rollout import closed_loop, prepare_inputs
+from heli_jax.rollout import closed_loop, noise_keys, prepare_inputs
 
 __all__ = ["Summary", "simulate_batch", "padded_size", "summary_rollout"]
 
@@ -70,11 +70,13 @@ def simulate_batch(
     model=None,
     reference=None,
     record_every: int | None = None,
+    noise_key=None,
 ):
     """Simulate n scenarios and return their per-run ``Summary``.
 
     Args:
-      gains: shared controller constants (unbatched; may be traced).
+      gains: shared controller constants (unbatched; may be traced): ``Gains``, or the
+        baseline's gains for ``cfg.controller`` in ``"lqr"``, ``"pd"``, ``"smc"``.
       cfg: static settings.
       plant: true plants, every field with a leading axis n.
       hysteresis: true hysteresis, every field (n,) or (n, 2).
@@ -83,6 +85,9 @@ def simulate_batch(
       reference: shared reference (unbatched), ``SineReference()`` by default.
       record_every: if set, also return the decimated trajectory: samples
         ``z1``, ``u`` at ``t = j * record_every * dt``.
+      noise_key: sensor-noise seeds (with ``cfg.hardware`` noise only): an (n,) array of
+        keys, one per run, or one int / key from which run i gets ``fold_in(key, i)``
+        (default seed 0).
 
     Returns:
       ``Summary``, or ``(Summary, (t (T',), z1 (n, T', 2), u (n, T', 2)))`` with
@@ -95,12 +100,13 @@ def simulate_batch(
     gains, plant, model, hysteresis, x0, reference = prepare_inputs(
         gains, cfg, plant, model, hysteresis, x0, reference, batch_shape=(n,)
     )
+    keys = noise_keys(cfg, noise_key, n)
     n_pad = padded_size(n)
-    plant, hysteresis, x0 = jax.tree.map(
+    plant, hysteresis, x0, keys = jax.tree.map(
         lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], n_pad - n, axis=0)]),
-        (plant, hysteresis, x0),
+        (plant, hysteresis, x0, keys),
     )
-    out = _batch_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, reference)
+    out = _batch_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, reference, keys)
     if record_every is None:
         return jax.tree.map(lambda a: a[:n], out)
     summary, (t, z1, u) = out
@@ -133,13 +139,23 @@ def _batch_size(x0) -> int:
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
-def _batch_rollout(cfg: SimConfig, record_every, gains, plant, model, hysteresis, x0, reference):
-    def one(plant_i, hysteresis_i, x0_i):
+def _batch_rollout(
+    cfg: SimConfig, record_every, gains, plant, model, hysteresis, x0, reference, noise_key=None
+):
+    def one(plant_i, hysteresis_i, x0_i, key_i):
         return summary_rollout(
-            cfg, gains, plant_i, model, hysteresis_i, x0_i, reference, record_every=record_every
+            cfg,
+            gains,
+            plant_i,
+            model,
+            hysteresis_i,
+            x0_i,
+            reference,
+            key_i,
+            record_every=record_every,
         )
 
-    out = jax.vmap(one)(plant, hysteresis, x0)
+    out = jax.vmap(one)(plant, hysteresis, x0, noise_key)
     if record_every is None:
         return out
     summary, (t, z1, u) = out
@@ -154,6 +170,7 @@ def summary_rollout(
     hysteresis,
     x0,
     reference,
+    noise_key=None,
     *,
     record_every: int | None = None,
     checkpoint_every: int | None = None,
@@ -174,11 +191,13 @@ def summary_rollout(
       (``stop_gradient`` on the carry); each window still sees the gains directly, and
       the first one the initial state's dependence on them (``omega_hat0``...). It
       bounds the growth of gradients in a loop whose linearisation is unstable (a
-      saturated, chattering loop) at the price of a bias. W must be a multiple of B when both are set.
+      saturated, chattering loop) at the price of a bias. W must be a multiple of B
+      when both are set.
 
     Args:
       cfg: static settings.
       gains, plant, model, hysteresis, x0, reference: one scenario, prepared.
+      noise_key: the run's sensor-noise key (with ``cfg.hardware`` noise only).
       record_every: also return ``(t, z1, u)`` sampled every ``record_every`` periods;
         not combined with the two gradient options.
 
@@ -186,7 +205,7 @@ def summary_rollout(
       ``Summary`` with scalar / (2,) fields, or ``(Summary, record)``.
     """
     dtype = jnp.dtype(cfg.dtype)
-    init, step = closed_loop(cfg, gains, plant, model, hysteresis, reference)
+    init, step = closed_loop(cfg, gains, plant, model, hysteresis, reference, noise_key)
     n_samples = cfg.n_steps + 1
     zeros2 = jnp.zeros(2, dtype)
     u_lim = jnp.inf if cfg.u_max is None else cfg.u_max

@@ -11,8 +11,10 @@ import json
 import sys
 from pathlib import Path
 
-from heli_jax.config import SimConfig
-from heli_jax.controller import VARIANTS, Gains
+import numpy as np
+
+from heli_jax.baselines import CONTROLLERS, default_gains
+from heli_jax.config import PRESETS, SimConfig, preset
 
 __all__ = ["main"]
 
@@ -31,26 +33,37 @@ def _floats(text: str) -> tuple[float, ...]:
         ) from None
 
 
-def parse_gains(items: list[str], base: Gains | None = None) -> Gains:
-    """``["k=40,40", "b1=0.2"]`` -> ``base`` (default ``Gains()``) with those fields replaced."""
+def parse_gains(items: list[str], controller: str = "proposed", base=None):
+    """``["k=40,40", "b1=0.2"]`` -> ``base`` (default: the default gains of ``controller``)
+    with those fields replaced (a matrix field such as the LQR's ``K`` takes its entries
+    row by row)."""
+    gains = default_gains(controller) if base is None else base
     updates = {}
     for item in items:
         name, sep, value = item.partition("=")
         if not sep:
             raise ValueError(f"--gain {item!r} must look like NAME=VALUE[,VALUE]")
-        if name not in Gains._fields:
-            raise ValueError(f"unknown gain {name!r}; choose from {', '.join(Gains._fields)}")
+        if name not in gains._fields:
+            raise ValueError(
+                f"unknown gain {name!r} for controller {controller!r}; "
+                f"choose from {', '.join(gains._fields)}"
+            )
         values = _floats(value)
-        updates[name] = values[0] if len(values) == 1 else values
-    return (Gains() if base is None else base)._replace(**updates)
+        shape = np.shape(getattr(gains, name))
+        if len(shape) == 2 and len(values) == np.prod(shape):
+            updates[name] = np.reshape(values, shape)
+        else:
+            updates[name] = values[0] if len(values) == 1 else values
+    return gains._replace(**updates)
 
 
-def _gains(args) -> Gains:
-    """The gains of a command line: ``--gains FILE`` (default the paper's), then ``--gain``."""
+def _gains(args):
+    """The gains of a command line: ``--gains FILE`` (default: the controller's default
+    gains), then the ``--gain`` overrides."""
     from heli_jax.gains_io import load_gains
 
     base = None if args.gains is None else load_gains(args.gains)
-    return parse_gains(args.gain, base)
+    return parse_gains(args.gain, getattr(args, "controller", "proposed"), base)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -60,14 +73,23 @@ def _parser() -> argparse.ArgumentParser:
     def common(p):
         p.add_argument("--out", required=True, type=Path, help="output folder (created)")
         p.add_argument("--t-final", type=float, default=20.0, help="horizon in s (default 20)")
-        p.add_argument("--dt", type=float, default=1e-3, help="control period in s (default 1e-3)")
+        p.add_argument(
+            "--dt", type=float, default=None, help="control period in s (default: the preset's)"
+        )
         p.add_argument("--dtype", default="float64", choices=["float64", "float32"])
         p.add_argument(
             "--gain",
             action="append",
             default=[],
             metavar="NAME=V[,V]",
-            help="override a Gains field, e.g. --gain k=40,40 (repeatable)",
+            help="override a gains field, e.g. --gain k=40,40 (repeatable)",
+        )
+        p.add_argument(
+            "--preset",
+            default="ideal",
+            choices=list(PRESETS),
+            help="ideal (Section IV, 1 kHz, 1 ms) or hardware (Section V: 500 Hz, 24 V, "
+            "delay, encoders, estimated rates, noise, disturbance)",
         )
         p.add_argument(
             "--gains",
@@ -77,14 +99,22 @@ def _parser() -> argparse.ArgumentParser:
             help="start from the gains in this JSON file (hj.save_gains / heli-jax tune)",
         )
 
-    paper = sub.add_parser("paper", help="reproduce Fig. 2, Cases 1-3 and Fig. 8 with metrics")
+    paper = sub.add_parser(
+        "paper",
+        help="reproduce Fig. 2, Cases 1-3 and Fig. 8 with metrics (--preset hardware: "
+        "Section V's Cases 1-2 with the hardware preset, beside the ideal loop)",
+    )
     common(paper)
 
     sim = sub.add_parser("simulate", help="one configurable closed-loop run")
     common(sim)
-    sim.add_argument("--controller", default="proposed", choices=sorted(VARIANTS))
-    sim.add_argument("--u-max", type=float, default=None, help="voltage limit in V (default none)")
-    sim.add_argument("--substeps", type=int, default=1, help="RK4 steps per control period")
+    sim.add_argument("--controller", default="proposed", choices=list(CONTROLLERS))
+    sim.add_argument(
+        "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
+    )
+    sim.add_argument(
+        "--substeps", type=int, default=None, help="RK4 steps per control period (preset's)"
+    )
     sim.add_argument("--reference", default="sine", choices=["sine", "setpoint"])
     sim.add_argument(
         "--target",
@@ -103,8 +133,10 @@ def _parser() -> argparse.ArgumentParser:
     common(mc)
     mc.add_argument("--runs", type=int, default=1024, help="number of scenarios (default 1024)")
     mc.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
-    mc.add_argument("--controller", default="proposed", choices=sorted(VARIANTS))
-    mc.add_argument("--u-max", type=float, default=None, help="voltage limit in V (default none)")
+    mc.add_argument("--controller", default="proposed", choices=list(CONTROLLERS))
+    mc.add_argument(
+        "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
+    )
     mc.add_argument(
         "--uncertainty",
         type=float,
@@ -153,15 +185,19 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _sim_config(args, **extra) -> SimConfig:
-    """The ``SimConfig`` of a ``simulate`` or ``montecarlo`` command line."""
-    return SimConfig(
+def _sim_config(args) -> SimConfig:
+    """The ``SimConfig`` of a ``simulate`` or ``montecarlo`` command line: the preset, with
+    the options given on the line replacing its values."""
+    overrides = {"dt": args.dt, "u_max": args.u_max}
+    if getattr(args, "substeps", None) is not None:  # the plant step is then dt / substeps
+        overrides |= {"n_substeps": args.substeps, "plant_dt": None}
+    overrides = {k: v for k, v in overrides.items() if v is not None or k == "plant_dt"}
+    return preset(
+        args.preset,
         t_final=args.t_final,
-        dt=args.dt,
         controller=args.controller,
-        u_max=args.u_max,
         dtype=args.dtype,
-        **extra,
+        **overrides,
     )
 
 
@@ -209,11 +245,17 @@ def _run_montecarlo(args) -> None:
 
 
 def _run_paper(args) -> None:
-    from heli_jax.paper import reproduce_paper
+    from heli_jax.paper import reproduce_hardware, reproduce_paper
 
-    reproduce_paper(
-        args.out, t_final=args.t_final, dt=args.dt, dtype=args.dtype, gains=_gains(args)
-    )
+    gains = _gains(args)
+    if args.preset == "hardware":
+        if args.dt is not None:
+            raise ValueError("--dt does not apply to --preset hardware (its loop runs at 500 Hz)")
+        SimConfig(t_final=args.t_final, dtype=args.dtype, **PRESETS["hardware"])  # validate
+        reproduce_hardware(args.out, t_final=args.t_final, dtype=args.dtype, gains=gains)
+        return
+    dt = 1e-3 if args.dt is None else args.dt
+    reproduce_paper(args.out, t_final=args.t_final, dt=dt, dtype=args.dtype, gains=gains)
 
 
 def _run_simulate(args) -> None:
@@ -224,7 +266,7 @@ def _run_simulate(args) -> None:
     from heli_jax.rollout import prepare_inputs, simulate
 
     gains = _gains(args)
-    cfg = _sim_config(args, n_substeps=args.substeps)
+    cfg = _sim_config(args)
     reference = (
         SineReference()
         if args.reference == "sine"

@@ -58,7 +58,7 @@ from heli_jax.outputs import (
 )
 from heli_jax.reference import SineReference
 from heli_jax.rollout import prepare_inputs
-from heli_jax.uncertainty import Uncertainty, sample_scenarios
+from heli_jax.uncertainty import Uncertainty, sample_scenarios, scenario_noise_keys
 
 __all__ = [
     "TUNABLE",
@@ -432,38 +432,40 @@ class Objective:
         checkpoint_every, truncate_every = config.blocks()
         param, weights = config.parametrisation, config.weights
 
-        def one_cost(theta, plant, hysteresis, x0, options):
+        def one_cost(theta, plant, hysteresis, x0, key, options):
             gains = param.gains(theta, self._base)
             gains = gains._replace(
                 **{f: jnp.asarray(getattr(gains, f), cfg.dtype) for f in param.names}
             )
             summary = summary_rollout(
-                cfg, gains, plant, self._model, hysteresis, x0, self._ref, **options
+                cfg, gains, plant, self._model, hysteresis, x0, self._ref, key, **options
             )
             return run_cost(summary, gains.q, cfg.u_max, cfg.t_final, weights), summary
 
         grad_options = {"checkpoint_every": checkpoint_every, "truncate_every": truncate_every}
 
-        def value(theta, plant, hysteresis, x0):
-            costs, summary = jax.vmap(one_cost, (None, 0, 0, 0, None))(
-                theta, plant, hysteresis, x0, {}
+        def value(theta, plant, hysteresis, x0, key):
+            costs, summary = jax.vmap(one_cost, (None, 0, 0, 0, 0, None))(
+                theta, plant, hysteresis, x0, key, {}
             )
             return aggregate(costs, weights), costs, summary
 
-        def per_run(theta, plant, hysteresis, x0):
+        def per_run(theta, plant, hysteresis, x0, key):
             if config.grad_mode == "reverse":
                 f = jax.value_and_grad(
-                    lambda th: one_cost(th, plant, hysteresis, x0, grad_options)[0]
+                    lambda th: one_cost(th, plant, hysteresis, x0, key, grad_options)[0]
                 )
                 return f(theta)
             jac, cost = jax.jacfwd(
-                lambda th: (lambda c: (c, c))(one_cost(th, plant, hysteresis, x0, grad_options)[0]),
+                lambda th: (lambda c: (c, c))(
+                    one_cost(th, plant, hysteresis, x0, key, grad_options)[0]
+                ),
                 has_aux=True,
             )(theta)
             return cost, jac
 
-        def value_and_grad(theta, plant, hysteresis, x0):
-            costs, grads = jax.vmap(per_run, (None, 0, 0, 0))(theta, plant, hysteresis, x0)
+        def value_and_grad(theta, plant, hysteresis, x0, key):
+            costs, grads = jax.vmap(per_run, (None, 0, 0, 0, 0))(theta, plant, hysteresis, x0, key)
             total, info = combine_run_gradients(costs, grads, weights, config.per_run_clip)
             return aggregate(costs, weights), total, info
 
@@ -471,7 +473,8 @@ class Objective:
         self._value_and_grad = jax.jit(value_and_grad)
 
     def scenarios(self, seed: int, indices):
-        """Prepared (plant, hysteresis, x0) of scenarios ``indices`` of ``seed``."""
+        """Prepared ``(plant, hysteresis, x0, noise keys)`` of scenarios ``indices`` of ``seed``
+        (the keys are None without sensor noise); as ``monte_carlo`` draws them."""
         cfg = self.config
         scen = sample_scenarios(
             seed, indices, cfg.uncertainty, plant=self.model, q=cfg.initial.q, x_d0=self._x_d0
@@ -487,7 +490,8 @@ class Objective:
             self.reference,
             batch_shape=(n,),
         )
-        return plant, hyst, x0
+        keys = scenario_noise_keys(seed, indices) if cfg.sim.hardware.noisy else None
+        return plant, hyst, x0, keys
 
     def value(self, theta, seed: int, indices):
         return self._value(theta, *self.scenarios(seed, indices))
@@ -728,7 +732,9 @@ def tuning_report(result: TuneResult, config: TuneConfig, out_dir, reference=Non
         plot_gain_trajectories(result.history, param.labels(), "Tuned gains"), out / "gains.png"
     )
     objective = Objective(config, reference=reference)
-    plant, hyst, x0 = objective.scenarios(config.validation_seed, np.arange(config.n_validation))
+    plant, hyst, x0, keys = objective.scenarios(
+        config.validation_seed, np.arange(config.n_validation)
+    )
     for name, gains in (("initial", config.initial), ("tuned", result.gains)):
         _, (t, z1, _) = simulate_batch(
             gains,
@@ -738,6 +744,7 @@ def tuning_report(result: TuneResult, config: TuneConfig, out_dir, reference=Non
             x0=x0,
             reference=reference,
             record_every=20,
+            noise_key=keys,
         )
         save_figure(
             plot_quantile_bands(
