@@ -191,8 +191,8 @@ def summary_rollout(
       (``stop_gradient`` on the carry); each window still sees the gains directly, and
       the first one the initial state's dependence on them (``omega_hat0``...). It
       bounds the growth of gradients in a loop whose linearisation is unstable (a
-      saturated, chattering loop) at the price of a bias. W must be a multiple of B
-      when both are set.
+      saturated, chattering loop) at the price of a bias. When both are set, one of
+      B and W must be a multiple of the other.
 
     Args:
       cfg: static settings.
@@ -258,7 +258,12 @@ def summary_rollout(
 
 def _scan_blocks(accumulate, carry0, n_samples: int, checkpoint_every, truncate_every):
     """Run ``accumulate`` over k = 0..n_samples-1 (padded to whole blocks; ``accumulate``
-    ignores k >= n_samples) with the checkpointing / truncation of ``summary_rollout``."""
+    ignores k >= n_samples) with the checkpointing / truncation of ``summary_rollout``.
+
+    Layout: blocks of B periods (under ``jax.checkpoint``), each a scan over units of
+    U = min(B, W) periods; a unit that starts at a truncation boundary (k = j W, j >= 1)
+    starts from a ``stop_gradient`` of the loop state.
+    """
     for name, value in (("checkpoint_every", checkpoint_every), ("truncate_every", truncate_every)):
         if value is not None and not (isinstance(value, int) and value >= 1):
             raise ValueError(f"{name}={value!r} must be a positive integer or None")
@@ -268,24 +273,31 @@ def _scan_blocks(accumulate, carry0, n_samples: int, checkpoint_every, truncate_
         )
         return carry
     block_len = checkpoint_every or truncate_every
-    if truncate_every is not None and truncate_every % block_len:
+    window = truncate_every or block_len
+    if block_len % window and window % block_len:
         raise ValueError(
-            f"truncate_every={truncate_every} must be a multiple of checkpoint_every={block_len}"
+            f"truncate_every={truncate_every} and checkpoint_every={checkpoint_every}: one "
+            "must be a multiple of the other"
         )
-    per_window = 1 if truncate_every is None else truncate_every // block_len
+    unit = min(block_len, window)
 
-    def block(carry, b):
+    def run_unit(carry, start):
         if truncate_every is not None:
             state, acc = carry
             state = jax.lax.cond(
-                (b > 0) & (b % per_window == 0),
+                (start > 0) & (start % window == 0),
                 lambda s: jax.tree.map(jax.lax.stop_gradient, s),
                 lambda s: s,
                 state,
             )
             carry = (state, acc)
-        ks = b * block_len + jnp.arange(block_len)
+        ks = start + jnp.arange(unit)
         carry, _ = jax.lax.scan(lambda c, k: (accumulate(c, k)[0], None), carry, ks)
+        return carry, None
+
+    def block(carry, b):
+        starts = b * block_len + unit * jnp.arange(block_len // unit)
+        carry, _ = jax.lax.scan(run_unit, carry, starts)
         return carry, None
 
     if checkpoint_every is not None:

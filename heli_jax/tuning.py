@@ -263,21 +263,37 @@ class TuneConfig:
                 raise ValueError(
                     f"truncate={self.truncate!r} must be a positive multiple of dt={self.sim.dt}"
                 )
+            window = round(self.truncate / self.sim.dt)
+            block = self.checkpoint_every
+            if block and block % window and window % block:
+                raise ValueError(
+                    f"checkpoint_every={block} and truncate={self.truncate} ({window} periods): "
+                    "one must be a multiple of the other"
+                )
         if self.grad_mode == "forward" and self.truncate is not None:
             raise ValueError("truncate applies to grad_mode='reverse' only")
         self.parametrisation.init(self.initial)  # initial gains inside the constraints
         prepare_inputs(self.initial, self.sim, None, None, None, None, None)
 
     def blocks(self) -> tuple[int | None, int | None]:
-        """``(checkpoint_every, truncate_every)`` in periods for ``summary_rollout``."""
+        """``(checkpoint_every, truncate_every)`` in periods for ``summary_rollout``.
+
+        The automatic block is ~sqrt(n_steps) periods, adjusted so that it is a multiple
+        of a shorter truncation window or divides a longer one.
+        """
         n_samples = self.sim.n_steps + 1
         auto = math.isqrt(n_samples - 1) + 1
         truncate = None if self.truncate is None else round(self.truncate / self.sim.dt)
         if self.grad_mode == "forward" or self.checkpoint_every == 0:
             return None, truncate
-        block = self.checkpoint_every or auto
-        if truncate is not None:  # a block must divide the truncation window
-            block = max(d for d in range(1, min(block, truncate) + 1) if truncate % d == 0)
+        if self.checkpoint_every:
+            return self.checkpoint_every, truncate  # compatibility checked in __post_init__
+        block = auto
+        if truncate is not None and block % truncate and truncate % block:
+            if truncate < block:
+                block = truncate * max(1, round(block / truncate))
+            else:
+                block = max(d for d in range(1, block + 1) if truncate % d == 0)
         return block, truncate
 
 

@@ -258,6 +258,30 @@ def test_truncation_cuts_the_gradient_through_the_state():
     assert grad_omega0() != pytest.approx(closed_form, rel=1e-2)
 
 
+def test_truncation_windows_do_not_depend_on_the_checkpoint_layout():
+    """Smooth regime: a 5-period truncation gives the same gradient with no checkpointing,
+    with blocks of 5 (one window per block) and with blocks of 150 (30 windows a block),
+    and the truncated gradient differs from the full one."""
+    cfg = SMOOTH
+    g, p, m, h, x0, ref = _one_scenario(cfg)
+
+    def grad(**options):
+        def cost(gains):
+            s = summary_rollout(cfg, gains, p, m, h, x0, ref, **options)
+            return jnp.sum(s.rms_z1**2) + 1e-3 * jnp.sum(s.rms_u**2)
+
+        return np.concatenate([np.ravel(np.asarray(v)) for v in jax.grad(cost)(g)])
+
+    want = grad(truncate_every=5)
+    for block in (5, 150):
+        np.testing.assert_allclose(
+            grad(checkpoint_every=block, truncate_every=5), want, rtol=1e-9, atol=1e-300
+        )
+    assert not np.allclose(grad(), want, rtol=1e-3)
+    with pytest.raises(ValueError, match="multiple"):
+        grad(checkpoint_every=7, truncate_every=5)
+
+
 def _small_config(**overrides):
     base = dict(
         sim=SMOOTH,

@@ -64,11 +64,20 @@ def main(argv=None) -> int:
         wall = time.perf_counter() - start
         for row in result.history:
             if "validation" in row:
-                rows.append({"estimator": name, "step": row["step"], "validation": row["validation"],
-                             "dropped": sum(r.get("n_dropped", 0) for r in result.history),
-                             "wall_s": wall})
-        print(f"[estimators] {name}: validation {rows[-1]['validation']:.4g} ({wall:.0f} s)",
-              file=sys.stderr, flush=True)
+                rows.append(
+                    {
+                        "estimator": name,
+                        "step": row["step"],
+                        "validation": row["validation"],
+                        "dropped": sum(r.get("n_dropped", 0) for r in result.history),
+                        "wall_s": wall,
+                    }
+                )
+        print(
+            f"[estimators] {name}: validation {rows[-1]['validation']:.4g} ({wall:.0f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
     args.out.mkdir(parents=True, exist_ok=True)
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))

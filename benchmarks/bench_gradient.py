@@ -1,0 +1,140 @@
+"""Cost of the tuning gradient: time against the forward objective, and peak memory.
+
+    python benchmarks/bench_gradient.py [--runs 256] [--t-final 20] [--repeats 3]
+        [--modes forward-value,reverse,reverse-truncated,forward-mode]
+        [--out benchmarks/results_gradient.json]
+
+Each mode runs in a fresh subprocess (its compile time and peak resident memory are its
+own) on the same ``--runs`` scenarios of the robust problem (``tuning/configs/robust.toml``:
+proposed controller, 24 V, float64, the 10 default tuned parameters):
+
+* ``forward-value``: ``Objective.value``, the objective alone (the reference time);
+* ``reverse``: ``Objective.value_and_grad``, reverse mode through the checkpointed scan
+  (blocks of ~sqrt(T) periods), full horizon;
+* ``reverse-truncated``: the same with the 5 ms truncation of the robust study;
+* ``forward-mode``: ``jax.jacfwd`` (one tangent per parameter), no stored trajectory.
+
+Reported: compile time (first call minus the median), median and min of ``--repeats``
+calls at different parameter values, their ratio to the forward value in the same
+session, and the process's peak RSS (MiB).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MODES = {
+    "forward-value": {},
+    "reverse": {"grad_mode": "reverse", "truncate": None},
+    "reverse-truncated": {"grad_mode": "reverse", "truncate": 0.005},
+    "forward-mode": {"grad_mode": "forward", "truncate": None},
+}
+
+
+def worker(mode: str, runs: int, t_final: float, repeats: int) -> dict:
+    import jax
+    import numpy as np
+
+    from heli_jax.tuning import Objective, load_tune_config
+
+    config = load_tune_config(ROOT / "tuning" / "configs" / "robust.toml")
+    config = dataclasses.replace(
+        config,
+        sim=dataclasses.replace(config.sim, t_final=t_final),
+        n_train=runs,
+        **{k: v for k, v in MODES[mode].items()},
+    )
+    objective = Objective(config)
+    theta0 = config.parametrisation.init(config.initial)
+    indices = np.arange(runs)
+    call = objective.value if mode == "forward-value" else objective.value_and_grad
+
+    def timed(shift):
+        theta = {k: v + shift for k, v in theta0.items()}
+        start = time.perf_counter()
+        jax.block_until_ready(call(theta, config.seed, indices))
+        return time.perf_counter() - start
+
+    first = timed(0.0)
+    times = [timed(0.01 * (i + 1)) for i in range(repeats)]
+    median = statistics.median(times)
+    return {
+        "mode": mode,
+        "runs": runs,
+        "t_final": t_final,
+        "blocks": list(config.blocks()),
+        "compile_s": first - median,
+        "median_s": median,
+        "min_s": min(times),
+        "times_s": times,
+        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=256)
+    parser.add_argument("--t-final", type=float, default=20.0)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--modes", default=",".join(MODES))
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results_gradient.json")
+    parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.worker is not None:
+        print(json.dumps(worker(args.worker, args.runs, args.t_final, args.repeats)))
+        return 0
+    results = []
+    for mode in args.modes.split(","):
+        if mode not in MODES:
+            print(f"bench_gradient: error: unknown mode {mode!r}", file=sys.stderr)
+            return 2
+        cmd = [
+            sys.executable,
+            __file__,
+            "--worker",
+            mode,
+            "--runs",
+            str(args.runs),
+            "--t-final",
+            str(args.t_final),
+            "--repeats",
+            str(args.repeats),
+        ]
+        out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+        results.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        print(json.dumps(results[-1]), file=sys.stderr, flush=True)
+    base = next((r for r in results if r["mode"] == "forward-value"), None)
+    for r in results:
+        r["ratio_to_forward"] = None if base is None else r["median_s"] / base["median_s"]
+    doc = {
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "python": sys.version.split()[0],
+        },
+        "command": " ".join(sys.argv),
+        "results": results,
+    }
+    args.out.write_text(json.dumps(doc, indent=2) + "\n")
+    print(f"{'mode':20s} {'median s':>9s} {'x forward':>9s} {'compile s':>9s} {'peak MiB':>9s}")
+    for r in results:
+        ratio = r["ratio_to_forward"]
+        print(
+            f"{r['mode']:20s} {r['median_s']:9.2f} {ratio or float('nan'):9.2f} "
+            f"{r['compile_s']:9.1f} {r['peak_rss_mib']:9.0f}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
