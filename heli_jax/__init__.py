@@ -22,19 +22,29 @@ from heli_jax.batch import Summary, simulate_batch  # noqa: E402
 from heli_jax.config import PRESETS, SimConfig, preset  # noqa: E402
 from heli_jax.controller import VARIANTS as CONTROLLERS  # noqa: E402
 from heli_jax.controller import ControllerState, Gains  # noqa: E402
+from heli_jax.gains_io import load_gains, save_gains  # noqa: E402
 from heli_jax.hardware import Hardware, quantise  # noqa: E402
 from heli_jax.hysteresis import HysteresisParams, hysteresis_response, hysteresis_step  # noqa: E402
 from heli_jax.montecarlo import MonteCarloResult, load_study, monte_carlo  # noqa: E402
+from heli_jax.objective import CostWeights  # noqa: E402
 from heli_jax.plant import PlantParams, drift, input_matrix, plant_rhs  # noqa: E402
 from heli_jax.rbf import rbf_activation, rbf_centres  # noqa: E402
 from heli_jax.reference import SetpointReference, SineReference  # noqa: E402
 from heli_jax.robustness import robustness_study  # noqa: E402
 from heli_jax.rollout import STATUS, Trajectory, simulate  # noqa: E402
+from heli_jax.tuning import Parametrisation, TuneConfig, load_tune_config, tune  # noqa: E402
 from heli_jax.uncertainty import Dist, Scenarios, Uncertainty, sample_scenarios  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "tune",
+    "load_tune_config",
+    "TuneConfig",
+    "Parametrisation",
+    "CostWeights",
+    "save_gains",
+    "load_gains",
     "BASELINES",
     "CONTROLLERS",
     "PRESETS",

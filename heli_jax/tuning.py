@@ -164,6 +164,20 @@ class Parametrisation:
         """``base`` with the tuned fields replaced by their values at ``theta``."""
         return base._replace(**{n: self._forward(n, theta[n]) for n in self.names})
 
+    def flatten(self, theta: dict) -> np.ndarray:
+        """theta as one flat float64 vector, in the order of ``labels()``."""
+        return np.concatenate([np.atleast_1d(np.asarray(theta[n], float)) for n in self.names])
+
+    def unflatten(self, vector) -> dict:
+        """The inverse of ``flatten``."""
+        theta, i = {}, 0
+        for name in self.names:
+            size = 2 if name in VECTOR_GAINS else 1
+            chunk = jnp.asarray(np.asarray(vector[i : i + size], float))
+            theta[name] = chunk if size == 2 else chunk[0]
+            i += size
+        return theta
+
     def labels(self) -> list[str]:
         """One label per scalar parameter: ``k_pitch``, ``k_yaw``, ``Gamma_w``..."""
         out = []
@@ -553,10 +567,6 @@ def _optimiser(config: TuneConfig):
     return opt
 
 
-def _flat(theta: dict, param: Parametrisation) -> np.ndarray:
-    return np.concatenate([np.atleast_1d(np.asarray(theta[n], float)) for n in param.names])
-
-
 def _spec(config: TuneConfig) -> dict:
     return to_jsonable(config)
 
@@ -618,7 +628,7 @@ def tune(
             run_steps += objective.run_steps(config.n_train)
             row |= {
                 "objective": float(value),
-                "grad_norm": float(np.linalg.norm(_flat(grad, param))),
+                "grad_norm": float(np.linalg.norm(param.flatten(grad))),
                 "n_clipped": int(info["n_clipped"]),
                 "n_dropped": int(info["n_dropped"]),
             }
@@ -658,22 +668,12 @@ def _as_numpy(gains: Gains) -> Gains:
     return Gains(*(np.asarray(v, float) for v in gains))
 
 
-def _unflat(vector, param: Parametrisation) -> dict:
-    theta, i = {}, 0
-    for name in param.names:
-        size = 2 if name in VECTOR_GAINS else 1
-        chunk = jnp.asarray(np.asarray(vector[i : i + size], float))
-        theta[name] = chunk if size == 2 else chunk[0]
-        i += size
-    return theta
-
-
 def _save_state(path: Path, theta, opt_state, best, history, next_step: int, param) -> None:
     leaves = jax.tree.leaves(opt_state)
     save_npz(
         path,
-        theta=_flat(theta, param),
-        best_theta=_flat(best["theta"], param),
+        theta=param.flatten(theta),
+        best_theta=param.flatten(best["theta"]),
         best_validation=best["validation"],
         best_step=best["step"],
         next_step=next_step,
@@ -689,10 +689,10 @@ def _load_state(path: Path, opt_state_template, param: Parametrisation):
         history = json.loads(str(data["history"]))
         best = {
             "validation": float(data["best_validation"]),
-            "theta": _unflat(data["best_theta"], param),
+            "theta": param.unflatten(data["best_theta"]),
             "step": int(data["best_step"]),
         }
-        theta = _unflat(data["theta"], param)
+        theta = param.unflatten(data["theta"])
         next_step = int(data["next_step"])
     return theta, jax.tree.unflatten(treedef, leaves), best, history, next_step
 

@@ -13,7 +13,7 @@ import pytest
 
 import heli_jax as hj
 from heli_jax.gains_io import load_gains
-from heli_jax.tuning import Objective, Parametrisation, TuneConfig, _flat
+from heli_jax.tuning import Objective, Parametrisation, TuneConfig
 
 SCRIPT = Path(__file__).resolve().parents[1] / "tuning" / "compare_tuners.py"
 _spec = importlib.util.spec_from_file_location("compare_tuners", SCRIPT)
@@ -35,7 +35,7 @@ TUNERS = {"cma": ct.cma_es, "random": ct.random_search}
 def tiny():
     objective = Objective(TINY)
     param = TINY.parametrisation
-    theta0 = _flat(param.init(TINY.initial), param)
+    theta0 = param.flatten(param.init(TINY.initial))
     return objective, param, theta0, np.arange(TINY.n_train)
 
 
@@ -151,7 +151,7 @@ def test_gradient_records_recover_theta_from_the_history():
     ]
     records = ct.gradient_records(history, param, TINY.initial)
     assert len(records) == 2  # the last row, validation only, is no evaluation
-    np.testing.assert_allclose(records[0]["theta"], _flat(theta, param), rtol=1e-12)
+    np.testing.assert_allclose(records[0]["theta"], param.flatten(theta), rtol=1e-12)
     assert records[1]["objective"] == ct.PENALTY and not records[1]["finite"]
     assert [r["best"] for r in records] == [2.0, 2.0]
 

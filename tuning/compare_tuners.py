@@ -46,7 +46,7 @@ from heli_jax.controller import VECTOR_GAINS
 from heli_jax.gains_io import save_gains
 from heli_jax.outputs import atomic_write_text, write_metadata
 from heli_jax.plotting import plot_tuner_comparison, save_figure
-from heli_jax.tuning import Objective, _flat, _unflat, load_tune_config, tune
+from heli_jax.tuning import Objective, load_tune_config, tune
 
 ROOT = Path(__file__).resolve().parent
 PENALTY = 1e6
@@ -91,7 +91,7 @@ def _check_budget(budget_run_steps, sigma):
 
 
 def _evaluate(objective: Objective, theta_flat, param, seed, indices) -> float:
-    value = objective.value(_unflat(theta_flat, param), seed, indices)[0]
+    value = objective.value(param.unflatten(theta_flat), seed, indices)[0]
     return float(value)
 
 
@@ -218,7 +218,7 @@ def gradient_records(history: list[dict], param, base) -> list[dict]:
                 updates[name] = np.array([row[f"{name}_pitch"], row[f"{name}_yaw"]], float)
             else:
                 updates[name] = np.asarray(row[name], float)
-        theta = _flat(param.init(base._replace(**updates)), param)
+        theta = param.flatten(param.init(base._replace(**updates)))
         records.append(
             {
                 "evaluation": len(records) + 1,
@@ -310,7 +310,7 @@ def _run(args) -> None:
     param = config.parametrisation
     progress = not args.quiet
     indices = np.arange(config.n_train)
-    theta0 = _flat(param.init(config.initial), param)
+    theta0 = param.flatten(param.init(config.initial))
     try:
         import cma  # noqa: F401  (checked before the gradient run is spent)
     except ImportError:
@@ -337,7 +337,7 @@ def _run(args) -> None:
     val_indices = np.arange(config.n_validation)
 
     def score(theta_flat, seed, idx):
-        return float(scorer.value(_unflat(theta_flat, param), seed, idx)[0])
+        return float(scorer.value(param.unflatten(theta_flat), seed, idx)[0])
 
     rows = [
         {
@@ -362,7 +362,7 @@ def _run(args) -> None:
                 "non_finite": sum(not r["finite"] for r in mine),
             }
         )
-        gains = param.gains(_unflat(best["theta"], param), config.initial)
+        gains = param.gains(param.unflatten(best["theta"]), config.initial)
         save_gains(
             out / f"best_gains_{_slug(name)}.json",
             hj.Gains(*(np.asarray(v, float) for v in gains)),
