@@ -17,7 +17,8 @@ trajectory, finite by construction, so J stays finite.
 Aggregates over n runs: ``"mean"``; ``"cvar"``, CVaR_beta, the mean of the
 ``ceil((1 - beta) n)`` largest costs (the expected cost in the worst (1 - beta)
 tail); ``"smooth_max"``, ``tau log mean exp(J / tau)``, between the mean
-(``tau -> inf``) and the maximum (``tau -> 0``).
+(``tau -> inf``) and the maximum (``tau -> 0``). ``mean_weight`` adds
+``mean_weight * mean(J)`` to any of them (a tail measure alone ignores the typical run).
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ class CostWeights:
       aggregate: one of ``AGGREGATES``.
       beta: CVaR level in (0, 1) (``"cvar"``).
       tau: temperature > 0 of ``"smooth_max"``.
+      mean_weight: weight >= 0 of the added batch mean (0: the aggregate alone).
       u_ref: reference voltage (V) when the loop has no limit.
     """
 
@@ -63,10 +65,19 @@ class CostWeights:
     aggregate: str = "cvar"
     beta: float = 0.9
     tau: float = 0.01
+    mean_weight: float = 0.0
     u_ref: float = 24.0
 
     def __post_init__(self):
-        for name in ("tracking", "effort", "chatter", "saturation", "bound", "violation"):
+        for name in (
+            "tracking",
+            "effort",
+            "chatter",
+            "saturation",
+            "bound",
+            "violation",
+            "mean_weight",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"weights.{name}={value!r} must be a non-negative number")
@@ -109,8 +120,13 @@ def run_cost(summary: Summary, q, u_max: float | None, t_final: float, weights: 
 
 
 def aggregate(costs, weights: CostWeights):
-    """The batch objective from per-run costs (n,): mean, CVaR_beta or smooth maximum."""
+    """The batch objective from per-run costs (n,): mean, CVaR_beta or smooth maximum, plus
+    ``mean_weight`` times the mean."""
     costs = jnp.asarray(costs)
+    return _tail(costs, weights) + weights.mean_weight * jnp.mean(costs)
+
+
+def _tail(costs, weights: CostWeights):
     if weights.aggregate == "mean":
         return jnp.mean(costs)
     if weights.aggregate == "cvar":

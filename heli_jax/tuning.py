@@ -583,7 +583,8 @@ def tune(
 
     With ``out_dir``: writes ``tune.json`` (the configuration), ``history.csv`` (one row
     per iteration: objective, validation objective, gradient norm, clipped / dropped
-    runs, cumulative simulated run-steps, wall time, gains), ``state.npz`` (theta,
+    runs, cumulative simulated run-steps and wall time of the training iterations
+    (validation excluded), gains), ``state.npz`` (theta,
     optimiser state, best-so-far: what ``resume`` continues from) after every
     iteration, and at the end ``gains.json`` (best by validation, loadable with
     ``hj.load_gains``), ``final_gains.json`` and ``metadata.json``.
@@ -615,9 +616,11 @@ def tune(
     for step in range(start, config.steps + 1):
         row = {"step": step}
         if step % config.validate_every == 0 or step == config.steps:
+            started = time.perf_counter()
             row["validation"] = float(
                 objective.value(theta, config.validation_seed, val_indices)[0]
             )
+            clock += time.perf_counter() - started  # wall_s counts training only
             if row["validation"] < best["validation"]:
                 best = {"validation": row["validation"], "theta": theta, "step": step}
         if step < config.steps:

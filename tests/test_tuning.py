@@ -98,6 +98,10 @@ def test_aggregates_against_numpy():
     assert float(aggregate(costs, CostWeights(aggregate="smooth_max", tau=1e-4))) == (
         pytest.approx(costs.max(), abs=1e-3)
     )
+    mixed = CostWeights(aggregate="cvar", beta=0.9, mean_weight=2.5)
+    assert float(aggregate(costs, mixed)) == pytest.approx(
+        np.sort(costs)[-5:].mean() + 2.5 * costs.mean()
+    )
 
 
 @pytest.mark.parametrize(

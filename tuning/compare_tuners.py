@@ -315,10 +315,8 @@ def _run(args) -> None:
         import cma  # noqa: F401  (checked before the gradient run is spent)
     except ImportError:
         raise ValueError("CMA-ES needs the 'cma' package: pip install 'heli-jax[tune]'") from None
-    # the library tuner's own validation reduced to one scenario (first and last step):
-    # it does not change the iterates and keeps its wall time almost all training
-    grad_config = dataclasses.replace(config, n_validation=1, validate_every=config.steps)
-    result = tune(grad_config, progress=progress)
+    # tune's wall_s excludes its own validation; validate only at the first and last step
+    result = tune(dataclasses.replace(config, validate_every=config.steps), progress=progress)
     records = {"gradient": gradient_records(result.history, param, config.initial)}
     budget = max(1, round(args.budget_factor * records["gradient"][-1]["run_steps"]))
     for name, tuner in (("CMA-ES", cma_es), ("random search", random_search)):

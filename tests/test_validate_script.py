@@ -1,0 +1,91 @@
+"""tuning/validate.py: targets checked on fresh scenarios, files written, refusals."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+
+import heli_jax as hj
+
+SCRIPT = Path(__file__).resolve().parents[1] / "tuning" / "validate.py"
+_spec = importlib.util.spec_from_file_location("validate_script", SCRIPT)
+validate = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(validate)
+
+TINY = """
+[simulation]
+t_final = 0.2
+u_max = 24.0
+[scenarios]
+seed = 0
+validation_seed = 1
+"""
+
+
+def _setup(tmp_path, gains):
+    config = tmp_path / "c.toml"
+    config.write_text(TINY)
+    hj.save_gains(tmp_path / "g.json", gains)
+    return config
+
+
+def test_paper_gains_against_themselves_fail_the_halving_target(tmp_path, capsys):
+    """The paper's gains validated against the paper's: same CVaR (not half of it), same
+    tracking (no worse: passes), every statistic equal for both; exit status 1."""
+    config = _setup(tmp_path, hj.Gains())
+    out = tmp_path / "out"
+    argv = [
+        "--gains",
+        str(tmp_path / "g.json"),
+        "--config",
+        str(config),
+        "--runs",
+        "8",
+        "--seed",
+        "7",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    assert validate.main(argv) == 1
+    doc = json.loads((out / "validation.json").read_text())
+    paper, tuned = doc["statistics"]["paper"], doc["statistics"]["tuned"]
+    assert paper == tuned
+    checks = doc["checks"]
+    assert checks["median tracking no worse (both axes)"] is True
+    assert checks["CVaR_0.9 <= half the paper's"] is False
+    assert checks["peak |u| within the limit"] is True
+    assert "FAIL  CVaR_0.9" in capsys.readouterr().out
+    assert (out / "validation.md").exists() and (out / "metadata.json").exists()
+
+
+def test_softer_gains_track_worse_and_are_flagged(tmp_path):
+    config = _setup(tmp_path, hj.Gains(k=np.array([5.0, 5.0]), K2=np.array([6.0, 6.0])))
+    out = tmp_path / "out"
+    argv = [
+        "--gains",
+        str(tmp_path / "g.json"),
+        "--config",
+        str(config),
+        "--runs",
+        "8",
+        "--seed",
+        "7",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    validate.main(argv)
+    doc = json.loads((out / "validation.json").read_text())
+    assert doc["checks"]["median tracking no worse (both axes)"] is False
+
+
+def test_training_seeds_and_missing_files_are_refused(tmp_path, capsys):
+    config = _setup(tmp_path, hj.Gains())
+    base = ["--config", str(config), "--runs", "8", "--out", str(tmp_path / "o"), "--quiet"]
+    assert validate.main(["--gains", str(tmp_path / "g.json"), "--seed", "1", *base]) == 2
+    assert "validation seed" in capsys.readouterr().err
+    assert validate.main(["--gains", str(tmp_path / "none.json"), "--seed", "7", *base]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "does not exist" in err[0]
