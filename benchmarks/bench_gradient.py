@@ -1,12 +1,13 @@
 """Cost of the tuning gradient: time against the forward objective, and peak memory.
 
     python benchmarks/bench_gradient.py [--runs 256] [--t-final 20] [--repeats 3]
-        [--modes forward-value,reverse,reverse-truncated,forward-mode]
+        [--modes forward-value,reverse,reverse-truncated,forward-mode] [--grad-group 16]
         [--out benchmarks/results_gradient.json]
 
 Each mode runs in a fresh subprocess (its compile time and peak resident memory are its
 own) on the same ``--runs`` scenarios of the robust problem (``tuning/configs/robust.toml``:
-proposed controller, 24 V, float64, the 10 default tuned parameters):
+proposed controller, 24 V, float64, the 10 default tuned parameters), the gradient taken
+``--grad-group`` runs at a time (``TuneConfig.grad_group``):
 
 * ``forward-value``: ``Objective.value``, the objective alone (the reference time);
 * ``reverse``: ``Objective.value_and_grad``, reverse mode through the checkpointed scan
@@ -41,7 +42,7 @@ MODES = {
 }
 
 
-def worker(mode: str, runs: int, t_final: float, repeats: int) -> dict:
+def worker(mode: str, runs: int, t_final: float, repeats: int, grad_group: int) -> dict:
     import jax
     import numpy as np
 
@@ -52,7 +53,8 @@ def worker(mode: str, runs: int, t_final: float, repeats: int) -> dict:
         config,
         sim=dataclasses.replace(config.sim, t_final=t_final),
         n_train=runs,
-        **{k: v for k, v in MODES[mode].items()},
+        grad_group=grad_group,
+        **MODES[mode],
     )
     objective = Objective(config)
     theta0 = config.parametrisation.init(config.initial)
@@ -73,6 +75,7 @@ def worker(mode: str, runs: int, t_final: float, repeats: int) -> dict:
         "runs": runs,
         "t_final": t_final,
         "blocks": list(config.blocks()),
+        "grad_group": grad_group,
         "compile_s": first - median,
         "median_s": median,
         "min_s": min(times),
@@ -87,11 +90,14 @@ def main(argv=None) -> int:
     parser.add_argument("--t-final", type=float, default=20.0)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--modes", default=",".join(MODES))
+    parser.add_argument("--grad-group", type=int, default=16, help="runs per vectorised group")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results_gradient.json")
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker is not None:
-        print(json.dumps(worker(args.worker, args.runs, args.t_final, args.repeats)))
+        print(
+            json.dumps(worker(args.worker, args.runs, args.t_final, args.repeats, args.grad_group))
+        )
         return 0
     results = []
     for mode in args.modes.split(","):

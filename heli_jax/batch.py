@@ -191,8 +191,7 @@ def summary_rollout(
       (``stop_gradient`` on the carry); each window still sees the gains directly, and
       the first one the initial state's dependence on them (``omega_hat0``...). It
       bounds the growth of gradients in a loop whose linearisation is unstable (a
-      saturated, chattering loop) at the price of a bias. When both are set, one of
-      B and W must be a multiple of the other.
+      saturated, chattering loop) at the price of a bias.
 
     Args:
       cfg: static settings.
@@ -260,48 +259,30 @@ def _scan_blocks(accumulate, carry0, n_samples: int, checkpoint_every, truncate_
     """Run ``accumulate`` over k = 0..n_samples-1 (padded to whole blocks; ``accumulate``
     ignores k >= n_samples) with the checkpointing / truncation of ``summary_rollout``.
 
-    Layout: blocks of B periods (under ``jax.checkpoint``), each a scan over units of
-    U = min(B, W) periods; a unit that starts at a truncation boundary (k = j W, j >= 1)
-    starts from a ``stop_gradient`` of the loop state.
+    Truncation is a select per period, ``state <- where(k = j W, stop_gradient(state),
+    state)``: the same values, no cotangent across the boundary, no nested loop.
     """
     for name, value in (("checkpoint_every", checkpoint_every), ("truncate_every", truncate_every)):
         if value is not None and not (isinstance(value, int) and value >= 1):
             raise ValueError(f"{name}={value!r} must be a positive integer or None")
-    if checkpoint_every is None and truncate_every is None:
-        carry, _ = jax.lax.scan(
-            lambda c, k: (accumulate(c, k)[0], None), carry0, jnp.arange(n_samples)
-        )
-        return carry
-    block_len = checkpoint_every or truncate_every
-    window = truncate_every or block_len
-    if block_len % window and window % block_len:
-        raise ValueError(
-            f"truncate_every={truncate_every} and checkpoint_every={checkpoint_every}: one "
-            "must be a multiple of the other"
-        )
-    unit = min(block_len, window)
 
-    def run_unit(carry, start):
+    def period(carry, k):
         if truncate_every is not None:
             state, acc = carry
-            state = jax.lax.cond(
-                (start > 0) & (start % window == 0),
-                lambda s: jax.tree.map(jax.lax.stop_gradient, s),
-                lambda s: s,
-                state,
-            )
+            cut = (k > 0) & (k % truncate_every == 0)
+            state = jax.tree.map(lambda a: jnp.where(cut, jax.lax.stop_gradient(a), a), state)
             carry = (state, acc)
-        ks = start + jnp.arange(unit)
-        carry, _ = jax.lax.scan(lambda c, k: (accumulate(c, k)[0], None), carry, ks)
-        return carry, None
+        return accumulate(carry, k)[0], None
 
+    if checkpoint_every is None:
+        carry, _ = jax.lax.scan(period, carry0, jnp.arange(n_samples))
+        return carry
+
+    @jax.checkpoint
     def block(carry, b):
-        starts = b * block_len + unit * jnp.arange(block_len // unit)
-        carry, _ = jax.lax.scan(run_unit, carry, starts)
+        carry, _ = jax.lax.scan(period, carry, b * checkpoint_every + jnp.arange(checkpoint_every))
         return carry, None
 
-    if checkpoint_every is not None:
-        block = jax.checkpoint(block)
-    n_blocks = -(-n_samples // block_len)
+    n_blocks = -(-n_samples // checkpoint_every)
     carry, _ = jax.lax.scan(block, carry0, jnp.arange(n_blocks))
     return carry

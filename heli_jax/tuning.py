@@ -14,12 +14,14 @@ of ``Gains`` (``Parametrisation``). One iteration:
    non-finite one (both counted);
 5. an optax update (Adam by default, global-norm clipping, constant or cosine schedule).
 
-Why per-run clipping (measured, see the README's "Tuning the gains"): where the 24 V
-limit is active the paper's loop can fall into a period-2 oscillation between the
-limits; its linearisation is unstable, and the exact gradient of a 20 s cost of such
-a run grows like 1.4^k over k periods (1e19 to 1e93 were measured) while the cost
-itself stays bounded. One such run would otherwise set the whole update.
-Truncated backpropagation (``truncate``) bounds the growth too, but biases every run.
+Estimator (measured, see the README's "Tuning the gains"): where the 24 V limit is
+active the paper's loop can fall into a period-2 oscillation between the limits; its
+linearisation is unstable, and the exact gradient of a 20 s cost of such a run is
+astronomically large (1e19 to 1e145 and inf were measured) while the cost itself stays
+below 1. Only truncated backpropagation over short windows (``truncate = 0.005`` s)
+*and* per-run clipping together improved the held-out objective; either alone diverged.
+The truncated gradient is biased (it sees the gains' effect within a window). In the
+smooth regime (no saturation) use the exact gradient (``truncate = None``).
 
 Every iterate satisfies the theorem's condition (51) (``k_i > 0``, ``K2_i > 1/2``,
 positive adaptation rates and leakages) by construction of the parametrisation.
@@ -212,6 +214,10 @@ class TuneConfig:
       truncate: truncated-backpropagation window (s), None for the full horizon.
       per_run_clip: largest norm of one run's gradient, as a multiple of the median over
         the batch (scale-free; None: no clipping).
+      grad_group: runs differentiated together (vectorised); groups run one after the
+        other, so the gradient's memory is that of ``grad_group`` runs whatever
+        ``n_train``, and a small group keeps the backward pass in cache (measured:
+        ``benchmarks/bench_gradient.py``).
       n_train: scenarios per iteration.
       fresh: draw new training scenarios each iteration (else one fixed sample).
       seed: training seed; validation_seed: the held-out scenarios' seed (must differ).
@@ -232,6 +238,7 @@ class TuneConfig:
     checkpoint_every: int | None = None
     truncate: float | None = None
     per_run_clip: float | None = 10.0
+    grad_group: int = 16
     n_train: int = 64
     fresh: bool = True
     seed: int = 0
@@ -249,7 +256,7 @@ class TuneConfig:
         ):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__name__}")
-        for name in ("steps", "n_train", "n_validation", "validate_every"):
+        for name in ("steps", "n_train", "n_validation", "validate_every", "grad_group"):
             _positive_int(name, getattr(self, name))
         for name in ("seed", "validation_seed"):
             value = getattr(self, name)
@@ -277,38 +284,18 @@ class TuneConfig:
                 raise ValueError(
                     f"truncate={self.truncate!r} must be a positive multiple of dt={self.sim.dt}"
                 )
-            window = round(self.truncate / self.sim.dt)
-            block = self.checkpoint_every
-            if block and block % window and window % block:
-                raise ValueError(
-                    f"checkpoint_every={block} and truncate={self.truncate} ({window} periods): "
-                    "one must be a multiple of the other"
-                )
         if self.grad_mode == "forward" and self.truncate is not None:
             raise ValueError("truncate applies to grad_mode='reverse' only")
         self.parametrisation.init(self.initial)  # initial gains inside the constraints
         prepare_inputs(self.initial, self.sim, None, None, None, None, None)
 
     def blocks(self) -> tuple[int | None, int | None]:
-        """``(checkpoint_every, truncate_every)`` in periods for ``summary_rollout``.
-
-        The automatic block is ~sqrt(n_steps) periods, adjusted so that it is a multiple
-        of a shorter truncation window or divides a longer one.
-        """
-        n_samples = self.sim.n_steps + 1
-        auto = math.isqrt(n_samples - 1) + 1
+        """``(checkpoint_every, truncate_every)`` in periods for ``summary_rollout``; the
+        automatic block is ~sqrt(n_steps) periods."""
         truncate = None if self.truncate is None else round(self.truncate / self.sim.dt)
         if self.grad_mode == "forward" or self.checkpoint_every == 0:
             return None, truncate
-        if self.checkpoint_every:
-            return self.checkpoint_every, truncate  # compatibility checked in __post_init__
-        block = auto
-        if truncate is not None and block % truncate and truncate % block:
-            if truncate < block:
-                block = truncate * max(1, round(block / truncate))
-            else:
-                block = max(d for d in range(1, block + 1) if truncate % d == 0)
-        return block, truncate
+        return self.checkpoint_every or math.isqrt(self.sim.n_steps) + 1, truncate
 
 
 def _positive_int(name, value):
@@ -338,7 +325,7 @@ _SECTIONS = {
     "tunable": {"names", "positivity"},
     "cost": {f.name for f in dataclasses.fields(CostWeights)},
     "optimiser": {"steps", "name", "learning_rate", "schedule", "clip_norm"},
-    "gradient": {"mode", "checkpoint_every", "truncate", "per_run_clip"},
+    "gradient": {"mode", "checkpoint_every", "truncate", "per_run_clip", "grad_group"},
     "scenarios": {"n_train", "fresh", "seed", "n_validation", "validation_seed", "validate_every"},
 }
 
@@ -350,7 +337,8 @@ def load_tune_config(path: str | os.PathLike) -> TuneConfig:
     fields, float levels), ``[initial]`` (``Gains`` overrides of the paper's values),
     ``[tunable]`` (``names``, ``positivity``), ``[cost]`` (``CostWeights``),
     ``[optimiser]`` (``steps``, ``name``, ``learning_rate``, ``schedule``, ``clip_norm``),
-    ``[gradient]`` (``mode``, ``checkpoint_every``, ``truncate``, ``per_run_clip``),
+    ``[gradient]`` (``mode``, ``checkpoint_every``, ``truncate``, ``per_run_clip``,
+    ``grad_group``),
     ``[scenarios]`` (``n_train``, ``fresh``, ``seed``, ``n_validation``,
     ``validation_seed``, ``validate_every``). Omitted keys take ``TuneConfig``'s
     defaults; ``"none"`` stands for None.
@@ -397,6 +385,7 @@ def load_tune_config(path: str | os.PathLike) -> TuneConfig:
         checkpoint_every=grad.get("checkpoint_every", base.checkpoint_every),
         truncate=grad.get("truncate", base.truncate),
         per_run_clip=grad.get("per_run_clip", base.per_run_clip),
+        grad_group=grad.get("grad_group", base.grad_group),
         **{k: scen.get(k, getattr(base, k)) for k in _SECTIONS["scenarios"]},
     )
 
@@ -495,7 +484,11 @@ class Objective:
             return cost, jac
 
         def value_and_grad(theta, plant, hysteresis, x0, key):
-            costs, grads = jax.vmap(per_run, (None, 0, 0, 0, 0))(theta, plant, hysteresis, x0, key)
+            costs, grads = jax.lax.map(
+                lambda run: per_run(theta, *run),
+                (plant, hysteresis, x0, key),
+                batch_size=min(config.grad_group, len(x0)),
+            )
             total, info = combine_run_gradients(costs, grads, weights, config.per_run_clip)
             return aggregate(costs, weights), total, info
 
@@ -567,10 +560,6 @@ def _optimiser(config: TuneConfig):
     return opt
 
 
-def _spec(config: TuneConfig) -> dict:
-    return to_jsonable(config)
-
-
 def tune(
     config: TuneConfig,
     out_dir: str | os.PathLike | None = None,
@@ -595,7 +584,7 @@ def tune(
     if not isinstance(config, TuneConfig):
         raise ValueError(f"config must be a TuneConfig, got {type(config).__name__}")
     out = None if out_dir is None else Path(out_dir)
-    spec = _spec(config)
+    spec = to_jsonable(config)
     if out is not None:
         claim_folder(out, "tune.json", spec, resume, (out / "state.npz").exists(), "tuning run")
     objective = Objective(config, reference=reference)

@@ -126,9 +126,7 @@ def test_cost_weights_refuse_bad_values(kwargs, field):
 def test_every_iterate_satisfies_condition_51(positivity):
     """Any theta (wide random draws) maps to gains with k > 0, K2 > 1/2 and positive
     adaptation rates and leakages; init inverts gains."""
-    names = (
-        "k",
-        "K2",
+    positive = (
         "Gamma_w",
         "Gamma_varpi",
         "Gamma_omega",
@@ -139,8 +137,8 @@ def test_every_iterate_satisfies_condition_51(positivity):
         "rbf_width",
         "gamma",
         "omega_hat0",
-        "varpi_hat0",
     )
+    names = ("k", "K2", *positive, "varpi_hat0")
     param = Parametrisation(names, positivity)
     rng = np.random.default_rng(2)
     for _ in range(50):
@@ -150,18 +148,7 @@ def test_every_iterate_satisfies_condition_51(positivity):
         g = param.gains(theta, hj.Gains())
         assert np.all(np.asarray(g.k) > 0)
         assert np.all(np.asarray(g.K2) > 0.5)
-        for n in (
-            "Gamma_w",
-            "Gamma_varpi",
-            "Gamma_omega",
-            "eta_w",
-            "eta_varpi",
-            "eta_omega",
-            "b1",
-            "rbf_width",
-            "gamma",
-            "omega_hat0",
-        ):
+        for n in positive:
             assert float(getattr(g, n)) > 0, n
     gains = hj.Gains(k=np.array([30.0, 70.0]), K2=np.array([0.75, 90.0]), varpi_hat0=-0.3)
     back = param.gains(param.init(gains), hj.Gains())
@@ -263,9 +250,9 @@ def test_truncation_cuts_the_gradient_through_the_state():
 
 
 def test_truncation_windows_do_not_depend_on_the_checkpoint_layout():
-    """Smooth regime: a 5-period truncation gives the same gradient with no checkpointing,
-    with blocks of 5 (one window per block) and with blocks of 150 (30 windows a block),
-    and the truncated gradient differs from the full one."""
+    """Smooth regime: a 5-period truncation gives the same gradient with no checkpointing and
+    with checkpoint blocks of 5, 150 and 7 periods (windows across block boundaries), and
+    the truncated gradient differs from the full one."""
     cfg = SMOOTH
     g, p, m, h, x0, ref = _one_scenario(cfg)
 
@@ -282,8 +269,9 @@ def test_truncation_windows_do_not_depend_on_the_checkpoint_layout():
             grad(checkpoint_every=block, truncate_every=5), want, rtol=1e-9, atol=1e-300
         )
     assert not np.allclose(grad(), want, rtol=1e-3)
-    with pytest.raises(ValueError, match="multiple"):
-        grad(checkpoint_every=7, truncate_every=5)
+    np.testing.assert_allclose(
+        grad(checkpoint_every=7, truncate_every=5), want, rtol=1e-9, atol=1e-300
+    )
 
 
 def _small_config(**overrides):

@@ -23,33 +23,22 @@ validation_seed = 1
 """
 
 
-def _setup(tmp_path, gains):
+def _run(tmp_path, gains):
+    """Validate ``gains`` on 8 scenarios of seed 7 with the tiny config: (status, json)."""
     config = tmp_path / "c.toml"
     config.write_text(TINY)
     hj.save_gains(tmp_path / "g.json", gains)
-    return config
+    out = tmp_path / "out"
+    argv = ["--gains", str(tmp_path / "g.json"), "--config", str(config), "--runs", "8"]
+    status = validate.main([*argv, "--seed", "7", "--out", str(out), "--quiet"])
+    return status, json.loads((out / "validation.json").read_text())
 
 
 def test_paper_gains_against_themselves_fail_the_halving_target(tmp_path, capsys):
     """The paper's gains validated against the paper's: same CVaR (not half of it), same
     tracking (no worse: passes), every statistic equal for both; exit status 1."""
-    config = _setup(tmp_path, hj.Gains())
-    out = tmp_path / "out"
-    argv = [
-        "--gains",
-        str(tmp_path / "g.json"),
-        "--config",
-        str(config),
-        "--runs",
-        "8",
-        "--seed",
-        "7",
-        "--out",
-        str(out),
-        "--quiet",
-    ]
-    assert validate.main(argv) == 1
-    doc = json.loads((out / "validation.json").read_text())
+    status, doc = _run(tmp_path, hj.Gains())
+    assert status == 1
     paper, tuned = doc["statistics"]["paper"], doc["statistics"]["tuned"]
     assert paper == tuned
     checks = doc["checks"]
@@ -57,32 +46,18 @@ def test_paper_gains_against_themselves_fail_the_halving_target(tmp_path, capsys
     assert checks["CVaR_0.9 <= half the paper's"] is False
     assert checks["peak |u| within the limit"] is True
     assert "FAIL  CVaR_0.9" in capsys.readouterr().out
-    assert (out / "validation.md").exists() and (out / "metadata.json").exists()
+    assert (tmp_path / "out" / "validation.md").exists()
+    assert (tmp_path / "out" / "metadata.json").exists()
 
 
 def test_softer_gains_track_worse_and_are_flagged(tmp_path):
-    config = _setup(tmp_path, hj.Gains(k=np.array([5.0, 5.0]), K2=np.array([6.0, 6.0])))
-    out = tmp_path / "out"
-    argv = [
-        "--gains",
-        str(tmp_path / "g.json"),
-        "--config",
-        str(config),
-        "--runs",
-        "8",
-        "--seed",
-        "7",
-        "--out",
-        str(out),
-        "--quiet",
-    ]
-    validate.main(argv)
-    doc = json.loads((out / "validation.json").read_text())
+    _, doc = _run(tmp_path, hj.Gains(k=np.array([5.0, 5.0]), K2=np.array([6.0, 6.0])))
     assert doc["checks"]["median tracking no worse (both axes)"] is False
 
 
 def test_training_seeds_and_missing_files_are_refused(tmp_path, capsys):
-    config = _setup(tmp_path, hj.Gains())
+    _run(tmp_path, hj.Gains())
+    config = tmp_path / "c.toml"
     base = ["--config", str(config), "--runs", "8", "--out", str(tmp_path / "o"), "--quiet"]
     assert validate.main(["--gains", str(tmp_path / "g.json"), "--seed", "1", *base]) == 2
     assert "validation seed" in capsys.readouterr().err

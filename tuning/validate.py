@@ -135,7 +135,7 @@ def _report(results, checks, args, config) -> list[str]:
             mrad(mine["median_rms_z1"]),
         ),
         ("95% RMS z1, pitch / yaw (mrad)", mrad(paper["p95_rms_z1"]), mrad(mine["p95_rms_z1"])),
-        ("peak |u| (V)", f"{paper['peak_u']:.2f}", f"{mine['peak_u']:.2f}"),
+        ("peak abs u (V)", f"{paper['peak_u']:.2f}", f"{mine['peak_u']:.2f}"),
         (
             "median RMS u, pitch / yaw (V)",
             " / ".join(f"{x:.2f}" for x in paper["median_rms_u"]),
