@@ -12,7 +12,8 @@ Per run (axes i = pitch, yaw; every term dimensionless):
 ``u_ref`` is the voltage limit ``u_max`` (24 V by default where the loop has none).
 The saturation and violation terms are counts: their gradient is zero, the other
 terms carry the gradient. A failed run's statistics are those of its frozen
-trajectory, finite by construction, so J stays finite.
+trajectory (state held, reference moving on), finite by construction: J stays finite
+and a failure costs far more than ``w_violate``, the more the earlier it fails.
 
 Aggregates over n runs: ``"mean"``; ``"cvar"``, CVaR_beta, the mean of the
 ``ceil((1 - beta) n)`` largest costs (the expected cost in the worst (1 - beta)
