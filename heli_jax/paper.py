@@ -125,14 +125,7 @@ def reproduce_paper(
         ),
         out / "fig8_error_comparison.png",
     )
-    save_npz(
-        out / "trajectories.npz",
-        **{
-            f"{name}_{field}": getattr(tr, field)
-            for name, tr in trajs.items()
-            for field in ("t", "x", "x_d", "z1", "u", "u_act")
-        },
-    )
+    _save_trajectories(out, trajs)
     base = np.asarray(rows["case1"]["rms_z1_steady"])
     ratios = {
         name: (np.asarray(rows[name]["rms_z1_steady"]) / base).tolist()
@@ -224,14 +217,7 @@ def reproduce_hardware(
         ),
         out / "ideal_vs_hardware.png",
     )
-    save_npz(
-        out / "trajectories.npz",
-        **{
-            f"{name.replace(' ', '_')}_{field}": getattr(tr, field)
-            for name, tr in trajs.items()
-            for field in ("t", "x", "x_d", "z1", "u", "u_act")
-        },
-    )
+    _save_trajectories(out, trajs)
     ratios = {
         name: (
             np.asarray(rows[f"{name} hardware"]["rms_z1_steady"])
@@ -252,3 +238,16 @@ def reproduce_hardware(
     atomic_write_text(out / "metrics.md", table + "\n" + ratio_lines)
     log(f"wrote {out / 'metrics.md'}, {out / 'metrics.json'}")
     return result
+
+
+def _save_trajectories(out: Path, trajs: dict) -> None:
+    """``trajectories.npz``: ``<case>_<field>`` for the main fields of every trajectory
+    (spaces in a case name become underscores)."""
+    save_npz(
+        out / "trajectories.npz",
+        **{
+            f"{name.replace(' ', '_')}_{field}": getattr(tr, field)
+            for name, tr in trajs.items()
+            for field in ("t", "x", "x_d", "z1", "u", "u_act")
+        },
+    )
