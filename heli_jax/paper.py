@@ -132,15 +132,13 @@ def reproduce_paper(
         for name in ("case2", "case3")
     }
     result = {"cases": rows, "rms_z1_steady_ratio_to_case1": ratios}
-    atomic_write_text(out / "metrics.json", json.dumps(result, indent=2) + "\n")
     table = metrics_markdown({f"{n} ({PAPER_CASES[n][0]})": m for n, m in rows.items()}, t_steady)
     ratio_lines = "".join(
         f"- RMS z1 over {t_steady:g}-{t_final:g} s, {name} / case1: pitch {r[0]:.3f}, "
         f"yaw {r[1]:.3f}\n"
         for name, r in ratios.items()
     )
-    atomic_write_text(out / "metrics.md", table + "\n" + ratio_lines)
-    log(f"wrote {out / 'metrics.md'}, {out / 'metrics.json'}")
+    _write_metrics(out, result, table + "\n" + ratio_lines, log)
     return result
 
 
@@ -226,7 +224,6 @@ def reproduce_hardware(
         for name in HARDWARE_CASES
     }
     result = {"cases": rows, "rms_z1_steady_ratio_hardware_to_ideal": ratios}
-    atomic_write_text(out / "metrics.json", json.dumps(result, indent=2) + "\n")
     table = metrics_markdown(
         {f"{k} ({HARDWARE_CASES[k.split()[0]][0]})": m for k, m in rows.items()}, t_steady
     )
@@ -235,9 +232,15 @@ def reproduce_hardware(
         f"yaw {r[1]:.2f}\n"
         for name, r in ratios.items()
     )
-    atomic_write_text(out / "metrics.md", table + "\n" + ratio_lines)
-    log(f"wrote {out / 'metrics.md'}, {out / 'metrics.json'}")
+    _write_metrics(out, result, table + "\n" + ratio_lines, log)
     return result
+
+
+def _write_metrics(out: Path, result: dict, markdown: str, log: Callable[[str], None]) -> None:
+    """``metrics.json`` (``result``) and ``metrics.md`` (``markdown``), with a log line."""
+    atomic_write_text(out / "metrics.json", json.dumps(result, indent=2) + "\n")
+    atomic_write_text(out / "metrics.md", markdown)
+    log(f"wrote {out / 'metrics.md'}, {out / 'metrics.json'}")
 
 
 def _save_trajectories(out: Path, trajs: dict) -> None:

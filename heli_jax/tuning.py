@@ -470,18 +470,13 @@ class Objective:
             return aggregate(costs, weights), costs, summary
 
         def per_run(theta, plant, hysteresis, x0, key):
+            def cost(th):
+                return one_cost(th, plant, hysteresis, x0, key, grad_options)[0]
+
             if config.grad_mode == "reverse":
-                f = jax.value_and_grad(
-                    lambda th: one_cost(th, plant, hysteresis, x0, key, grad_options)[0]
-                )
-                return f(theta)
-            jac, cost = jax.jacfwd(
-                lambda th: (lambda c: (c, c))(
-                    one_cost(th, plant, hysteresis, x0, key, grad_options)[0]
-                ),
-                has_aux=True,
-            )(theta)
-            return cost, jac
+                return jax.value_and_grad(cost)(theta)
+            jac, value = jax.jacfwd(lambda th: (cost(th),) * 2, has_aux=True)(theta)
+            return value, jac
 
         def value_and_grad(theta, plant, hysteresis, x0, key):
             costs, grads = jax.lax.map(
