@@ -422,10 +422,27 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
         # W_hat_next = (1 - dt Gamma_w eta_w) W_hat + dt Gamma_w z2 O^T is finite when W_hat, z2
         # and O are (O is in (0, 1] for a finite x), so the (2, n_nodes) weights need no
         # check of their own: an element-wise test over them would double the cost of a step.
-        checked = (x_next, u_act, *checked_ctrl)
-        finite = functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in checked])
-        z1_next = x_next[:2] - reference((k + 1).astype(dtype) * dt)[0]
-        ok = (finite & jnp.all(inside_bound(z1_next, gains.q))) | (k >= n_steps)
+        def check(args):
+            """Inside the horizon: is the new state finite, and inside the bound?"""
+            x_next, u, u_act, checked_ctrl = args
+            checked = (x_next, u_act, *checked_ctrl)
+            finite = functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in checked])
+            z1_next = x_next[:2] - reference((k + 1).astype(dtype) * dt)[0]
+            return x_next, u, u_act, finite, finite & jnp.all(inside_bound(z1_next, gains.q))
+
+        def past_horizon(args):
+            """The last sample (k = n_steps) is recorded; its step is never flagged."""
+            x_next, u, u_act, _ = args
+            true = jnp.ones((), bool)
+            return x_next, u, u_act, true, true
+
+        # A cond, not a select: besides skipping the checks after the horizon, it makes XLA
+        # compute x_next, u and u_act once. Batched, XLA:CPU would otherwise re-derive them
+        # (the control law, the RK4 step) inside every select below that uses them or the
+        # masks (a third of a batched step).
+        x_next, u, u_act, finite, ok = jax.lax.cond(
+            k < n_steps, check, past_horizon, (x_next, u, u_act, checked_ctrl)
+        )
         fails_now = alive & ~ok
         keep = alive & ok
         # The record and a frozen run keep the last *finite* command applied.
