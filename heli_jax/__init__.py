@@ -28,7 +28,7 @@ from heli_jax.hysteresis import HysteresisParams, hysteresis_response, hysteresi
 from heli_jax.montecarlo import MonteCarloResult, load_study, monte_carlo  # noqa: E402
 from heli_jax.objective import CostWeights  # noqa: E402
 from heli_jax.plant import PlantParams, drift, input_matrix, plant_rhs  # noqa: E402
-from heli_jax.rbf import rbf_activation, rbf_centres  # noqa: E402
+from heli_jax.rbf import rbf_activation, rbf_centres, rbf_sq_distance  # noqa: E402
 from heli_jax.reference import SetpointReference, SineReference  # noqa: E402
 from heli_jax.robustness import robustness_study  # noqa: E402
 from heli_jax.rollout import STATUS, Trajectory, simulate  # noqa: E402
@@ -80,6 +80,7 @@ __all__ = [
     "monte_carlo",
     "plant_rhs",
     "rbf_activation",
+    "rbf_sq_distance",
     "rbf_centres",
     "robustness_study",
     "sample_scenarios",

@@ -19,7 +19,7 @@ from jax.typing import ArrayLike
 
 from heli_jax.config import SimConfig
 from heli_jax.controller import Gains
-from heli_jax.rollout import closed_loop, noise_keys, prepare_inputs
+from heli_jax.rollout import LANES, closed_loop, noise_keys, prepare_inputs, scan_periods
 
 __all__ = ["Summary", "simulate_batch", "padded_size", "summary_rollout"]
 
@@ -113,10 +113,6 @@ def simulate_batch(
     return jax.tree.map(lambda a: a[:n], summary), (t, z1[:n], u[:n])
 
 
-LANES = 16
-"""Batches are padded to a multiple of this many runs (per device)."""
-
-
 def padded_size(n: int, devices: int = 1) -> int:
     """Smallest multiple of ``LANES * devices`` that holds n runs.
 
@@ -180,12 +176,13 @@ def summary_rollout(
 
     The building block of ``simulate_batch`` (which ``vmap``s it) and of gradient-based
     tuning. Two static options shape reverse-mode differentiation and leave the values
-    unchanged (bitwise):
+    unchanged (bitwise, for B >= 2):
 
     * ``checkpoint_every = B``: the scan runs as ``ceil(T / B)`` blocks of B periods, each
       under ``jax.checkpoint``; the backward pass stores the loop state at block
       boundaries and recomputes one block at a time, so memory grows like ``T / B + B``
-      steps instead of T (B ~ sqrt(T) is the usual choice).
+      steps instead of T (B ~ sqrt(T) is the usual choice). With B = 1, XLA inlines the
+      one-period blocks and may round the reference samples differently in the last bit.
     * ``truncate_every = W``: truncated backpropagation through time. The gradient does not
       flow through the loop state across the boundaries ``t = j W dt``, j >= 1
       (``stop_gradient`` on the carry); each window still sees the gains directly, and
@@ -204,15 +201,16 @@ def summary_rollout(
       ``Summary`` with scalar / (2,) fields, or ``(Summary, record)``.
     """
     dtype = jnp.dtype(cfg.dtype)
-    init, step = closed_loop(cfg, gains, plant, model, hysteresis, reference, noise_key)
+    init, inputs, step = closed_loop(cfg, gains, plant, model, hysteresis, reference, noise_key)
     n_samples = cfg.n_steps + 1
     zeros2 = jnp.zeros(2, dtype)
     u_lim = jnp.inf if cfg.u_max is None else cfg.u_max
 
-    def accumulate(carry, k):
+    def accumulate(carry, shared):
         state, acc = carry
         u_prev = state.u
-        state, s = step(state, k)
+        state, s = step(state, shared)
+        k = shared.k
         valid = k < n_samples
         applied = k < cfg.n_steps  # the command of the last sample is computed, not applied
         z1sq, usq = s.z1**2, s.u**2
@@ -232,16 +230,14 @@ def summary_rollout(
     if record_every is not None:
         if checkpoint_every is not None or truncate_every is not None:
             raise ValueError("record_every cannot be combined with checkpoint_every/truncate_every")
-
-        def record_block(carry, b):
-            ks = b * record_every + jnp.arange(record_every)
-            carry, samples = jax.lax.scan(accumulate, carry, ks)
-            return carry, (samples.t[0], samples.z1[0], samples.u[0])
-
-        n_blocks = -(-n_samples // record_every)
-        (state, acc), record = jax.lax.scan(record_block, carry0, jnp.arange(n_blocks))
+        (state, acc), record = scan_periods(
+            accumulate, carry0, inputs, n_samples, record_every, first_only=True
+        )
+        record = (record.t, record.z1, record.u)
     else:
-        state, acc = _scan_blocks(accumulate, carry0, n_samples, checkpoint_every, truncate_every)
+        state, acc = _scan_blocks(
+            accumulate, carry0, inputs, n_samples, checkpoint_every, truncate_every
+        )
     summary = Summary(
         rms_z1=jnp.sqrt(acc.sum_z1sq / n_samples),
         max_abs_z1=acc.max_z1,
@@ -255,9 +251,10 @@ def summary_rollout(
     return summary if record is None else (summary, record)
 
 
-def _scan_blocks(accumulate, carry0, n_samples: int, checkpoint_every, truncate_every):
-    """Run ``accumulate`` over k = 0..n_samples-1 (padded to whole blocks; ``accumulate``
-    ignores k >= n_samples) with the checkpointing / truncation of ``summary_rollout``.
+def _scan_blocks(accumulate, carry0, inputs, n_samples: int, checkpoint_every, truncate_every):
+    """Run ``accumulate`` over k = 0..n_samples-1 (``rollout.scan_periods``, in blocks of
+    ``checkpoint_every`` periods each under ``jax.checkpoint`` if set) with the truncation
+    of ``summary_rollout``.
 
     Truncation is a select per period, ``state <- where(k = j W, stop_gradient(state),
     state)``: the same values, no cotangent across the boundary, no nested loop.
@@ -266,23 +263,14 @@ def _scan_blocks(accumulate, carry0, n_samples: int, checkpoint_every, truncate_
         if value is not None and not (isinstance(value, int) and value >= 1):
             raise ValueError(f"{name}={value!r} must be a positive integer or None")
 
-    def period(carry, k):
+    def period(carry, shared):
         if truncate_every is not None:
             state, acc = carry
-            cut = (k > 0) & (k % truncate_every == 0)
+            cut = (shared.k > 0) & (shared.k % truncate_every == 0)
             state = jax.tree.map(lambda a: jnp.where(cut, jax.lax.stop_gradient(a), a), state)
             carry = (state, acc)
-        return accumulate(carry, k)[0], None
+        return accumulate(carry, shared)[0], None
 
     if checkpoint_every is None:
-        carry, _ = jax.lax.scan(period, carry0, jnp.arange(n_samples))
-        return carry
-
-    @jax.checkpoint
-    def block(carry, b):
-        carry, _ = jax.lax.scan(period, carry, b * checkpoint_every + jnp.arange(checkpoint_every))
-        return carry, None
-
-    n_blocks = -(-n_samples // checkpoint_every)
-    carry, _ = jax.lax.scan(block, carry0, jnp.arange(n_blocks))
-    return carry
+        return scan_periods(period, carry0, inputs, n_samples)[0]
+    return scan_periods(period, carry0, inputs, n_samples, checkpoint_every, remat=True)[0]

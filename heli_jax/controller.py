@@ -46,7 +46,7 @@ from jax.typing import ArrayLike
 
 from heli_jax.barrier import barrier_gradient
 from heli_jax.plant import PlantParams, drift, input_matrix
-from heli_jax.rbf import rbf_activation
+from heli_jax.rbf import rbf_activation, rbf_sq_distance
 
 __all__ = [
     "Gains",
@@ -164,6 +164,7 @@ def control_law(
     model: PlantParams,
     centres,
     variant: Variant,
+    rbf_ref=None,
 ):
     """Control input of eqs. (20)-(33) at one sampling instant.
 
@@ -175,6 +176,9 @@ def control_law(
       model: the controller's nominal plant parameters (for F and G).
       centres: (n_nodes, 8) RBF centres.
       variant: static switches.
+      rbf_ref: (n_nodes,) the reference's part of the RBF distances,
+        ``rbf_sq_distance([x_d, x_d_dot], centres[:, 4:])``, if precomputed (a batch of
+        runs shares it); computed here when ``None``.
 
     Returns:
       ``(u, aux)``: u (2,) commanded voltage [V_p, V_y] before saturation, and
@@ -187,7 +191,9 @@ def control_law(
     alpha = -k * z1 + x_d_dot
     z2 = x2 - alpha
     alpha_dot = -k * (x2 - x_d_dot) + x_d_ddot
-    O = rbf_activation(jnp.concatenate([x1, x2, x_d, x_d_dot]), centres, gains.rbf_width)
+    if rbf_ref is None:
+        rbf_ref = rbf_sq_distance(jnp.concatenate([x_d, x_d_dot]), centres[:, 4:])
+    O = rbf_activation(x, centres, gains.rbf_width, rbf_ref)  # X = [x_1, x_2, x_d, x_d_dot]
     psi = -drift(x, model) - K2 * z2 - barrier_gradient(z1, gains.q) + alpha_dot
     if variant.use_nn:
         psi = psi - state.W_hat @ O

@@ -20,7 +20,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["halton", "rbf_centres", "rbf_activation"]
+__all__ = ["halton", "rbf_centres", "rbf_sq_distance", "rbf_activation"]
 
 _PRIMES = (2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37)
 
@@ -54,20 +54,36 @@ def rbf_centres(n_nodes: int = 64, dim: int = 8, centre_range: float = 1.0) -> n
     return centre_range * (2.0 * halton(n_nodes, dim) - 1.0)
 
 
-def rbf_activation(X, centres, width):
+def rbf_sq_distance(X, centres):
+    """Squared distances ``|X - c_j|^2`` over the dims of ``X``.
+
+    Args:
+      X: (dim,) input (or a group of its dims).
+      centres: (n_nodes, dim) the centres' coordinates in the same dims.
+
+    Returns:
+      (n_nodes,) squared distances.
+    """
+    # A sum over the (few) input dimensions of (X_d - c_jd)^2: batched over runs, this is one
+    # fused element-wise loop over (runs, nodes). A matrix product (|X|^2 + |c|^2 - 2 C X)
+    # would instead become several thin matrix products on a CPU (XLA splits the
+    # concatenated input), 5x slower.
+    return sum((X[d] - centres[:, d]) ** 2 for d in range(centres.shape[1]))
+
+
+def rbf_activation(X, centres, width, sq_dist_rest=0.0):
     """Gaussian activations O(X) of eq. (17).
 
     Args:
-      X: (dim,) network input.
+      X: (dim,) network input, or its leading ``d`` dims when ``sq_dist_rest`` holds the
+        squared distances over the others.
       centres: (n_nodes, dim) centres c_j.
       width: scalar or (n_nodes,) widths b_j (same unit as X).
+      sq_dist_rest: (n_nodes,) ``sum_{i >= d} (X_i - c_ji)^2``, precomputed (for the part
+        of the input a batch of runs shares), or 0 when ``X`` is the whole input.
 
     Returns:
       (n_nodes,) activations in (0, 1].
     """
-    # The squared distance is written as a sum over the (few) input dimensions of
-    # (X_d - c_jd)^2: batched over runs, this is one fused element-wise loop over
-    # (runs, nodes). A matrix product (|X|^2 + |c|^2 - 2 C X) would instead become
-    # several thin matrix products on a CPU (XLA splits the concatenated input), 5x slower.
-    sq_dist = sum((X[d] - centres[:, d]) ** 2 for d in range(centres.shape[1]))
+    sq_dist = rbf_sq_distance(X, centres[:, : X.shape[0]]) + sq_dist_rest
     return jnp.exp(-sq_dist / width**2)

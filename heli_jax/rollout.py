@@ -58,7 +58,7 @@ from heli_jax.hardware import (
 from heli_jax.hysteresis import HysteresisParams, hysteresis_step
 from heli_jax.integrator import rk4
 from heli_jax.plant import PlantParams, plant_rhs
-from heli_jax.rbf import rbf_centres
+from heli_jax.rbf import rbf_centres, rbf_sq_distance
 from heli_jax.reference import SetpointReference, SineReference
 
 __all__ = [
@@ -68,6 +68,8 @@ __all__ = [
     "HardwareState",
     "Sample",
     "closed_loop",
+    "PeriodInputs",
+    "scan_periods",
     "simulate",
     "prepare_inputs",
 ]
@@ -348,16 +350,92 @@ Sample.__doc__ = """What one control period records: the fields of ``Trajectory`
 of each) but ``status`` and ``t_fail``; ``Trajectory`` stacks these over time."""
 
 
+class PeriodInputs(NamedTuple):
+    """What every run of a batch shares in the period ``[t_k, t_k+1)``.
+
+    ``scan_periods`` computes these for a whole block of periods before it runs the
+    block: batched, they are then read by every run instead of being re-derived inside
+    the step's fused loops over the runs (the reference's part of the RBF distances
+    was a third of the RBF layer's cost).
+    """
+
+    k: ArrayLike
+    """() integer period index."""
+    ref: tuple
+    """``(x_d, x_d_dot, x_d_ddot)`` at t_k, each (2,)."""
+    x_d_next: ArrayLike
+    """(2,) x_d(t_k+1), for the output-constraint check of the new state."""
+    rbf_ref: ArrayLike | None
+    """(n_nodes,) ``rbf_sq_distance([x_d, x_d_dot], centres[:, 4:])``; ``None`` without NN."""
+
+
+LANES = 16
+"""XLA:CPU's SIMD groups: batches (``batch.padded_size``) and blocks of shared inputs
+(``scan_periods``) are padded to a multiple of this many elements."""
+
+FEATURE_BLOCK = 128
+"""Most periods per block of ``scan_periods`` by default (its shared inputs are
+(block, n_nodes) arrays)."""
+
+
+def scan_periods(period, carry, inputs, n_periods: int, block: int | None = None, **options):
+    """``lax.scan`` of ``period(carry, PeriodInputs) -> (carry, y)`` over k = 0..n_periods-1.
+
+    The periods run in ``ceil(n_periods / block)`` blocks; each block first computes the
+    shared inputs of its periods (``inputs(ks)``), then scans them. The last block is
+    padded: ``period`` must ignore ``k >= n_periods``, whose outputs are dropped.
+
+    Args:
+      period: the body, on one run or (vmapped) on a batch.
+      carry: initial carry.
+      inputs: ``inputs(ks) -> PeriodInputs`` with a leading axis len(ks) (``closed_loop``).
+      n_periods: number of periods.
+      block: periods per block; by default the fewest blocks of at most ``FEATURE_BLOCK``
+        periods, of equal size (at most one period per block is padding).
+      options: ``first_only=True`` keeps only the first period's ``y`` of each block (a
+        record decimated by ``block``); ``remat=True`` puts each block under
+        ``jax.checkpoint`` (reverse mode then stores one carry per block).
+
+    Returns:
+      ``(carry, ys)``: ys stacked over the periods (or the blocks, with ``first_only``).
+    """
+    first_only, remat = options.pop("first_only", False), options.pop("remat", False)
+    if options:
+        raise TypeError(f"unknown options {sorted(options)}")
+    if block is None:
+        block = -(-n_periods // -(-n_periods // FEATURE_BLOCK))
+
+    # The inputs of a block are computed for a whole number of SIMD groups and cut to the
+    # block: every period's value then comes from the same vector code, whatever the block
+    # size (see batch.padded_size), so blocks (checkpointing, records) change no bit.
+    n_inputs = -(-block // LANES) * LANES
+
+    def run_block(carry, b):
+        shared = jax.tree.map(lambda a: a[:block], inputs(b * block + jnp.arange(n_inputs)))
+        carry, ys = jax.lax.scan(period, carry, shared)
+        return carry, jax.tree.map(lambda y: y[0], ys) if first_only else ys
+
+    if remat:
+        run_block = jax.checkpoint(run_block)
+    n_blocks = -(-n_periods // block)
+    carry, ys = jax.lax.scan(run_block, carry, jnp.arange(n_blocks))
+    if not first_only:
+        ys = jax.tree.map(lambda y: y.reshape(-1, *y.shape[2:])[:n_periods], ys)
+    return carry, ys
+
+
 def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, noise_key=None):
-    """The closed loop as a pair of pure functions for ``lax.scan``.
+    """The closed loop as pure functions for ``lax.scan`` (through ``scan_periods``).
 
     Args: prepared inputs (see ``prepare_inputs``), unbatched, and the run's noise key
       (``noise_keys``; ``None`` without sensor noise).
 
     Returns:
-      ``(init, step)``: ``init(x0) -> LoopState`` and ``step(state, k) -> (state,
-      Sample)`` for the period ``[t_k, t_k+1)``; for ``k >= cfg.n_steps`` the step
-      records but no longer flags failures (the horizon has ended).
+      ``(init, inputs, step)``: ``init(x0) -> LoopState``; ``inputs(ks) -> PeriodInputs``
+      for the periods ``ks`` (m,) (shared by every run with this ``reference``); and
+      ``step(state, PeriodInputs) -> (state, Sample)`` for one period ``[t_k, t_k+1)``;
+      for ``k >= cfg.n_steps`` the step records but no longer flags failures (the horizon
+      has ended).
     """
     dtype = jnp.dtype(cfg.dtype)
     dt = jnp.asarray(cfg.dt, dtype)
@@ -387,10 +465,19 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
             x0, zeros2, zeros2, ctrl0, jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, dtype), hw0
         )
 
-    def control(x_meas, ref, ctrl):
+    def inputs(ks) -> PeriodInputs:
+        ref = jax.vmap(reference)(ks.astype(dtype) * dt)
+        x_d_next = jax.vmap(reference)((ks + 1).astype(dtype) * dt)[0]
+        rbf_ref = None
+        if baseline is None and variant.use_nn:
+            shared = jnp.concatenate(ref[:2], axis=1)  # (m, 4): [x_d, x_d_dot]
+            rbf_ref = jax.vmap(lambda X: rbf_sq_distance(X, centres[:, 4:]))(shared)
+        return PeriodInputs(k=ks, ref=ref, x_d_next=x_d_next, rbf_ref=rbf_ref)
+
+    def control(x_meas, ref, rbf_ref, ctrl):
         """Command, recorded errors, next controller state, values to check, records."""
         if baseline is None:
-            u, aux = control_law(x_meas, ref, ctrl, gains, model, centres, variant)
+            u, aux = control_law(x_meas, ref, ctrl, gains, model, centres, variant, rbf_ref)
             ctrl_next = adaptive_update(ctrl, aux, gains, dt, variant)
             checked = (aux.z2, aux.psi, ctrl_next.varpi_hat, ctrl_next.omega_hat)
             records = (jnp.linalg.norm(ctrl.W_hat), ctrl.varpi_hat, ctrl.omega_hat)
@@ -400,13 +487,13 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
         z1 = x_meas[:2] - ref[0]
         return u, z1, e2, ctrl_next, (e2, u, *jax.tree.leaves(ctrl_next)), (zero, zero, zero)
 
-    def step(state: LoopState, k):
+    def step(state: LoopState, shared: PeriodInputs):
         x, u_act_prev, u_prev, ctrl, status, t_fail, hw_state = state
+        k, ref = shared.k, shared.ref
         alive = status == 0
         t = k.astype(dtype) * dt
-        ref = reference(t)
         x_meas, sensor_next = measure(hw, x, k, hw_state.sensor, noise_key, pole, dt)
-        u, z1, z2, ctrl_next, checked_ctrl, records = control(x_meas, ref, ctrl)
+        u, z1, z2, ctrl_next, checked_ctrl, records = control(x_meas, ref, shared.rbf_ref, ctrl)
         if not hw.ideal_sensing:  # record the true tracking error, not the measured one
             z1 = x[:2] - ref[0]
         if cfg.u_max is not None:
@@ -427,7 +514,7 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
             x_next, u, u_act, checked_ctrl = args
             checked = (x_next, u_act, *checked_ctrl)
             finite = functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in checked])
-            z1_next = x_next[:2] - reference((k + 1).astype(dtype) * dt)[0]
+            z1_next = x_next[:2] - shared.x_d_next
             return x_next, u, u_act, finite, finite & jnp.all(inside_bound(z1_next, gains.q))
 
         def past_horizon(args):
@@ -477,13 +564,13 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
         )
         return state_next, sample
 
-    return init, step
+    return init, inputs, step
 
 
 @functools.partial(jax.jit, static_argnums=0)
 def _rollout(
     cfg: SimConfig, gains, plant, model, hysteresis, x0, reference, noise_key=None
 ) -> Trajectory:
-    init, step = closed_loop(cfg, gains, plant, model, hysteresis, reference, noise_key)
-    state, samples = jax.lax.scan(step, init(x0), jnp.arange(cfg.n_steps + 1))
+    init, inputs, step = closed_loop(cfg, gains, plant, model, hysteresis, reference, noise_key)
+    state, samples = scan_periods(step, init(x0), inputs, cfg.n_steps + 1)
     return Trajectory(*samples, status=state.status, t_fail=state.t_fail)

@@ -142,3 +142,18 @@ def test_lemma_2():
         lhs = 2.0 * float(hj.blf(zj, qj))
         rhs = float(jnp.sum(zj * hj.barrier_gradient(zj, qj)))
         assert lhs <= rhs * (1.0 + 1e-12) + 1e-300
+
+
+def test_rbf_activation_with_a_precomputed_part_of_the_distance():
+    """The leading dims of X with the squared distance over the others precomputed (the part
+    of the input a batch shares) give the activations of the whole input."""
+    rng = np.random.default_rng(1)
+    centres = hj.rbf_centres()
+    X = rng.uniform(-1.0, 1.0, 8)
+    rest = hj.rbf_sq_distance(jnp.asarray(X[4:]), jnp.asarray(centres[:, 4:]))
+    np.testing.assert_allclose(
+        np.asarray(rest), np.sum((X[4:] - centres[:, 4:]) ** 2, axis=1), rtol=1e-14, atol=0
+    )
+    got = np.asarray(hj.rbf_activation(jnp.asarray(X[:4]), jnp.asarray(centres), 2.0, rest))
+    want = np.exp(-np.sum((X - centres) ** 2, axis=1) / 4.0)
+    np.testing.assert_allclose(got, want, rtol=1e-13, atol=0)

@@ -207,7 +207,7 @@ def test_checkpointed_scan_changes_neither_values_nor_gradients(cfg):
     plain_grad = jax.grad(lambda gg: cost(gg)[0])(g)
     for options in (
         {"checkpoint_every": 17},
-        {"checkpoint_every": 1},
+        {"checkpoint_every": 2},
         {"truncate_every": 400},
         {"checkpoint_every": 20, "truncate_every": 400},
     ):
