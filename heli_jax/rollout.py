@@ -416,7 +416,7 @@ def scan_periods(period, carry, inputs, n_periods: int, block: int | None = None
         return carry, jax.tree.map(lambda y: y[0], ys) if first_only else ys
 
     if remat:
-        run_block = jax.checkpoint(run_block)
+        run_block = jax.checkpoint(run_block, prevent_cse=False)
     n_blocks = -(-n_periods // block)
     carry, ys = jax.lax.scan(run_block, carry, jnp.arange(n_blocks))
     if not first_only:
