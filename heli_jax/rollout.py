@@ -355,8 +355,7 @@ class PeriodInputs(NamedTuple):
 
     ``scan_periods`` computes these for a whole block of periods before it runs the
     block: batched, they are then read by every run instead of being re-derived inside
-    the step's fused loops over the runs (the reference's part of the RBF distances
-    was a third of the RBF layer's cost).
+    the step's fused loops over the runs (which made the RBF layer 20-40% slower).
     """
 
     k: ArrayLike
@@ -378,7 +377,16 @@ FEATURE_BLOCK = 128
 (block, n_nodes) arrays)."""
 
 
-def scan_periods(period, carry, inputs, n_periods: int, block: int | None = None, **options):
+def scan_periods(
+    period,
+    carry,
+    inputs,
+    n_periods: int,
+    block: int | None = None,
+    *,
+    first_only: bool = False,
+    remat: bool = False,
+):
     """``lax.scan`` of ``period(carry, PeriodInputs) -> (carry, y)`` over k = 0..n_periods-1.
 
     The periods run in ``ceil(n_periods / block)`` blocks; each block first computes the
@@ -392,16 +400,14 @@ def scan_periods(period, carry, inputs, n_periods: int, block: int | None = None
       n_periods: number of periods.
       block: periods per block; by default the fewest blocks of at most ``FEATURE_BLOCK``
         periods, of equal size (at most one period per block is padding).
-      options: ``first_only=True`` keeps only the first period's ``y`` of each block (a
-        record decimated by ``block``); ``remat=True`` puts each block under
-        ``jax.checkpoint`` (reverse mode then stores one carry per block).
+      first_only: keep only the first period's ``y`` of each block (a record decimated
+        by ``block``).
+      remat: put each block under ``jax.checkpoint`` (reverse mode then stores one carry
+        per block and recomputes the block).
 
     Returns:
       ``(carry, ys)``: ys stacked over the periods (or the blocks, with ``first_only``).
     """
-    first_only, remat = options.pop("first_only", False), options.pop("remat", False)
-    if options:
-        raise TypeError(f"unknown options {sorted(options)}")
     if block is None:
         block = -(-n_periods // -(-n_periods // FEATURE_BLOCK))
 
