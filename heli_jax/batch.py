@@ -271,6 +271,5 @@ def _scan_blocks(accumulate, carry0, inputs, n_samples: int, checkpoint_every, t
             carry = (state, acc)
         return accumulate(carry, shared)[0], None
 
-    if checkpoint_every is None:
-        return scan_periods(period, carry0, inputs, n_samples)[0]
-    return scan_periods(period, carry0, inputs, n_samples, checkpoint_every, remat=True)[0]
+    remat = checkpoint_every is not None
+    return scan_periods(period, carry0, inputs, n_samples, checkpoint_every, remat=remat)[0]
