@@ -2,12 +2,13 @@
 
     python benchmarks/bench_gradient.py [--runs 256] [--t-final 20] [--repeats 3]
         [--modes forward-value,reverse,reverse-truncated,forward-mode] [--grad-group 16]
-        [--out benchmarks/results_gradient.json]
+        [--checkpoint-every B] [--out benchmarks/results_gradient.json]
 
 Each mode runs in a fresh subprocess (its compile time and peak resident memory are its
 own) on the same ``--runs`` scenarios of the robust problem (``tuning/configs/robust.toml``:
 proposed controller, 24 V, float64, the 10 default tuned parameters), the gradient taken
-``--grad-group`` runs at a time (``TuneConfig.grad_group``):
+``--grad-group`` runs at a time (``TuneConfig.grad_group``), in checkpointed blocks of
+``--checkpoint-every`` periods (``TuneConfig.checkpoint_every``; default ~sqrt(T)):
 
 * ``forward-value``: ``Objective.value``, the objective alone (the reference time);
 * ``reverse``: ``Objective.value_and_grad``, reverse mode through the checkpointed scan
@@ -16,8 +17,10 @@ proposed controller, 24 V, float64, the 10 default tuned parameters), the gradie
 * ``forward-mode``: ``jax.jacfwd`` (one tangent per parameter), no stored trajectory.
 
 Reported: compile time (first call minus the median), median and min of ``--repeats``
-calls at different parameter values, their ratio to the forward value in the same
-session, and the process's peak RSS (MiB).
+calls at different parameter values, their ratio to the ``forward-value`` process's median
+and to the forward objective timed again in the same process right after (the machine's
+speed drifts over minutes: the second ratio is the steadier one), and the process's peak
+RSS (MiB) before that second forward timing.
 """
 
 from __future__ import annotations
@@ -42,7 +45,9 @@ MODES = {
 }
 
 
-def worker(mode: str, runs: int, t_final: float, repeats: int, grad_group: int) -> dict:
+def worker(
+    mode: str, runs: int, t_final: float, repeats: int, grad_group: int, checkpoint_every
+) -> dict:
     import jax
     import numpy as np
 
@@ -54,6 +59,7 @@ def worker(mode: str, runs: int, t_final: float, repeats: int, grad_group: int) 
         sim=dataclasses.replace(config.sim, t_final=t_final),
         n_train=runs,
         grad_group=grad_group,
+        checkpoint_every=checkpoint_every,
         **MODES[mode],
     )
     objective = Objective(config)
@@ -61,15 +67,23 @@ def worker(mode: str, runs: int, t_final: float, repeats: int, grad_group: int) 
     indices = np.arange(runs)
     call = objective.value if mode == "forward-value" else objective.value_and_grad
 
-    def timed(shift):
+    def timed(fn, shift):
         theta = {k: v + shift for k, v in theta0.items()}
         start = time.perf_counter()
-        jax.block_until_ready(call(theta, config.seed, indices))
+        jax.block_until_ready(fn(theta, config.seed, indices))
         return time.perf_counter() - start
 
-    first = timed(0.0)
-    times = [timed(0.01 * (i + 1)) for i in range(repeats)]
+    first = timed(call, 0.0)
+    times = [timed(call, 0.01 * (i + 1)) for i in range(repeats)]
     median = statistics.median(times)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    same = {}
+    if mode != "forward-value":  # the forward objective again, minutes apart at most
+        timed(objective.value, 0.0)
+        forward = statistics.median(
+            [timed(objective.value, 0.01 * (i + 1)) for i in range(repeats)]
+        )
+        same = {"forward_median_s": forward, "ratio_same_process": median / forward}
     return {
         "mode": mode,
         "runs": runs,
@@ -80,7 +94,8 @@ def worker(mode: str, runs: int, t_final: float, repeats: int, grad_group: int) 
         "median_s": median,
         "min_s": min(times),
         "times_s": times,
-        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "peak_rss_mib": peak,
+        **same,
     }
 
 
@@ -91,12 +106,24 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--modes", default=",".join(MODES))
     parser.add_argument("--grad-group", type=int, default=16, help="runs per vectorised group")
+    parser.add_argument(
+        "--checkpoint-every", type=int, default=None, help="periods per checkpointed block"
+    )
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results_gradient.json")
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker is not None:
         print(
-            json.dumps(worker(args.worker, args.runs, args.t_final, args.repeats, args.grad_group))
+            json.dumps(
+                worker(
+                    args.worker,
+                    args.runs,
+                    args.t_final,
+                    args.repeats,
+                    args.grad_group,
+                    args.checkpoint_every,
+                )
+            )
         )
         return 0
     results = []
@@ -115,7 +142,11 @@ def main(argv=None) -> int:
             str(args.t_final),
             "--repeats",
             str(args.repeats),
+            "--grad-group",
+            str(args.grad_group),
         ]
+        if args.checkpoint_every is not None:
+            cmd += ["--checkpoint-every", str(args.checkpoint_every)]
         out = subprocess.run(cmd, capture_output=True, text=True, check=True)
         results.append(json.loads(out.stdout.strip().splitlines()[-1]))
         print(json.dumps(results[-1]), file=sys.stderr, flush=True)
@@ -132,12 +163,14 @@ def main(argv=None) -> int:
         "results": results,
     }
     args.out.write_text(json.dumps(doc, indent=2) + "\n")
-    print(f"{'mode':20s} {'median s':>9s} {'x forward':>9s} {'compile s':>9s} {'peak MiB':>9s}")
+    header = ("mode", "median s", "x forward", "x fwd same", "compile s", "peak MiB")
+    print(f"{header[0]:20s}" + "".join(f" {h:>10s}" for h in header[1:]))
     for r in results:
         ratio = r["ratio_to_forward"]
+        same = r.get("ratio_same_process", 1.0 if r["mode"] == "forward-value" else None)
         print(
-            f"{r['mode']:20s} {r['median_s']:9.2f} {ratio or float('nan'):9.2f} "
-            f"{r['compile_s']:9.1f} {r['peak_rss_mib']:9.0f}"
+            f"{r['mode']:20s} {r['median_s']:10.2f} {ratio or float('nan'):10.2f} "
+            f"{same or float('nan'):10.2f} {r['compile_s']:10.1f} {r['peak_rss_mib']:10.0f}"
         )
     return 0
 

@@ -179,9 +179,11 @@ def summary_rollout(
     unchanged (bitwise, for B >= 2):
 
     * ``checkpoint_every = B``: the scan runs as ``ceil(T / B)`` blocks of B periods, each
-      under ``jax.checkpoint``; the backward pass stores the loop state at block
-      boundaries and recomputes one block at a time, so memory grows like ``T / B + B``
-      steps instead of T (B ~ sqrt(T) is the usual choice). With B = 1, XLA inlines the
+      under ``jax.checkpoint`` (and each period within it); the backward pass stores the
+      loop state at block boundaries, recomputes one block at a time storing the loop
+      state of each of its periods, and recomputes each period's intermediates in its
+      backward step, so memory grows like ``T / B + B`` loop states instead of T steps'
+      intermediates (B ~ sqrt(T) is the usual choice). With B = 1, XLA inlines the
       one-period blocks and may round the reference samples differently in the last bit.
     * ``truncate_every = W``: truncated backpropagation through time. The gradient does not
       flow through the loop state across the boundaries ``t = j W dt``, j >= 1

@@ -402,8 +402,9 @@ def scan_periods(
         periods, of equal size (at most one period per block is padding).
       first_only: keep only the first period's ``y`` of each block (a record decimated
         by ``block``).
-      remat: put each block under ``jax.checkpoint`` (reverse mode then stores one carry
-        per block and recomputes the block).
+      remat: put each block and each period under ``jax.checkpoint``: reverse mode then
+        stores one carry per block, recomputes a block storing one carry per period, and
+        recomputes each period's intermediates in its backward step.
 
     Returns:
       ``(carry, ys)``: ys stacked over the periods (or the blocks, with ``first_only``).
@@ -416,9 +417,15 @@ def scan_periods(
     # size (see batch.padded_size), so blocks (checkpointing, records) change no bit.
     n_inputs = -(-block // LANES) * LANES
 
+    # Under remat, each period is checkpointed too: the backward pass of a block stores one
+    # carry per period and recomputes a period's intermediates next to their cotangents
+    # (XLA fuses them), instead of writing ~10^2 per-run residual arrays per period and
+    # reading them back (25% less time for the tuning gradient, measured).
+    body = jax.checkpoint(period, prevent_cse=False) if remat else period
+
     def run_block(carry, b):
         shared = jax.tree.map(lambda a: a[:block], inputs(b * block + jnp.arange(n_inputs)))
-        carry, ys = jax.lax.scan(period, carry, shared)
+        carry, ys = jax.lax.scan(body, carry, shared)
         return carry, jax.tree.map(lambda y: y[0], ys) if first_only else ys
 
     if remat:
