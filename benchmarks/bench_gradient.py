@@ -78,7 +78,7 @@ def worker(
     median = statistics.median(times)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     same = {}
-    if mode != "forward-value":  # the forward objective again, minutes apart at most
+    if mode != "forward-value":  # the forward objective again, for a ratio within one process
         timed(objective.value, 0.0)
         forward = statistics.median(
             [timed(objective.value, 0.01 * (i + 1)) for i in range(repeats)]

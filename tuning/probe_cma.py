@@ -4,11 +4,12 @@ CMA-ES (the ``cma`` package, ``pip install 'heli-jax[tune]'``) minimises, on one
 sample of ``--runs`` training scenarios (the config's ``seed``), the validation targets
 of ``tuning/validate.py`` written as one function of the gains:
 
-    f = CVaR_beta(J) / CVaR_beta(J | initial gains)
+    f = A(J) / A(J | initial gains)
         + penalty * sum_i relu(median rms z1_i / median rms z1_i | initial gains - 1)
 
-(the config's per-run cost J and aggregate; the median of each axis's RMS tracking error
-no worse than with the initial gains), over the config's tuned gains plus ``--extra``
+(the config's per-run cost J and aggregate A, CVaR_0.9 for the robust study, without its
+``mean_weight``; the median of each axis's RMS tracking error no worse than with the
+initial gains), over the config's tuned gains plus ``--extra``
 (default ``rbf_width`` and ``gamma``) in the config's parametrisation, from the initial
 gains with step size ``--sigma``. Forward evaluations only; no gradient is involved.
 
