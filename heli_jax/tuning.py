@@ -71,6 +71,8 @@ __all__ = [
     "load_tune_config",
     "Objective",
     "combine_run_gradients",
+    "smoothed_run_gradients",
+    "smoothing_directions",
     "tune",
     "tuning_report",
 ]
@@ -190,7 +192,7 @@ class Parametrisation:
 
 _OPTIMISERS = ("adam", "sgd")
 _SCHEDULES = ("constant", "cosine")
-_MODES = ("reverse", "forward")
+_MODES = ("reverse", "forward", "smoothing")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -208,12 +210,17 @@ class TuneConfig:
       learning_rate: peak step size in theta (for ``"log"``, 0.05 ~ 5% per step).
       schedule: ``"constant"`` or ``"cosine"`` (decay to 10% over ``steps``).
       clip_norm: global-norm clip of the aggregated gradient (None: none).
-      grad_mode: ``"reverse"`` (checkpointed scan) or ``"forward"`` (one JVP per parameter).
+      grad_mode: ``"reverse"`` (checkpointed scan), ``"forward"`` (one JVP per parameter)
+        or ``"smoothing"`` (the gradient of the Gaussian-smoothed objective from antithetic
+        pairs of forward runs, no derivative of the loop; see ``smoothing_sigma``).
       checkpoint_every: periods per checkpointed block in reverse mode; None picks
         ~sqrt(n_steps); 0 disables checkpointing.
       truncate: truncated-backpropagation window (s), None for the full horizon.
       per_run_clip: largest norm of one run's gradient, as a multiple of the median over
-        the batch (scale-free; None: no clipping).
+        the batch (scale-free; None: no clipping); with ``"smoothing"``, of one
+        scenario's estimate.
+      smoothing_sigma: standard deviation of the perturbation of theta in
+        ``"smoothing"`` mode (for ``"log"`` positivity, 0.1 ~ 10% per gain).
       grad_group: runs differentiated together (vectorised); groups run one after the
         other, so the gradient's memory is that of ``grad_group`` runs whatever
         ``n_train``, and a small group keeps the backward pass in cache (measured:
@@ -238,6 +245,7 @@ class TuneConfig:
     checkpoint_every: int | None = None
     truncate: float | None = None
     per_run_clip: float | None = 10.0
+    smoothing_sigma: float = 0.1
     grad_group: int = 16
     n_train: int = 64
     fresh: bool = True
@@ -271,6 +279,7 @@ class TuneConfig:
         _choice("schedule", self.schedule, _SCHEDULES)
         _choice("grad_mode", self.grad_mode, _MODES)
         _positive_float("learning_rate", self.learning_rate)
+        _positive_float("smoothing_sigma", self.smoothing_sigma)
         for name in ("clip_norm", "per_run_clip", "truncate"):
             if getattr(self, name) is not None:
                 _positive_float(name, getattr(self, name))
@@ -284,8 +293,10 @@ class TuneConfig:
                 raise ValueError(
                     f"truncate={self.truncate!r} must be a positive multiple of dt={self.sim.dt}"
                 )
-        if self.grad_mode == "forward" and self.truncate is not None:
-            raise ValueError("truncate applies to grad_mode='reverse' only")
+        if self.grad_mode != "reverse" and self.truncate is not None:
+            raise ValueError(
+                f"truncate applies to grad_mode='reverse' only, not {self.grad_mode!r}"
+            )
         self.parametrisation.init(self.initial)  # initial gains inside the constraints
         prepare_inputs(self.initial, self.sim, None, None, None, None, None)
 
@@ -293,7 +304,7 @@ class TuneConfig:
         """``(checkpoint_every, truncate_every)`` in periods for ``summary_rollout``; the
         automatic block is ~sqrt(n_steps) periods."""
         truncate = None if self.truncate is None else round(self.truncate / self.sim.dt)
-        if self.grad_mode == "forward" or self.checkpoint_every == 0:
+        if self.grad_mode != "reverse" or self.checkpoint_every == 0:
             return None, truncate
         return self.checkpoint_every or math.isqrt(self.sim.n_steps) + 1, truncate
 
@@ -325,7 +336,14 @@ _SECTIONS = {
     "tunable": {"names", "positivity"},
     "cost": {f.name for f in dataclasses.fields(CostWeights)},
     "optimiser": {"steps", "name", "learning_rate", "schedule", "clip_norm"},
-    "gradient": {"mode", "checkpoint_every", "truncate", "per_run_clip", "grad_group"},
+    "gradient": {
+        "mode",
+        "checkpoint_every",
+        "truncate",
+        "per_run_clip",
+        "smoothing_sigma",
+        "grad_group",
+    },
     "scenarios": {"n_train", "fresh", "seed", "n_validation", "validation_seed", "validate_every"},
 }
 
@@ -338,7 +356,7 @@ def load_tune_config(path: str | os.PathLike) -> TuneConfig:
     ``[tunable]`` (``names``, ``positivity``), ``[cost]`` (``CostWeights``),
     ``[optimiser]`` (``steps``, ``name``, ``learning_rate``, ``schedule``, ``clip_norm``),
     ``[gradient]`` (``mode``, ``checkpoint_every``, ``truncate``, ``per_run_clip``,
-    ``grad_group``),
+    ``smoothing_sigma``, ``grad_group``),
     ``[scenarios]`` (``n_train``, ``fresh``, ``seed``, ``n_validation``,
     ``validation_seed``, ``validate_every``). Omitted keys take ``TuneConfig``'s
     defaults; ``"none"`` stands for None.
@@ -385,6 +403,7 @@ def load_tune_config(path: str | os.PathLike) -> TuneConfig:
         checkpoint_every=grad.get("checkpoint_every", base.checkpoint_every),
         truncate=grad.get("truncate", base.truncate),
         per_run_clip=grad.get("per_run_clip", base.per_run_clip),
+        smoothing_sigma=grad.get("smoothing_sigma", base.smoothing_sigma),
         grad_group=grad.get("grad_group", base.grad_group),
         **{k: scen.get(k, getattr(base, k)) for k in _SECTIONS["scenarios"]},
     )
@@ -427,15 +446,50 @@ def _column(mask, ndim: int):
     return mask.reshape((-1,) + (1,) * (ndim - 1))
 
 
+def smoothing_directions(key, theta: dict, n: int) -> dict:
+    """n standard normal directions in theta's space: leaves (n, ...) shaped as theta's."""
+    names = sorted(theta)
+    keys = jax.random.split(key, len(names))
+    return {
+        name: jax.random.normal(k, (n,) + jnp.shape(theta[name]), jnp.result_type(theta[name]))
+        for name, k in zip(names, keys, strict=True)
+    }
+
+
+def smoothed_run_gradients(costs_plus, costs_minus, directions: dict, sigma: float):
+    """Per-scenario gradient estimates of the Gaussian-smoothed cost, from antithetic pairs.
+
+    For scenario j with direction ``eps_j ~ N(0, I)``, ``J_j^+- = J_j(theta +- sigma eps_j)``
+    give ``g_j = (J_j^+ - J_j^-) / (2 sigma) eps_j``, an unbiased estimate of the gradient of
+    the smoothed cost ``E_eps J_j(theta + sigma eps)`` (Nesterov & Spokoiny, 2017), which
+    exists however rough J_j is; for a smooth J_j it is ``eps_j eps_j^T grad J_j + O(sigma^2)``.
+
+    Args:
+      costs_plus, costs_minus: (n,) costs at ``theta + sigma eps_j`` and ``theta - sigma eps_j``.
+      directions: leaves (n, ...), the ``eps_j`` (``smoothing_directions``).
+      sigma: perturbation size > 0 (theta units).
+
+    Returns:
+      ``(costs, grads)``: the pair means (n,), an O(sigma^2) estimate of the smoothed cost,
+      and the estimates ``g_j`` (leaves shaped as ``directions``).
+    """
+    slope = (costs_plus - costs_minus) / (2.0 * sigma)
+    grads = {name: _column(slope, e.ndim) * e for name, e in directions.items()}
+    return (costs_plus + costs_minus) / 2.0, grads
+
+
 class Objective:
     """The tuning objective on scenarios, as jitted functions of theta.
 
     ``value(theta, seed, indices)`` returns ``(aggregate, per-run costs, Summary)``;
-    ``value_and_grad(theta, seed, indices)`` returns ``(aggregate, gradient, info)``
+    ``value_and_grad(theta, seed, indices, step)`` returns ``(aggregate, gradient, info)``
     with the estimator of the module docstring (``info``: per-run costs, per-run
-    gradient norms before clipping, the number of dropped non-finite gradients).
-    ``run_steps(n)`` counts the simulated run-steps of n runs (the compute unit of the
-    tuner comparison).
+    gradient norms before clipping, the number of dropped non-finite gradients); in
+    ``"smoothing"`` mode the aggregate and costs are those of the antithetic pairs' means,
+    and ``info["directions"]`` holds the directions, drawn from ``(seed, step)``. ``run_steps(n)`` counts the
+    simulated run-steps of n runs (the compute unit of the tuner comparison);
+    ``gradient_run_steps(n)`` those of one ``value_and_grad`` on n scenarios (2n runs
+    in ``"smoothing"`` mode).
     """
 
     def __init__(self, config: TuneConfig, reference=None, model=None):
@@ -478,6 +532,19 @@ class Objective:
             jac, value = jax.jacfwd(lambda th: (cost(th),) * 2, has_aux=True)(theta)
             return value, jac
 
+        def smoothed(theta, directions_key, plant, hysteresis, x0, key):
+            n, sigma = x0.shape[0], config.smoothing_sigma
+            eps = smoothing_directions(directions_key, theta, n)
+            pairs = {
+                k: jnp.concatenate([theta[k] + sigma * e, theta[k] - sigma * e])
+                for k, e in eps.items()
+            }
+            twice = jax.tree.map(lambda a: jnp.concatenate([a, a]), (plant, hysteresis, x0, key))
+            costs = jax.vmap(one_cost, (0, 0, 0, 0, 0, None))(pairs, *twice, {})[0]
+            costs, grads = smoothed_run_gradients(costs[:n], costs[n:], eps, sigma)
+            total, info = combine_run_gradients(costs, grads, weights, config.per_run_clip)
+            return aggregate(costs, weights), total, info | {"directions": eps}
+
         def value_and_grad(theta, plant, hysteresis, x0, key):
             costs, grads = jax.lax.map(
                 lambda run: per_run(theta, *run),
@@ -489,6 +556,7 @@ class Objective:
 
         self._value = jax.jit(value)
         self._value_and_grad = jax.jit(value_and_grad)
+        self._smoothed = jax.jit(smoothed)
 
     def scenarios(self, seed: int, indices):
         """Prepared ``(plant, hysteresis, x0, noise keys)`` of scenarios ``indices`` of ``seed``
@@ -514,11 +582,19 @@ class Objective:
     def value(self, theta, seed: int, indices):
         return self._value(theta, *self.scenarios(seed, indices))
 
-    def value_and_grad(self, theta, seed: int, indices):
-        return self._value_and_grad(theta, *self.scenarios(seed, indices))
+    def value_and_grad(self, theta, seed: int, indices, step: int = 0):
+        scenarios = self.scenarios(seed, indices)
+        if self.config.grad_mode == "smoothing":
+            key = jax.random.fold_in(jax.random.split(jax.random.key(seed))[1], step)
+            return self._smoothed(theta, key, *scenarios)
+        return self._value_and_grad(theta, *scenarios)
 
     def run_steps(self, n_runs: int) -> int:
         return n_runs * (self.config.sim.n_steps + 1)
+
+    def gradient_run_steps(self, n_scenarios: int) -> int:
+        pairs = 2 if self.config.grad_mode == "smoothing" else 1
+        return self.run_steps(pairs * n_scenarios)
 
 
 class TuneResult(NamedTuple):
@@ -610,9 +686,9 @@ def tune(
         if step < config.steps:
             first = step * config.n_train if config.fresh else 0
             value, grad, info = objective.value_and_grad(
-                theta, config.seed, first + np.arange(config.n_train)
+                theta, config.seed, first + np.arange(config.n_train), step
             )
-            run_steps += objective.run_steps(config.n_train)
+            run_steps += objective.gradient_run_steps(config.n_train)
             row |= {
                 "objective": float(value),
                 "grad_norm": float(np.linalg.norm(param.flatten(grad))),

@@ -317,6 +317,77 @@ def test_objective_gradient_matches_central_differences(mode, aggregate_name):
             assert ad == pytest.approx(fd, rel=2e-5, abs=1e-12), (name, j)
 
 
+def test_smoothing_estimate_is_the_directional_derivative_along_each_direction():
+    """In the smooth regime with a small sigma, the smoothing estimate equals
+    sum_j w_j (eps_j . grad J_j) eps_j, with each run's exact gradient J_j from reverse mode
+    and the directions the estimator reports, to O(sigma^2); CVaR weights at the pair means."""
+    weights = CostWeights(aggregate="cvar", beta=0.6)
+    config = _small_config(grad_mode="smoothing", smoothing_sigma=1e-5, weights=weights)
+    theta = config.parametrisation.init(config.initial)
+    indices = np.arange(3)
+    value, grad, info = Objective(config).value_and_grad(theta, 0, indices, 4)
+    exact = Objective(dataclasses.replace(config, grad_mode="reverse", weights=CostWeights()))
+    costs = np.asarray(exact.value(theta, 0, indices)[1])
+    np.testing.assert_allclose(np.asarray(info["costs"]), costs, rtol=1e-7)
+    assert float(value) == pytest.approx(float(aggregate(jnp.asarray(costs), weights)), rel=1e-7)
+    w = np.asarray(jax.grad(aggregate)(jnp.asarray(costs), weights))
+    param = config.parametrisation
+    eps = {k: np.asarray(v) for k, v in info["directions"].items()}
+    want = np.zeros(len(param.labels()))
+    for j in indices:
+        g_j = param.flatten(exact.value_and_grad(theta, 0, indices[j : j + 1])[1])
+        e_j = param.flatten({k: v[j] for k, v in eps.items()})
+        want += w[j] * (e_j @ g_j) * e_j
+    np.testing.assert_allclose(param.flatten(grad), want, rtol=2e-5, atol=1e-12)
+
+
+def test_smoothing_targets_the_smoothed_function():
+    """Closed forms: antithetic pairs are exact for a quadratic (mean over many directions
+    -> its gradient); for |x| the estimates average to d/dx E|x + sigma eps| =
+    erf(x / (sigma sqrt 2)), the smoothed kink, not sign(x)."""
+    from scipy.special import erf
+
+    n, sigma = 40000, 0.1
+    eps = tuning.smoothing_directions(jax.random.key(3), {"a": jnp.zeros(3), "b": 0.0}, n)
+    a = np.array([1.0, -2.0, 0.5])
+    x = np.array([0.3, 0.1, -0.2])
+
+    def quad(th):
+        return 0.5 * np.sum(a * th**2, axis=-1) + 2.0 * th[..., 0]
+
+    e = np.asarray(eps["a"])
+    _, g = tuning.smoothed_run_gradients(quad(x + sigma * e), quad(x - sigma * e), eps, sigma)
+    se = np.std(np.asarray(g["a"]), axis=0) / np.sqrt(n)
+    want = a * x + np.array([2.0, 0.0, 0.0])
+    assert np.all(np.abs(np.mean(np.asarray(g["a"]), axis=0) - want) < 4 * se)
+    b = np.asarray(eps["b"])
+    for x0 in (0.0, 0.05, -0.12, 0.5):
+        _, g = tuning.smoothed_run_gradients(
+            np.abs(x0 + sigma * b), np.abs(x0 - sigma * b), {"b": eps["b"]}, sigma
+        )
+        est, se = np.mean(np.asarray(g["b"])), np.std(np.asarray(g["b"])) / np.sqrt(n)
+        assert abs(est - erf(x0 / (sigma * np.sqrt(2)))) < 4 * se + 1e-12, x0
+
+
+def test_smoothing_directions_depend_on_seed_and_step_and_count_two_runs():
+    config = _small_config(grad_mode="smoothing", smoothing_sigma=0.05)
+    objective = Objective(config)
+    theta = config.parametrisation.init(config.initial)
+    idx = np.arange(2)
+
+    def directions(seed, step):
+        info = objective.value_and_grad(theta, seed, idx, step)[2]
+        return config.parametrisation.flatten(
+            {k: np.asarray(v).ravel() for k, v in info["directions"].items()}
+        )
+
+    np.testing.assert_array_equal(directions(0, 1), directions(0, 1))
+    assert not np.allclose(directions(0, 1), directions(0, 2))
+    assert not np.allclose(directions(0, 1), directions(1, 1))
+    assert objective.gradient_run_steps(3) == 2 * objective.run_steps(3)
+    assert Objective(_small_config()).gradient_run_steps(3) == objective.run_steps(3)
+
+
 def test_combine_run_gradients_clips_and_drops():
     """Per-run combination by hand: weights 1/n (mean), a run 1000x the median norm is
     rescaled to per_run_clip x median, a non-finite run is dropped; counts reported."""
@@ -345,10 +416,12 @@ def test_cvar_gradient_weights_only_the_tail():
 # ---------------------------------------------------------------- tuning loop, files
 
 
-def test_tune_improves_and_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch):
+@pytest.mark.parametrize("mode", ["reverse", "smoothing"])
+def test_tune_improves_and_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch, mode):
     """An interrupted run resumed from its folder ends with the same history numbers and
-    gains as one uninterrupted run; gains.json loads with load_gains."""
-    config = _small_config(steps=4, learning_rate=0.1)
+    gains as one uninterrupted run (in smoothing mode: the same directions per step);
+    gains.json loads with load_gains."""
+    config = _small_config(steps=4, learning_rate=0.1, grad_mode=mode)
     full = tune(config, tmp_path / "full", progress=False)
     assert len(full.history) == 5
     real = tuning.Objective.value_and_grad
@@ -435,6 +508,9 @@ def test_robust_config_file_loads():
         ("[tunable]\nnames = ['k', 'zz']\n", "zz"),
         ("[optimiser]\nsteps = 0\n", "steps"),
         ("[gradient]\ntruncate = 0.0015\n", "truncate"),
+        ("[gradient]\nsmoothing_sigma = 0.0\n", "smoothing_sigma"),
+        ("[gradient]\nmode = 'smoothing'\ntruncate = 0.005\n", "truncate"),
+        ("[gradient]\nmode = 'finite'\n", "grad_mode"),
         ("[initial]\nk = -1.0\n", "k"),
         ("[simulation]\ndt = 0.0\n", "dt"),
         ("steps = = 3", "TOML"),
