@@ -1,12 +1,13 @@
 """Cost of the tuning gradient: time against the forward objective, and peak memory.
 
     python benchmarks/bench_gradient.py [--runs 256] [--t-final 20] [--repeats 3]
-        [--modes forward-value,reverse,reverse-truncated,forward-mode] [--grad-group 16]
+        [--modes forward-value,reverse,reverse-truncated,forward-mode,smoothing]
+        [--grad-group 16]
         [--checkpoint-every B] [--out benchmarks/results_gradient.json]
 
 Each mode runs in a fresh subprocess (its compile time and peak resident memory are its
 own) on the same ``--runs`` scenarios of the robust problem (``tuning/configs/robust.toml``:
-proposed controller, 24 V, float64, the 10 default tuned parameters), the gradient taken
+proposed controller, 24 V, float64; the 10 default tuned parameters), the gradient taken
 ``--grad-group`` runs at a time (``TuneConfig.grad_group``), in checkpointed blocks of
 ``--checkpoint-every`` periods (``TuneConfig.checkpoint_every``; default ~sqrt(T)):
 
@@ -14,7 +15,9 @@ proposed controller, 24 V, float64, the 10 default tuned parameters), the gradie
 * ``reverse``: ``Objective.value_and_grad``, reverse mode through the checkpointed scan
   (blocks of ~sqrt(T) periods), full horizon;
 * ``reverse-truncated``: the same with the 5 ms truncation of the robust study;
-* ``forward-mode``: ``jax.jacfwd`` (one tangent per parameter), no stored trajectory.
+* ``forward-mode``: ``jax.jacfwd`` (one tangent per parameter), no stored trajectory;
+* ``smoothing``: the Gaussian-smoothing estimate (``grad_mode = "smoothing"``): two
+  forward runs per scenario, no derivative of the loop.
 
 Reported: compile time (first call minus the median), median and min of ``--repeats``
 calls at different parameter values, their ratio to the ``forward-value`` process's median
@@ -42,6 +45,7 @@ MODES = {
     "reverse": {"grad_mode": "reverse", "truncate": None},
     "reverse-truncated": {"grad_mode": "reverse", "truncate": 0.005},
     "forward-mode": {"grad_mode": "forward", "truncate": None},
+    "smoothing": {"grad_mode": "smoothing", "truncate": None},
 }
 
 
@@ -51,7 +55,7 @@ def worker(
     import jax
     import numpy as np
 
-    from heli_jax.tuning import Objective, load_tune_config
+    from heli_jax.tuning import Objective, Parametrisation, load_tune_config
 
     config = load_tune_config(ROOT / "tuning" / "configs" / "robust.toml")
     config = dataclasses.replace(
@@ -60,6 +64,7 @@ def worker(
         n_train=runs,
         grad_group=grad_group,
         checkpoint_every=checkpoint_every,
+        parametrisation=Parametrisation(),
         **MODES[mode],
     )
     objective = Objective(config)

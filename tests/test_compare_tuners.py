@@ -156,9 +156,15 @@ def test_gradient_records_recover_theta_from_the_history():
     assert [r["best"] for r in records] == [2.0, 2.0]
 
 
-def test_main_writes_the_comparison(tmp_path):
+@pytest.mark.parametrize(
+    ("config", "runs_per_step"), [("robust.toml", 3), ("robust_truncated.toml", 1)]
+)
+def test_main_writes_the_comparison(tmp_path, config, runs_per_step):
+    """Both estimators of the committed configs; a smoothing step counts its two perturbed
+    batches and the scoring batch (3 n_train runs), a reverse-mode step one batch."""
     out = tmp_path / "cmp"
     argv = ["--out", str(out), "--grad-steps", "2", "--n-train", "2", "--n-validation", "2"]
+    argv += ["--config", str(ct.ROOT / "configs" / config)]
     assert ct.main([*argv, "--t-final", "0.05", "--quiet"]) == 0
     names = {p.name for p in out.iterdir()}
     expected = {"curves.csv", "comparison.md", "comparison.png", "metadata.json"}
@@ -169,6 +175,7 @@ def test_main_writes_the_comparison(tmp_path):
     by = {t: [r for r in rows if r["tuner"] == t] for t in ct.TUNERS}
     assert len(by["gradient"]) == 2
     grad_total = int(by["gradient"][-1]["run_steps"])
+    assert grad_total == 2 * runs_per_step * 2 * 51  # 2 steps, 2 scenarios, 51 samples
     for name in ("CMA-ES", "random search"):
         assert by[name] and int(by[name][-1]["run_steps"]) <= 3 * grad_total
     meta = json.loads((out / "metadata.json").read_text())

@@ -23,10 +23,11 @@ validation_seed = 1
 """
 
 
-def _run(tmp_path, gains):
+def _run(tmp_path, gains, config_text=TINY):
     """Validate ``gains`` on 8 scenarios of seed 7 with the tiny config: (status, json)."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
     config = tmp_path / "c.toml"
-    config.write_text(TINY)
+    config.write_text(config_text)
     hj.save_gains(tmp_path / "g.json", gains)
     out = tmp_path / "out"
     argv = ["--gains", str(tmp_path / "g.json"), "--config", str(config), "--runs", "8"]
@@ -48,6 +49,17 @@ def test_paper_gains_against_themselves_fail_the_halving_target(tmp_path, capsys
     assert "FAIL  CVaR_0.9" in capsys.readouterr().out
     assert (tmp_path / "out" / "validation.md").exists()
     assert (tmp_path / "out" / "metadata.json").exists()
+
+
+def test_cvar_is_the_tail_alone_whatever_the_tuners_mean_weight(tmp_path):
+    """A config whose tuner adds ``mean_weight`` times the mean: validate.py still reports
+    CVaR_0.9 of the per-run cost alone (the same number as without mean_weight)."""
+    gains = hj.Gains(k=np.array([30.0, 40.0]))
+    _, plain = _run(tmp_path / "a", gains)
+    _, weighted = _run(tmp_path / "b", gains, TINY + "[cost]\nmean_weight = 3.0\n")
+    for who in ("paper", "tuned"):
+        assert weighted["statistics"][who]["cvar"] == plain["statistics"][who]["cvar"]
+        assert weighted["statistics"][who]["mean_cost"] == plain["statistics"][who]["mean_cost"]
 
 
 def test_softer_gains_track_worse_and_are_flagged(tmp_path):

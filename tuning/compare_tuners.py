@@ -7,7 +7,8 @@ starting from the config's initial gains (theta0 = ``Parametrisation.init``):
 
 * **gradient**: the library's tuner (``heli_jax.tuning.tune`` with ``fresh = false``),
   ``--grad-steps`` optimiser steps; one step simulates ``n_train`` runs (forward and
-  backward);
+  backward), or ``2 n_train`` forward runs in ``"smoothing"`` mode, whose iterates are
+  then each scored by one more forward batch (counted: ``3 n_train`` runs per step);
 * **CMA-ES** (the ``cma`` package, ``pip install 'heli-jax[tune]'``): default population,
   step size ``--sigma`` in theta (log-gains: 0.3 ~ 30% per gain), forward evaluations only;
 * **random search**: candidates theta0 + sigma N(0, I), the best kept.
@@ -233,6 +234,35 @@ def gradient_records(history: list[dict], param, base) -> list[dict]:
     return records
 
 
+def scored_records(records: list[dict], score, run_steps_per_score: int) -> list[dict]:
+    """The records of a ``"smoothing"`` tune, each iterate's objective evaluated exactly.
+
+    That tuner's own objective values are the means of its perturbed pairs, not the
+    objective at theta; each iterate is scored by ``score(theta)`` (one more forward batch,
+    counted: ``run_steps_per_score`` run-steps and its wall time added from then on).
+    """
+    out, best, extra_steps, extra_wall = [], math.inf, 0, 0.0
+    for record in records:
+        started = time.perf_counter()
+        value = score(record["theta"])
+        extra_wall += time.perf_counter() - started
+        extra_steps += run_steps_per_score
+        finite = math.isfinite(value)
+        value = value if finite else PENALTY
+        best = min(best, value)
+        out.append(
+            record
+            | {
+                "objective": value,
+                "best": best,
+                "finite": finite,
+                "run_steps": record["run_steps"] + extra_steps,
+                "wall_s": record["wall_s"] + extra_wall,
+            }
+        )
+    return out
+
+
 def first_reaching(records: list[dict], target: float) -> int | None:
     """Run-steps at which the best-so-far objective first is <= ``target`` (None: never)."""
     for record in records:
@@ -318,6 +348,13 @@ def _run(args) -> None:
     # tune's wall_s excludes its own validation; validate only at the first and last step
     result = tune(dataclasses.replace(config, validate_every=config.steps), progress=progress)
     records = {"gradient": gradient_records(result.history, param, config.initial)}
+    scorer = Objective(config)
+    if config.grad_mode == "smoothing":
+        records["gradient"] = scored_records(
+            records["gradient"],
+            lambda theta: float(scorer.value(param.unflatten(theta), config.seed, indices)[0]),
+            scorer.run_steps(len(indices)),
+        )
     budget = max(1, round(args.budget_factor * records["gradient"][-1]["run_steps"]))
     for name, tuner in (("CMA-ES", cma_es), ("random search", random_search)):
         records[name] = tuner(
@@ -331,7 +368,6 @@ def _run(args) -> None:
             rng_seed=args.seed,
             progress=progress,
         )
-    scorer = Objective(config)
     val_indices = np.arange(config.n_validation)
 
     def score(theta_flat, seed, idx):

@@ -1,13 +1,15 @@
 """Which gradient estimator tunes the saturated loop? Short tuning runs, same seeds, compared.
 
 Every estimator starts from the paper's gains on the robust problem of
-``tuning/configs/robust.toml`` (20 s, 24 V, default uncertainty) and runs the same
+``tuning/configs/robust_truncated.toml`` (20 s, 24 V, default uncertainty, the 10 default
+gains, Adam from 0.05) and runs the same
 number of Adam steps on the same fresh training scenarios; the held-out validation
 objective (CVaR_0.9 of the per-run cost) is measured before and after. Written to
 ``--out``: ``estimators.csv`` (one row per estimator and validation point),
 ``estimators.md`` (the table in the README) and ``estimators.png``.
 
-    python tuning/gradient_estimators.py --out out/estimators            # ~25 min, 2 cores
+    python tuning/gradient_estimators.py --out out/estimators            # ~27 min, 2 cores
+    python tuning/gradient_estimators.py --out out/est --only "smoothing sigma 0.1, no clipping"
     python tuning/gradient_estimators.py --out out/est --steps 4 --n-train 8 --t-final 2
 """
 
@@ -27,20 +29,30 @@ from heli_jax.plotting import save_figure
 from heli_jax.tuning import load_tune_config, tune
 
 ROOT = Path(__file__).resolve().parent
+_REVERSE = {"grad_mode": "reverse"}
+_SMOOTHING = {"grad_mode": "smoothing", "truncate": None}
 ESTIMATORS = {
-    "full BPTT, no clipping": {"truncate": None, "per_run_clip": None},
-    "full BPTT, per-run clip 10x median": {"truncate": None, "per_run_clip": 10.0},
-    "truncated 0.1 s, per-run clip": {"truncate": 0.1, "per_run_clip": 10.0},
-    "truncated 20 ms, per-run clip": {"truncate": 0.02, "per_run_clip": 10.0},
-    "truncated 5 ms, per-run clip": {"truncate": 0.005, "per_run_clip": 10.0},
-    "truncated 5 ms, no clipping": {"truncate": 0.005, "per_run_clip": None},
+    "full BPTT, no clipping": _REVERSE | {"truncate": None, "per_run_clip": None},
+    "full BPTT, per-run clip 10x median": _REVERSE | {"truncate": None, "per_run_clip": 10.0},
+    "truncated 0.1 s, per-run clip": _REVERSE | {"truncate": 0.1, "per_run_clip": 10.0},
+    "truncated 20 ms, per-run clip": _REVERSE | {"truncate": 0.02, "per_run_clip": 10.0},
+    "truncated 5 ms, per-run clip": _REVERSE | {"truncate": 0.005, "per_run_clip": 10.0},
+    "truncated 5 ms, no clipping": _REVERSE | {"truncate": 0.005, "per_run_clip": None},
+    "smoothing sigma 0.1, per-scenario clip": _SMOOTHING
+    | {"smoothing_sigma": 0.1, "per_run_clip": 10.0},
+    "smoothing sigma 0.1, no clipping": _SMOOTHING | {"smoothing_sigma": 0.1, "per_run_clip": None},
+    "smoothing sigma 0.3, per-scenario clip": _SMOOTHING
+    | {"smoothing_sigma": 0.3, "per_run_clip": 10.0},
 }
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--config", type=Path, default=ROOT / "configs" / "robust.toml")
+    parser.add_argument("--config", type=Path, default=ROOT / "configs" / "robust_truncated.toml")
+    parser.add_argument(
+        "--only", default=None, help="comma-separated estimator names (default: all)"
+    )
     parser.add_argument("--steps", type=int, default=30)
     parser.add_argument("--n-train", type=int, default=32)
     parser.add_argument("--n-validation", type=int, default=256)
@@ -56,8 +68,14 @@ def main(argv=None) -> int:
         n_validation=args.n_validation,
         validate_every=max(1, args.steps // 3),
     )
+    names = list(ESTIMATORS) if args.only is None else args.only.split(",")
+    for name in names:
+        if name not in ESTIMATORS:
+            print(f"gradient_estimators: error: unknown estimator {name!r}", file=sys.stderr)
+            return 2
     rows = []
-    for name, options in ESTIMATORS.items():
+    for name in names:
+        options = ESTIMATORS[name]
         config = dataclasses.replace(base, **options)
         start = time.perf_counter()
         result = tune(config, progress=False)
@@ -84,19 +102,20 @@ def main(argv=None) -> int:
     writer.writeheader()
     writer.writerows(rows)
     atomic_write_text(args.out / "estimators.csv", buffer.getvalue())
-    atomic_write_text(args.out / "estimators.md", _table(rows, base.steps))
-    save_figure(_figure(rows), args.out / "estimators.png")
-    write_metadata(args.out, {"tune": base, "estimators": ESTIMATORS}, seed=base.seed)
+    atomic_write_text(args.out / "estimators.md", _table(rows, base.steps, names))
+    save_figure(_figure(rows, names), args.out / "estimators.png")
+    chosen = {n: ESTIMATORS[n] for n in names}
+    write_metadata(args.out, {"tune": base, "estimators": chosen}, seed=base.seed)
     return 0
 
 
-def _table(rows, steps) -> str:
+def _table(rows, steps, names) -> str:
     lines = [
         f"| estimator | validation CVaR_0.9, start | after {steps} steps | change | "
         "non-finite run gradients dropped |",
         "|---|---|---|---|---|",
     ]
-    for name in ESTIMATORS:
+    for name in names:
         mine = [r for r in rows if r["estimator"] == name]
         first, last = mine[0]["validation"], mine[-1]["validation"]
         lines.append(
@@ -106,11 +125,11 @@ def _table(rows, steps) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _figure(rows):
+def _figure(rows, names):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    for name in ESTIMATORS:
+    for name in names:
         mine = [r for r in rows if r["estimator"] == name]
         ax.plot([r["step"] for r in mine], [r["validation"] for r in mine], marker="o", label=name)
     ax.set_xlabel("Adam step")

@@ -37,7 +37,7 @@ def _statistics(result, config) -> dict:
     s = result.summary
     cfg, weights = config.sim, config.weights
     costs = np.asarray(run_cost(s, np.asarray(config.initial.q), cfg.u_max, cfg.t_final, weights))
-    cvar = dataclasses.replace(weights, aggregate="cvar")
+    cvar = dataclasses.replace(weights, aggregate="cvar", mean_weight=0.0)  # the tail alone
     return {
         "n_runs": int(len(costs)),
         "violations": int(np.sum(np.asarray(s.status) != 0)),
