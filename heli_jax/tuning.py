@@ -6,7 +6,10 @@ of ``Gains`` (``Parametrisation``). One iteration:
 
 1. draw ``n_train`` scenarios (fresh ones each iteration, or one fixed sample);
 2. per run, the cost J_i and its gradient g_i with respect to the parameters theta
-   (reverse mode through a checkpointed scan, or forward mode);
+   (reverse mode through a checkpointed scan, or forward mode), or, in ``"smoothing"``
+   mode, per scenario an antithetic pair of runs at ``theta +- sigma eps_j`` and the
+   estimate ``g_j = (J_j^+ - J_j^-) / (2 sigma) eps_j`` of the gradient of the
+   Gaussian-smoothed cost (``smoothed_run_gradients``);
 3. the aggregate's weights w_i = d aggregate / d J_i (1/n for the mean, 1/m on the m
    worst runs for CVaR, a softmax for the smooth maximum);
 4. the gradient sum_i w_i clip(g_i), where ``clip`` rescales a run's gradient to at
@@ -14,14 +17,17 @@ of ``Gains`` (``Parametrisation``). One iteration:
    non-finite one (both counted);
 5. an optax update (Adam by default, global-norm clipping, constant or cosine schedule).
 
-Estimator (measured, see the README's "Tuning the gains"): where the 24 V limit is
+Estimators (measured, see the README's "Tuning the gains"): where the 24 V limit is
 active the paper's loop can fall into a period-2 oscillation between the limits; its
 linearisation is unstable, and the exact gradient of a 20 s cost of such a run is
 astronomically large (1e19 to 1e145 and inf were measured) while the cost itself stays
-below 1. Only truncated backpropagation over short windows (``truncate = 0.005`` s)
-*and* per-run clipping together improved the held-out objective; either alone diverged.
-The truncated gradient is biased (it sees the gains' effect within a window). In the
-smooth regime (no saturation) use the exact gradient (``truncate = None``).
+below 1. Truncated backpropagation over short windows (``truncate = 0.005`` s) *and*
+per-run clipping together improve the held-out objective for ~20 steps, then its bias
+(it sees the gains' effect within a window, not through the slow states) takes it
+back up. The smoothing estimator needs no derivative of the loop, is unbiased for the
+smoothed objective however rough the cost is, and costs two forward runs per scenario;
+the robust study uses it. In the smooth regime (no saturation) the exact gradient
+(``truncate = None``) is the better estimator.
 
 Every iterate satisfies the theorem's condition (51) (``k_i > 0``, ``K2_i > 1/2``,
 positive adaptation rates and leakages) by construction of the parametrisation.
@@ -486,8 +492,9 @@ class Objective:
     with the estimator of the module docstring (``info``: per-run costs, per-run
     gradient norms before clipping, the number of dropped non-finite gradients); in
     ``"smoothing"`` mode the aggregate and costs are those of the antithetic pairs' means,
-    and ``info["directions"]`` holds the directions, drawn from ``(seed, step)``. ``run_steps(n)`` counts the
-    simulated run-steps of n runs (the compute unit of the tuner comparison);
+    and ``info["directions"]`` holds the directions, drawn from ``(seed, step)``.
+    ``run_steps(n)`` counts the simulated run-steps of n runs (the compute unit of the
+    tuner comparison);
     ``gradient_run_steps(n)`` those of one ``value_and_grad`` on n scenarios (2n runs
     in ``"smoothing"`` mode).
     """
