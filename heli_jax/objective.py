@@ -31,7 +31,7 @@ import jax.numpy as jnp
 
 from heli_jax.batch import Summary
 
-__all__ = ["CostWeights", "run_cost", "aggregate", "AGGREGATES"]
+__all__ = ["CostWeights", "run_cost", "aggregate", "describe", "AGGREGATES"]
 
 AGGREGATES = ("mean", "cvar", "smooth_max")
 
@@ -125,6 +125,16 @@ def aggregate(costs, weights: CostWeights):
     ``mean_weight`` times the mean."""
     costs = jnp.asarray(costs)
     return _tail(costs, weights) + weights.mean_weight * jnp.mean(costs)
+
+
+def describe(weights: CostWeights) -> str:
+    """The aggregate in words, e.g. ``"CVaR_0.9 + 3 x mean"``."""
+    name = {
+        "mean": "mean",
+        "cvar": f"CVaR_{weights.beta:g}",
+        "smooth_max": f"smooth max (tau {weights.tau:g})",
+    }[weights.aggregate]
+    return name + (f" + {weights.mean_weight:g} x mean" if weights.mean_weight else "")
 
 
 def _tail(costs, weights: CostWeights):

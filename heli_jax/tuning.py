@@ -56,7 +56,7 @@ from heli_jax.batch import summary_rollout
 from heli_jax.config import SimConfig
 from heli_jax.controller import VECTOR_GAINS, Gains
 from heli_jax.gains_io import gains_from_dict, save_gains
-from heli_jax.objective import CostWeights, aggregate, run_cost
+from heli_jax.objective import CostWeights, aggregate, describe, run_cost
 from heli_jax.outputs import (
     atomic_write_text,
     claim_folder,
@@ -844,7 +844,7 @@ def tuning_report(result: TuneResult, config: TuneConfig, out_dir, reference=Non
     lines = [
         "# Tuning run",
         "",
-        f"Validation objective ({config.weights.aggregate}, {config.n_validation} held-out "
+        f"Validation objective ({describe(config.weights)}, {config.n_validation} held-out "
         f"scenarios, seed {config.validation_seed}): {rows[0]['validation']:.4g} at step 0, "
         f"best {best['validation']:.4g} at step {best['step']}.",
         "",

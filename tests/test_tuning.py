@@ -122,6 +122,14 @@ def test_cost_weights_refuse_bad_values(kwargs, field):
 # ---------------------------------------------------------------- parametrisation
 
 
+def test_aggregate_descriptions():
+    from heli_jax.objective import describe
+
+    assert describe(CostWeights()) == "CVaR_0.9"
+    assert describe(CostWeights(mean_weight=3.0, beta=0.95)) == "CVaR_0.95 + 3 x mean"
+    assert describe(CostWeights(aggregate="smooth_max", tau=0.02)) == "smooth max (tau 0.02)"
+
+
 @pytest.mark.parametrize("positivity", ["log", "softplus"])
 def test_every_iterate_satisfies_condition_51(positivity):
     """Any theta (wide random draws) maps to gains with k > 0, K2 > 1/2 and positive

@@ -45,6 +45,7 @@ import numpy as np
 import heli_jax as hj
 from heli_jax.controller import VECTOR_GAINS
 from heli_jax.gains_io import save_gains
+from heli_jax.objective import describe
 from heli_jax.outputs import atomic_write_text, write_metadata
 from heli_jax.plotting import plot_tuner_comparison, save_figure
 from heli_jax.tuning import Objective, load_tune_config, tune
@@ -417,7 +418,7 @@ def _run(args) -> None:
     }
     title = (
         f"Tuners on one fixed training sample ({config.n_train} scenarios, "
-        f"{config.sim.t_final:g} s, {config.weights.aggregate})"
+        f"{config.sim.t_final:g} s, {describe(config.weights)})"
     )
     save_figure(plot_tuner_comparison(curves, title), out / "comparison.png")
     write_metadata(
@@ -474,7 +475,7 @@ def _reach_sentence(records: dict, baseline: str) -> str:
 
 def _table(rows: list[dict], records: dict, config, args, budget: int) -> str:
     lines = [
-        f"Training objective: {config.weights.aggregate} of the per-run cost on one fixed "
+        f"Training objective: {describe(config.weights)} of the per-run cost on one fixed "
         f"sample of {config.n_train} scenarios (seed {config.seed}), {config.sim.t_final:g} s "
         f"horizon; validation: the best gains (by training objective) on "
         f"{config.n_validation} held-out scenarios (seed {config.validation_seed}). "
