@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--config", type=Path, default=ROOT / "configs" / "robust_truncated.toml")
     parser.add_argument(
-        "--only", default=None, help="comma-separated estimator names (default: all)"
+        "--only", default=None, help="estimator names separated by ';' (default: all)"
     )
     parser.add_argument("--steps", type=int, default=30)
     parser.add_argument("--n-train", type=int, default=32)
@@ -68,7 +68,7 @@ def main(argv=None) -> int:
         n_validation=args.n_validation,
         validate_every=max(1, args.steps // 3),
     )
-    names = list(ESTIMATORS) if args.only is None else args.only.split(",")
+    names = list(ESTIMATORS) if args.only is None else [n.strip() for n in args.only.split(";")]
     for name in names:
         if name not in ESTIMATORS:
             print(f"gradient_estimators: error: unknown estimator {name!r}", file=sys.stderr)
