@@ -481,8 +481,13 @@ def _table(rows: list[dict], records: dict, config, args, budget: int) -> str:
         f"{config.n_validation} held-out scenarios (seed {config.validation_seed}). "
         f"CMA-ES and random search: budget {args.budget_factor:g} x the gradient tuner's "
         f"run-steps ({budget}), sigma {args.sigma:g}, sampler seed {args.seed}. Wall time "
-        "since each tuner's start, JIT compilation included; a gradient step counts the "
-        "run-steps of its forward pass only.",
+        "since each tuner's start, JIT compilation included; "
+        + (
+            f"a gradient step (smoothing, sigma {config.smoothing_sigma:g}) counts its two "
+            "perturbed batches and the batch that scores its iterate."
+            if config.grad_mode == "smoothing"
+            else "a gradient step counts the run-steps of its forward pass only."
+        ),
         "",
         "| tuner | evaluations | simulated run-steps | wall time (s) | best training objective "
         "| validation objective | non-finite evaluations |",
