@@ -132,6 +132,7 @@ def _figure(rows, names):
     for name in names:
         mine = [r for r in rows if r["estimator"] == name]
         ax.plot([r["step"] for r in mine], [r["validation"] for r in mine], marker="o", label=name)
+    ax.set_yscale("log")  # the diverging estimators reach 1e2-1e3
     ax.set_xlabel("Adam step")
     ax.set_ylabel("held-out CVaR$_{0.9}$ of the per-run cost")
     ax.set_title("Gradient estimators on the saturated (24 V) loop")
