@@ -14,7 +14,7 @@ proposed controller, 24 V, float64; the 10 default tuned parameters), the gradie
 * ``forward-value``: ``Objective.value``, the objective alone (the reference time);
 * ``reverse``: ``Objective.value_and_grad``, reverse mode through the checkpointed scan
   (blocks of ~sqrt(T) periods), full horizon;
-* ``reverse-truncated``: the same with the 5 ms truncation of the robust study;
+* ``reverse-truncated``: the same with the 5 ms truncation of ``robust_truncated.toml``;
 * ``forward-mode``: ``jax.jacfwd`` (one tangent per parameter), no stored trajectory;
 * ``smoothing``: the Gaussian-smoothing estimate (``grad_mode = "smoothing"``): two
   forward runs per scenario, no derivative of the loop.
