@@ -649,9 +649,10 @@ def tune(
     """Tune the gains of ``config.sim``'s controller; see the module docstring.
 
     With ``out_dir``: writes ``tune.json`` (the configuration), ``history.csv`` (one row
-    per iteration: objective, validation objective, gradient norm, clipped / dropped
-    runs, cumulative simulated run-steps and wall time of the training iterations
-    (validation excluded), gains), ``state.npz`` (theta,
+    per iteration: objective (in ``"smoothing"`` mode, of the antithetic pairs' means),
+    validation objective, gradient norm, clipped / dropped runs, cumulative simulated
+    run-steps and wall time of the training iterations (validation excluded), gains),
+    ``state.npz`` (theta,
     optimiser state, best-so-far: what ``resume`` continues from) after every
     iteration, and at the end ``gains.json`` (best by validation, loadable with
     ``hj.load_gains``), ``final_gains.json`` and ``metadata.json``.
