@@ -350,10 +350,14 @@ def _run(args) -> None:
     result = tune(dataclasses.replace(config, validate_every=config.steps), progress=progress)
     records = {"gradient": gradient_records(result.history, param, config.initial)}
     scorer = Objective(config)
+
+    def score(theta_flat, seed, idx):
+        return float(scorer.value(param.unflatten(theta_flat), seed, idx)[0])
+
     if config.grad_mode == "smoothing":
         records["gradient"] = scored_records(
             records["gradient"],
-            lambda theta: float(scorer.value(param.unflatten(theta), config.seed, indices)[0]),
+            lambda theta: score(theta, config.seed, indices),
             scorer.run_steps(len(indices)),
         )
     budget = max(1, round(args.budget_factor * records["gradient"][-1]["run_steps"]))
@@ -370,10 +374,6 @@ def _run(args) -> None:
             progress=progress,
         )
     val_indices = np.arange(config.n_validation)
-
-    def score(theta_flat, seed, idx):
-        return float(scorer.value(param.unflatten(theta_flat), seed, idx)[0])
-
     rows = [
         {
             "tuner": "initial gains",
