@@ -56,6 +56,8 @@ def worker(mode: str, runs: int, t_final: float) -> dict:
     objective = Objective(config)
     theta = config.parametrisation.init(config.initial)
     scenarios = objective.scenarios(config.seed, np.arange(runs))
+    # the compiled functions on prepared scenarios: the scenario draw's own kernels stay
+    # out of the trace
     fn = objective._value if mode == "forward" else objective._value_and_grad
     jax.block_until_ready(fn(theta, *scenarios))  # compile outside the trace
     with tempfile.TemporaryDirectory() as tmp:
