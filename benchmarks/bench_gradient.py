@@ -49,23 +49,31 @@ MODES = {
 }
 
 
+def robust_problem(runs: int, t_final: float, **overrides):
+    """The benchmarks' ``TuneConfig``: ``tuning/configs/robust.toml`` on ``runs`` scenarios of
+    ``t_final`` s, the 10 default tuned parameters, ``overrides`` (``TuneConfig`` fields)."""
+    from heli_jax.tuning import Parametrisation, load_tune_config
+
+    config = load_tune_config(ROOT / "tuning" / "configs" / "robust.toml")
+    return dataclasses.replace(
+        config,
+        sim=dataclasses.replace(config.sim, t_final=t_final),
+        n_train=runs,
+        parametrisation=Parametrisation(),
+        **overrides,
+    )
+
+
 def worker(
     mode: str, runs: int, t_final: float, repeats: int, grad_group: int, checkpoint_every
 ) -> dict:
     import jax
     import numpy as np
 
-    from heli_jax.tuning import Objective, Parametrisation, load_tune_config
+    from heli_jax.tuning import Objective
 
-    config = load_tune_config(ROOT / "tuning" / "configs" / "robust.toml")
-    config = dataclasses.replace(
-        config,
-        sim=dataclasses.replace(config.sim, t_final=t_final),
-        n_train=runs,
-        grad_group=grad_group,
-        checkpoint_every=checkpoint_every,
-        parametrisation=Parametrisation(),
-        **MODES[mode],
+    config = robust_problem(
+        runs, t_final, grad_group=grad_group, checkpoint_every=checkpoint_every, **MODES[mode]
     )
     objective = Objective(config)
     theta0 = config.parametrisation.init(config.initial)

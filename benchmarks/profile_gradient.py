@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import dataclasses
 import gzip
 import json
 import os
@@ -41,18 +40,11 @@ CONTAINERS = ("$", "while", "cond", "ThunkExecutor")
 def worker(mode: str, runs: int, t_final: float) -> dict:
     import jax
     import numpy as np
+    from bench_gradient import robust_problem
 
-    from heli_jax.tuning import Objective, Parametrisation, load_tune_config
+    from heli_jax.tuning import Objective
 
-    config = load_tune_config(ROOT / "tuning" / "configs" / "robust.toml")
-    config = dataclasses.replace(
-        config,
-        sim=dataclasses.replace(config.sim, t_final=t_final),
-        n_train=runs,
-        grad_mode="reverse",
-        truncate=None,
-        parametrisation=Parametrisation(),
-    )
+    config = robust_problem(runs, t_final, grad_mode="reverse", truncate=None)
     objective = Objective(config)
     theta = config.parametrisation.init(config.initial)
     scenarios = objective.scenarios(config.seed, np.arange(runs))
@@ -117,25 +109,19 @@ def main(argv=None) -> int:
         "results": results,
     }
     args.out.write_text(json.dumps(doc, indent=2) + "\n")
+
+    def cells(entries):
+        return "".join(
+            f" {e['launches_per_period']:10.1f} {e['traced_us_per_period']:11.1f}" for e in entries
+        )
+
     print(
         f"{'kind':12s}"
         + "".join(f" {r['mode'] + ' n':>10s} {r['mode'] + ' us':>11s}" for r in results)
     )
     for kind in (*KINDS, "other"):
-        cells = [r["by_kind"][kind] for r in results]
-        print(
-            f"{kind:12s}"
-            + "".join(
-                f" {c['launches_per_period']:10.1f} {c['traced_us_per_period']:11.1f}"
-                for c in cells
-            )
-        )
-    print(
-        f"{'total':12s}"
-        + "".join(
-            f" {r['launches_per_period']:10.1f} {r['traced_us_per_period']:11.1f}" for r in results
-        )
-    )
+        print(f"{kind:12s}" + cells(r["by_kind"][kind] for r in results))
+    print(f"{'total':12s}" + cells(results))
     return 0
 
 
