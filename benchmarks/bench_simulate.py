@@ -12,18 +12,20 @@ import statistics
 import time
 
 import jax
+import numpy as np
 
 import heli_jax as hj
 
 
 def bench(cfg: hj.SimConfig, repeats: int) -> dict:
-    gains = hj.Gains()
+    gains = hj.default_gains(cfg.controller)
     start = time.perf_counter()
     jax.block_until_ready(hj.simulate(gains, cfg))
     first = time.perf_counter() - start
     times = []
     for i in range(repeats):
-        g = gains._replace(eta_w=0.2 + 1e-3 * i)  # new values, same compiled program
+        # new values, same compiled program
+        g = type(gains)(*(np.asarray(v, float) * (1 + 1e-9 * i) for v in gains))
         start = time.perf_counter()
         jax.block_until_ready(hj.simulate(g, cfg))
         times.append(time.perf_counter() - start)

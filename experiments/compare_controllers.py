@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 
 import heli_jax as hj
-from heli_jax.baselines import CONTROLLERS
+from heli_jax.controllers import CONTROLLERS
 from heli_jax.outputs import atomic_write_text, write_metadata
 from heli_jax.plotting import plot_controller_comparison, save_figure
 from heli_jax.report import study_statistics

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 import heli_jax as hj
+from heli_jax.controllers import PAPER_CONTROLLERS
 from heli_jax.outputs import atomic_write_text, write_metadata
 
 
@@ -78,7 +79,7 @@ def main() -> int:
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     write_metadata(args.out, {"experiment": "float32_accuracy", "t_final": args.t_final})
-    results = [compare(c, args.t_final) for c in hj.CONTROLLERS]
+    results = [compare(c, args.t_final) for c in PAPER_CONTROLLERS]
     mc = [
         compare_monte_carlo(args.mc_runs, u_max, args.t_final)
         for u_max in (None, 24.0)

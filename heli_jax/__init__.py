@@ -3,31 +3,33 @@
 Importing the package enables JAX's 64-bit mode (``jax_enable_x64``): float64 is
 the reference precision of every simulation, and float32 is selected per run by
 ``SimConfig(dtype="float32")``.
+
+It also splits the CPU into one JAX device per available core (before any JAX array
+exists), over which ``simulate_batch`` and ``monte_carlo`` shard their runs; set
+``HELI_JAX_DEVICES=1`` to keep a single device, or ``HELI_JAX_DEVICES=N`` for N (see
+``heli_jax.devices``).
 """
 
 import jax
 
+from heli_jax.devices import configure_host_devices
+
+configure_host_devices()  # must precede every JAX computation of the process
 jax.config.update("jax_enable_x64", True)
 
 from heli_jax.barrier import barrier_gradient, blf  # noqa: E402
-from heli_jax.baselines import (  # noqa: E402
-    BASELINES,
-    LQRGains,
-    PDGains,
-    SMCGains,
-    default_gains,
-    lqr_gains,
-)
+from heli_jax.baselines import LQR, PD, SMC, LQRGains, PDGains, SMCGains, lqr_gains  # noqa: E402
 from heli_jax.batch import Summary, simulate_batch  # noqa: E402
 from heli_jax.config import PRESETS, SimConfig, preset  # noqa: E402
-from heli_jax.controller import VARIANTS as CONTROLLERS  # noqa: E402
-from heli_jax.controller import ControllerState, Gains  # noqa: E402
+from heli_jax.controller import ControllerState, Gains, adaptive_nn  # noqa: E402
+from heli_jax.controllers import CONTROLLERS, default_gains, resolve_controller  # noqa: E402
 from heli_jax.gains_io import load_gains, save_gains  # noqa: E402
 from heli_jax.hardware import Hardware, quantise  # noqa: E402
 from heli_jax.hysteresis import HysteresisParams, hysteresis_response, hysteresis_step  # noqa: E402
 from heli_jax.montecarlo import MonteCarloResult, load_study, monte_carlo  # noqa: E402
 from heli_jax.objective import CostWeights  # noqa: E402
-from heli_jax.plant import PlantParams, drift, input_matrix, plant_rhs  # noqa: E402
+from heli_jax.plant import AERO, PlantParams, drift, input_matrix, plant_rhs  # noqa: E402
+from heli_jax.protocols import Controller, Plant  # noqa: E402
 from heli_jax.rbf import rbf_activation, rbf_centres, rbf_sq_distance  # noqa: E402
 from heli_jax.reference import SetpointReference, SineReference  # noqa: E402
 from heli_jax.robustness import robustness_study  # noqa: E402
@@ -45,8 +47,15 @@ __all__ = [
     "CostWeights",
     "save_gains",
     "load_gains",
-    "BASELINES",
+    "AERO",
     "CONTROLLERS",
+    "Controller",
+    "LQR",
+    "PD",
+    "Plant",
+    "SMC",
+    "adaptive_nn",
+    "resolve_controller",
     "PRESETS",
     "Hardware",
     "LQRGains",

@@ -1,11 +1,10 @@
 """Classical controllers to compare the paper's against: LQR with integral action, PD with
 gravity compensation, sliding-mode control.
 
-Each is selected by ``SimConfig.controller`` (``"lqr"``, ``"pd"``, ``"smc"``) and takes its
-own gains NamedTuple (``LQRGains``, ``PDGains``, ``SMCGains``), with an output-bound field
-``q`` like ``Gains.q`` (the rollout flags a run that leaves ``|z1_i| < q_i``; the
-baselines do not use it in their law). ``default_gains(name)`` returns the documented
-defaults of any controller, the paper's included.
+Each is a ``heli_jax.Controller`` (``LQR``, ``PD``, ``SMC``; by name ``"lqr"``, ``"pd"``,
+``"smc"`` in ``heli_jax.CONTROLLERS``) and takes its own gains NamedTuple (``LQRGains``,
+``PDGains``, ``SMCGains``), with an output-bound field ``q`` like ``Gains.q`` (the rollout
+flags a run that leaves ``|z1_i| < q_i``; the baselines do not use it in their law).
 
 Symbols (per axis [pitch, yaw], at the sampling instant, from the *measured* state):
 
@@ -45,7 +44,6 @@ rule (``Q_ii = 1 / (acceptable deviation)^2``, ``R = 1 / (acceptable command)^2`
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -54,26 +52,25 @@ import numpy as np
 import scipy.linalg
 from jax.typing import ArrayLike
 
-from heli_jax.controller import VARIANTS, Gains
+from heli_jax.controller import Gains
 from heli_jax.hysteresis import HysteresisParams
 from heli_jax.plant import PlantParams, _inertias, drift, input_matrix, plant_rhs
+from heli_jax.protocols import Controller
 
 __all__ = [
     "LQRGains",
     "PDGains",
     "SMCGains",
     "LQRState",
-    "Baseline",
-    "BASELINES",
-    "CONTROLLERS",
+    "LQR",
+    "PD",
+    "SMC",
     "LQR_Q",
     "LQR_R",
     "hover_input",
     "linearise",
     "augment_integral",
     "lqr_gains",
-    "default_gains",
-    "gains_type",
 ]
 
 _P_D = HysteresisParams().p_d
@@ -240,75 +237,63 @@ def smc_law(x, reference_sample, state, gains: SMCGains, model, dt):
     return _solve2(input_matrix(x, model), accel) / gains.actuator_gain, e2, state
 
 
-class Baseline(NamedTuple):
-    """How the rollout runs and validates one baseline controller."""
+def _baseline_law(law):
+    """The ``Controller.law`` of a baseline: ``u``, the next state, and as signals the rate
+    error ``e2`` (recorded as ``Trajectory.z2``) and the values checked for finiteness."""
 
-    gains_type: type
-    law: Callable
-    """``law(x_meas, reference_sample, state, gains, model, dt) -> (u (2,), e2 (2,), state)``."""
-    init: Callable
-    """``init(dtype) -> state``."""
-    shapes: dict
-    """Gains field -> allowed shapes; a ``()`` allowed beside ``(2,)`` is broadcast."""
-    rules: dict
-    """Gains field -> (predicate, message) for ``config.check_pytree``."""
+    def controller_law(x_meas, ref, state, gains, model, dt):
+        u, e2, state_next = law(x_meas, ref, state, gains, model, dt)
+        return u, state_next, {"z2": e2, "checked": (e2, u, *jax.tree.leaves(state_next))}
+
+    return controller_law
 
 
 _VEC = ((), (2,))
 _POSITIVE = (lambda v: v > 0, "must be positive")
 _NON_NEGATIVE = (lambda v: v >= 0, "must be non-negative")
+_BOUND = (lambda v: v > 0, "must be positive (rad)")
 
-BASELINES = {
-    "lqr": Baseline(
-        LQRGains,
-        lqr_law,
-        lambda dtype: LQRState(xi=jnp.zeros(2, dtype)),
-        {"K": ((2, 6),), "u0": ((2,),), "q": _VEC},
-        {"q": (lambda v: v > 0, "must be positive (rad)")},
-    ),
-    "pd": Baseline(
-        PDGains,
-        pd_law,
-        lambda dtype: (),
-        {"Kp": _VEC, "Kd": _VEC, "q": _VEC},
-        {
-            "Kp": _POSITIVE,
-            "Kd": _NON_NEGATIVE,
-            "actuator_gain": _POSITIVE,
-            "q": (lambda v: v > 0, "must be positive (rad)"),
-        },
-    ),
-    "smc": Baseline(
-        SMCGains,
-        smc_law,
-        lambda dtype: (),
-        {"lam": _VEC, "k_s": _VEC, "eta": _VEC, "boundary": _VEC, "q": _VEC},
-        {
-            "lam": _POSITIVE,
-            "k_s": _NON_NEGATIVE,
-            "eta": _NON_NEGATIVE,
-            "boundary": _POSITIVE,
-            "actuator_gain": _POSITIVE,
-            "q": (lambda v: v > 0, "must be positive (rad)"),
-        },
-    ),
-}
-"""Baseline controllers accepted by ``SimConfig.controller``."""
+LQR = Controller(
+    name="lqr",
+    init=lambda gains, dtype: LQRState(xi=jnp.zeros(2, dtype)),
+    law=_baseline_law(lqr_law),
+    default_gains=lqr_gains,
+    shapes={"K": ((2, 6),), "u0": ((2,),), "q": _VEC},
+    rules={"q": _BOUND},
+    free=("K", "u0"),
+)
+"""LQR with integral action (``LQRGains``; default ``lqr_gains()``)."""
 
-CONTROLLERS = (*VARIANTS, *BASELINES)
-"""Every controller name: the paper's three variants, then the baselines."""
+PD = Controller(
+    name="pd",
+    init=lambda gains, dtype: (),
+    law=_baseline_law(pd_law),
+    default_gains=PDGains,
+    shapes={"Kp": _VEC, "Kd": _VEC, "actuator_gain": ((),), "q": _VEC},
+    rules={"Kp": _POSITIVE, "Kd": _NON_NEGATIVE, "actuator_gain": _POSITIVE, "q": _BOUND},
+)
+"""PD with gravity compensation (``PDGains``)."""
 
-
-def gains_type(name: str) -> type:
-    """The gains NamedTuple that controller ``name`` takes."""
-    if name in VARIANTS:
-        return Gains
-    if name in BASELINES:
-        return BASELINES[name].gains_type
-    raise ValueError(f"controller={name!r} is unknown; choose one of {list(CONTROLLERS)}")
-
-
-def default_gains(name: str):
-    """Documented default gains of controller ``name`` (``Gains()`` for the paper's three)."""
-    kind = gains_type(name)
-    return lqr_gains() if kind is LQRGains else kind()
+SMC = Controller(
+    name="smc",
+    init=lambda gains, dtype: (),
+    law=_baseline_law(smc_law),
+    default_gains=SMCGains,
+    shapes={
+        "lam": _VEC,
+        "k_s": _VEC,
+        "eta": _VEC,
+        "boundary": _VEC,
+        "actuator_gain": ((),),
+        "q": _VEC,
+    },
+    rules={
+        "lam": _POSITIVE,
+        "k_s": _NON_NEGATIVE,
+        "eta": _NON_NEGATIVE,
+        "boundary": _POSITIVE,
+        "actuator_gain": _POSITIVE,
+        "q": _BOUND,
+    },
+)
+"""Boundary-layer sliding-mode control (``SMCGains``)."""

@@ -91,8 +91,16 @@ def simulate_batch(
 
     Returns:
       ``Summary``, or ``(Summary, (t (T',), z1 (n, T', 2), u (n, T', 2)))`` with
-      ``record_every``. The batch is padded internally to ``padded_size(n)`` runs (see
+      ``record_every``. The batch is padded internally to ``padded_size(n, D)`` runs (see
       there); the padding is dropped from the result.
+
+    With several local devices (``jax.local_devices()``, one per CPU core by default, see
+    ``heli_jax.devices``), the D devices each run an equal share of the padded batch
+    (``jax.sharding``: per-run inputs split along the runs, shared ones replicated), and
+    the arrays returned are committed to those devices; the numbers are bitwise those of
+    one device. Called with traced inputs (under ``jax.jit``, ``jax.grad``, ``jax.vmap``...)
+    the batch is not sharded (D = 1): it runs where the enclosing transformation places
+    it (and XLA compiles it as part of that program).
     """
     n = _batch_size(x0)
     if record_every is not None and not (isinstance(record_every, int) and record_every >= 1):
@@ -101,11 +109,18 @@ def simulate_batch(
         gains, cfg, plant, model, hysteresis, x0, reference, batch_shape=(n,)
     )
     keys = noise_keys(cfg, noise_key, n)
-    n_pad = padded_size(n)
+    from heli_jax.devices import place_batch, shard_devices
+
+    devices = shard_devices(gains, plant, model, hysteresis, x0, reference, keys)
+    n_pad = padded_size(n, 1 if devices is None else len(devices))
     plant, hysteresis, x0, keys = jax.tree.map(
         lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], n_pad - n, axis=0)]),
         (plant, hysteresis, x0, keys),
     )
+    if devices is not None:
+        (plant, hysteresis, x0, keys), (gains, model, reference) = place_batch(
+            devices, (plant, hysteresis, x0, keys), (gains, model, reference)
+        )
     out = _batch_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, reference, keys)
     if record_every is None:
         return jax.tree.map(lambda a: a[:n], out)

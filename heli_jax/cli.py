@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from heli_jax.baselines import CONTROLLERS, default_gains
 from heli_jax.config import PRESETS, SimConfig, preset
+from heli_jax.controllers import CONTROLLERS, default_gains
 
 __all__ = ["main"]
 
@@ -62,8 +63,26 @@ def _gains(args):
     gains), then the ``--gain`` overrides."""
     from heli_jax.gains_io import load_gains
 
-    base = None if args.gains is None else load_gains(args.gains)
-    return parse_gains(args.gain, getattr(args, "controller", "proposed"), base)
+    controller = _controller(args)
+    base = None if args.gains is None else load_gains(args.gains, controller)
+    return parse_gains(args.gain, controller, base)
+
+
+def _controller(args):
+    """``--controller``, else the controller a ``--gains`` file names, else ``proposed``."""
+    from heli_jax.gains_io import file_controller
+
+    given = getattr(args, "controller", None)
+    if given is not None:
+        return given
+    return "proposed" if args.gains is None else file_controller(args.gains)
+
+
+_CONTROLLER_HELP = (
+    f"a built-in controller ({', '.join(CONTROLLERS)}) or package.module:attribute naming a "
+    "heli_jax.Controller (importable from the working directory); default: the one the "
+    "--gains file names, else proposed"
+)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -108,7 +127,7 @@ def _parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser("simulate", help="one configurable closed-loop run")
     common(sim)
-    sim.add_argument("--controller", default="proposed", choices=list(CONTROLLERS))
+    sim.add_argument("--controller", default=None, help=_CONTROLLER_HELP)
     sim.add_argument(
         "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
     )
@@ -133,7 +152,7 @@ def _parser() -> argparse.ArgumentParser:
     common(mc)
     mc.add_argument("--runs", type=int, default=1024, help="number of scenarios (default 1024)")
     mc.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
-    mc.add_argument("--controller", default="proposed", choices=list(CONTROLLERS))
+    mc.add_argument("--controller", default=None, help=_CONTROLLER_HELP)
     mc.add_argument(
         "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
     )
@@ -195,7 +214,7 @@ def _sim_config(args) -> SimConfig:
     return preset(
         args.preset,
         t_final=args.t_final,
-        controller=args.controller,
+        controller=_controller(args),
         dtype=args.dtype,
         **overrides,
     )
@@ -263,7 +282,7 @@ def _run_simulate(args) -> None:
     from heli_jax.outputs import atomic_write_text, save_npz, write_metadata
     from heli_jax.plotting import plot_case, save_figure
     from heli_jax.reference import SetpointReference, SineReference
-    from heli_jax.rollout import prepare_inputs, simulate
+    from heli_jax.rollout import output_bound, prepare_inputs, simulate
 
     gains = _gains(args)
     cfg = _sim_config(args)
@@ -282,7 +301,7 @@ def _run_simulate(args) -> None:
     metrics = trajectory_metrics(traj, t_steady=args.t_final / 2)
     atomic_write_text(args.out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     save_figure(
-        plot_case(traj, gains.q, f"{cfg.controller}, {args.reference} reference"),
+        plot_case(traj, output_bound(gains), f"{cfg.controller.name}, {args.reference} reference"),
         args.out / "trajectory.png",
     )
     print(
@@ -305,6 +324,8 @@ def _run_tune(args) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``heli-jax`` command; returns the exit status."""
+    if os.getcwd() not in sys.path:  # --controller my_module:CONTROLLER from the working directory
+        sys.path.insert(0, os.getcwd())
     try:
         args = _parser().parse_args(argv)
         commands = {

@@ -18,6 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from heli_jax.hardware import AERO_ENCODER_COUNTS, Hardware
+from heli_jax.plant import AERO
+from heli_jax.protocols import Controller, Plant
 
 __all__ = ["SimConfig", "DTYPES", "PRESETS", "preset", "check_pytree"]
 
@@ -31,9 +33,13 @@ class SimConfig:
     Attributes:
       t_final: horizon (s), a positive multiple of ``dt``.
       dt: control period (s) = zero-order-hold period of the command.
-      controller: one of ``heli_jax.CONTROLLERS``: ``"proposed"`` (Case 1),
-        ``"no_hysteresis_comp"`` (Case 2), ``"adaptive"`` (Case 3), or a baseline
-        (``"lqr"``, ``"pd"``, ``"smc"``, see ``heli_jax.baselines``).
+      controller: a ``heli_jax.Controller``, or the name of one: a built-in of
+        ``heli_jax.CONTROLLERS`` (``"proposed"`` (Case 1), ``"no_hysteresis_comp"`` and
+        ``"no_compensation"`` (Case 2's two readings), ``"adaptive"`` (Case 3), the
+        baselines ``"lqr"``, ``"pd"``, ``"smc"``) or ``"package.module:attribute"``. Stored
+        as the object.
+      plant_model: the true plant's model, a ``heli_jax.Plant`` (default ``heli_jax.AERO``);
+        its parameters are the ``plant=`` argument of ``simulate``.
       u_max: symmetric voltage limit (V) applied to the command before the
         actuator hysteresis, or ``None`` for none (the paper's Section IV);
         Section V's hardware limit is 24 V.
@@ -42,25 +48,22 @@ class SimConfig:
       plant_dt: plant integration step (s), or ``None`` for ``dt / n_substeps``; when
         given, ``dt`` must be a whole multiple of it and ``n_substeps`` is set to
         ``dt / plant_dt`` (leave ``n_substeps`` at 1 or give the same number).
-      n_nodes: number of RBF nodes (64 in the paper).
-      rbf_centre_range: half-width of the box holding the RBF centres.
       hardware: sensing and actuation effects (``heli_jax.hardware.Hardware``), all off
         by default.
     """
 
     t_final: float = 20.0
     dt: float = 1e-3
-    controller: str = "proposed"
+    controller: Controller | str = "proposed"
     u_max: float | None = None
     dtype: str = "float64"
     n_substeps: int = 1
-    n_nodes: int = 64
-    rbf_centre_range: float = 1.0
     plant_dt: float | None = None
     hardware: Hardware = Hardware()
+    plant_model: Plant = AERO
 
     def __post_init__(self):
-        from heli_jax.baselines import CONTROLLERS
+        from heli_jax.controllers import resolve_controller
 
         _require(_finite(self.dt) and self.dt > 0, "dt", self.dt, "must be a positive number")
         _require(
@@ -73,11 +76,12 @@ class SimConfig:
             self.t_final,
             f"must be a positive multiple of dt={self.dt}",
         )
+        object.__setattr__(self, "controller", resolve_controller(self.controller))
         _require(
-            self.controller in CONTROLLERS,
-            "controller",
-            self.controller,
-            f"is unknown; choose one of {list(CONTROLLERS)}",
+            isinstance(self.plant_model, Plant),
+            "plant_model",
+            self.plant_model,
+            "must be a heli_jax.Plant",
         )
         _require(
             self.u_max is None or (_finite(self.u_max) and self.u_max > 0),
@@ -86,22 +90,24 @@ class SimConfig:
             "must be None or a positive number (V)",
         )
         _require(self.dtype in DTYPES, "dtype", self.dtype, f"must be one of {DTYPES}")
-        for name in ("n_substeps", "n_nodes"):
-            value = getattr(self, name)
-            _require(
-                isinstance(value, int) and value >= 1, name, value, "must be a positive integer"
-            )
         _require(
-            _finite(self.rbf_centre_range) and self.rbf_centre_range > 0,
-            "rbf_centre_range",
-            self.rbf_centre_range,
-            "must be positive",
+            isinstance(self.n_substeps, int) and self.n_substeps >= 1,
+            "n_substeps",
+            self.n_substeps,
+            "must be a positive integer",
         )
         _require(
             isinstance(self.hardware, Hardware),
             "hardware",
             self.hardware,
             "must be a heli_jax.hardware.Hardware",
+        )
+        _require(
+            not self.hardware.disturbed or self.plant_model.accepts_torque,
+            "hardware.disturbance",
+            self.hardware.disturbance,
+            f"needs a plant that takes a disturbance torque; {self.plant_model!r} does not "
+            "(Plant.accepts_torque)",
         )
         if self.plant_dt is not None:
             _require(
@@ -191,19 +197,26 @@ def check_pytree(
     Args:
       name: name of the argument, used in messages (``"gains"``, ``"plant"``...).
       tree: the NamedTuple.
-      shapes: field -> allowed shapes (without the batch axes).
+      shapes: field -> allowed shapes (without the batch axes); a field not listed must
+        be a scalar, or, with ``shapes=None``, may have any shape (after the batch axes).
       rules: field -> ``(predicate on a NumPy array, message)``; run on concrete
         (non-traced) leaves only, after the finiteness check.
       batch_shape: leading batch axes every field must carry.
     """
+    if not hasattr(tree, "_fields"):
+        raise ValueError(f"{name} must be a NamedTuple, got {type(tree).__name__}")
     for field, leaf in zip(tree._fields, tree, strict=True):
         label = f"{name}.{field}"
         if isinstance(leaf, (tuple, list)):  # e.g. a tuple of tracers under jax.grad
             leaf = jnp.asarray(leaf)
         shape = tuple(np.shape(leaf))
-        allowed = [batch_shape + s for s in shapes.get(field, ((),))]
-        if shape not in allowed:
-            raise ValueError(f"{label} has shape {shape}; expected one of {allowed}")
+        if shapes is None:
+            if shape[: len(batch_shape)] != batch_shape:
+                raise ValueError(f"{label} has shape {shape}; expected leading axes {batch_shape}")
+        else:
+            allowed = [batch_shape + s for s in shapes.get(field, ((),))]
+            if shape not in allowed:
+                raise ValueError(f"{label} has shape {shape}; expected one of {allowed}")
         if _is_traced(leaf):
             continue
         value = np.asarray(leaf, dtype=float)

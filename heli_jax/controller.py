@@ -28,16 +28,21 @@ not the true plant's. The adaptive laws advance by one explicit Euler step per
 period with the same ``z_2``, ``psi`` and ``O(X)`` the control used (a digital
 controller's natural implementation).
 
-Variants (``SimConfig.controller``), reading the paper's Section IV:
+Variants (``heli_jax.CONTROLLERS``), reading the paper's Section IV; each is a
+``heli_jax.Controller`` made by ``adaptive_nn``:
 
 * ``"proposed"`` (Case 1): everything above.
 * ``"no_hysteresis_comp"`` (Case 2): the ``tanh(z_2/b_1) varpi_hat`` term is
   removed, ``varpi_hat`` held at 0.
+* ``"no_compensation"`` (the other reading of Case 2's "without hysteresis
+  compensation"): as ``"no_hysteresis_comp"``, and ``omega_hat`` (the estimate of the
+  actuator's inverse slope) is frozen at ``omega_hat0``: law (36) is off.
 * ``"adaptive"`` (Case 3): no NN, ``W_hat`` held at 0; the rest is kept.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -46,7 +51,8 @@ from jax.typing import ArrayLike
 
 from heli_jax.barrier import barrier_gradient
 from heli_jax.plant import PlantParams, drift, input_matrix
-from heli_jax.rbf import rbf_activation, rbf_sq_distance
+from heli_jax.protocols import Controller
+from heli_jax.rbf import rbf_activation, rbf_centres, rbf_sq_distance
 
 __all__ = [
     "Gains",
@@ -54,6 +60,9 @@ __all__ = [
     "ControlAux",
     "Variant",
     "VARIANTS",
+    "GAIN_SHAPES",
+    "GAIN_RULES",
+    "adaptive_nn",
     "init_controller_state",
     "control_law",
     "adaptive_update",
@@ -129,18 +138,20 @@ class ControlAux(NamedTuple):
 
 
 class Variant(NamedTuple):
-    """Static switches that distinguish the paper's three cases."""
+    """Static switches that distinguish the paper's cases."""
 
     use_nn: bool
     use_hysteresis_comp: bool
+    adapt_omega: bool = True
 
 
 VARIANTS = {
     "proposed": Variant(use_nn=True, use_hysteresis_comp=True),
     "no_hysteresis_comp": Variant(use_nn=True, use_hysteresis_comp=False),
     "adaptive": Variant(use_nn=False, use_hysteresis_comp=True),
+    "no_compensation": Variant(use_nn=True, use_hysteresis_comp=False, adapt_omega=False),
 }
-"""Controller names accepted by ``SimConfig.controller``."""
+"""The paper's variants by name (module docstring)."""
 
 
 def init_controller_state(gains: Gains, n_nodes: int, variant: Variant, dtype) -> ControllerState:
@@ -237,5 +248,90 @@ def adaptive_update(
             _dot2(z2, jnp.tanh(z2 / gains.b1)) - gains.eta_varpi * varpi_hat
         )
         varpi_hat = varpi_hat + dt * varpi_dot
-    omega_hat = omega_hat - dt * gains.Gamma_omega * (_dot2(z2, psi) + gains.eta_omega * omega_hat)
+    if variant.adapt_omega:
+        omega_hat = omega_hat - dt * gains.Gamma_omega * (
+            _dot2(z2, psi) + gains.eta_omega * omega_hat
+        )
     return ControllerState(W_hat=W_hat, varpi_hat=varpi_hat, omega_hat=omega_hat)
+
+
+_POSITIVE = (lambda v: v > 0, "must be positive")
+_NON_NEGATIVE = (lambda v: v >= 0, "must be non-negative")
+
+GAIN_SHAPES = {f: ((), (2,)) if f in VECTOR_GAINS else ((),) for f in Gains._fields}
+"""Allowed shapes of each ``Gains`` field: ``k``, ``K2``, ``q`` per axis, the rest scalars."""
+
+GAIN_RULES = {
+    "k": _POSITIVE,
+    "K2": _POSITIVE,
+    "Gamma_w": _POSITIVE,
+    "Gamma_varpi": _POSITIVE,
+    "Gamma_omega": _POSITIVE,
+    "eta_w": _NON_NEGATIVE,
+    "eta_varpi": _NON_NEGATIVE,
+    "eta_omega": _NON_NEGATIVE,
+    "q": (lambda v: v > 0, "must be positive (rad)"),
+    "b1": _POSITIVE,
+    "rbf_width": _POSITIVE,
+    "gamma": _NON_NEGATIVE,
+}
+"""Value rules of the ``Gains`` fields (checked before anything is traced)."""
+
+
+@functools.cache
+def adaptive_nn(
+    variant: str = "proposed", *, n_nodes: int = 64, centre_range: float = 1.0
+) -> Controller:
+    """The paper's controller (eqs. 20-36) as a ``heli_jax.Controller``.
+
+    Args:
+      variant: one of ``VARIANTS`` (module docstring); also the controller's name.
+      n_nodes: number of RBF nodes (64 in the paper), on the first points of a Halton
+        set (``rbf.rbf_centres``).
+      centre_range: half-width of the box [-r, r]^8 holding the RBF centres.
+
+    Returns:
+      A ``Controller`` taking ``Gains``. The same arguments give the same object (cached);
+      ``heli_jax.CONTROLLERS`` holds the four variants with the paper's 64 nodes.
+    """
+    if variant not in VARIANTS:
+        raise ValueError(f"variant={variant!r} is unknown; choose one of {list(VARIANTS)}")
+    if not (isinstance(n_nodes, int) and not isinstance(n_nodes, bool) and n_nodes >= 1):
+        raise ValueError(f"n_nodes={n_nodes!r} must be a positive integer")
+    if not (isinstance(centre_range, (int, float)) and 0 < centre_range < float("inf")):
+        raise ValueError(f"centre_range={centre_range!r} must be a positive number")
+    switches = VARIANTS[variant]
+    centres_np = rbf_centres(n_nodes, 8, centre_range)
+
+    def init(gains, dtype):
+        return init_controller_state(gains, n_nodes, switches, dtype)
+
+    def shared(ref, gains):
+        """(n_nodes,) the reference's part of the RBF distances, shared by a batch."""
+        centres = jnp.asarray(centres_np, ref[0].dtype)
+        return rbf_sq_distance(jnp.concatenate(ref[:2]), centres[:, 4:])
+
+    def law(x_meas, ref, state, gains, model, dt, rbf_ref=None):
+        centres = jnp.asarray(centres_np, x_meas.dtype)
+        u, aux = control_law(x_meas, ref, state, gains, model, centres, switches, rbf_ref)
+        state_next = adaptive_update(state, aux, gains, dt, switches)
+        checked = (aux.z2, aux.psi, state_next.varpi_hat, state_next.omega_hat)
+        return u, state_next, {"z2": aux.z2, "checked": checked}
+
+    def records(state):
+        return jnp.linalg.norm(state.W_hat), state.varpi_hat, state.omega_hat
+
+    suffix = "" if (n_nodes, centre_range) == (64, 1.0) else f"[{n_nodes}, {centre_range}]"
+    return Controller(
+        name=variant + suffix,
+        init=init,
+        law=law,
+        default_gains=Gains,
+        shapes=GAIN_SHAPES,
+        rules=GAIN_RULES,
+        shared=shared if switches.use_nn else None,
+        records=records,
+        lower={"K2": 0.5},
+        free=("varpi_hat0",),
+        fixed=("q",),
+    )

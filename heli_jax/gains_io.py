@@ -1,16 +1,18 @@
-"""Gains files: ``save_gains`` / ``load_gains`` (JSON).
+"""Gains files: ``save_gains`` / ``load_gains`` (JSON), for any controller.
 
 Format (``tuning/results/robust_gains.json`` is one)::
 
     {
-      "type": "Gains",
+      "controller": "proposed",          # a built-in name or "package.module:attribute"
+      "type": "Gains",                   # the gains NamedTuple's type name
       "gains": {"k": [50.0, 50.0], "K2": [60.0, 60.0], "gamma": 1.0, ...},
       "info": {...}                      # optional: how the gains were made
     }
 
-Fields missing from ``"gains"`` take the ``Gains()`` defaults (the paper's); an
-unknown field, a non-numeric value or a value outside the ``Gains`` rules is an
-error that names it.
+Fields missing from ``"gains"`` take the controller's defaults; an unknown field, a
+non-numeric value, a value of the wrong shape or one outside the controller's rules is
+an error that names it. A file without ``"controller"`` (written before controllers were
+objects) holds the paper's ``Gains``.
 """
 
 from __future__ import annotations
@@ -23,77 +25,153 @@ from pathlib import Path
 import numpy as np
 
 from heli_jax.config import check_pytree
-from heli_jax.controller import VECTOR_GAINS, Gains
+from heli_jax.controllers import resolve_controller, spec_of
 from heli_jax.outputs import atomic_write_text, to_jsonable
-from heli_jax.rollout import _GAIN_RULES
 
-__all__ = ["save_gains", "load_gains", "gains_from_dict"]
+__all__ = ["save_gains", "load_gains", "gains_from_dict", "gains_to_dict", "file_controller"]
 
 
-def save_gains(path: str | os.PathLike, gains: Gains, info: dict | None = None) -> None:
-    """Write ``gains`` (and optional JSON-able ``info``) to ``path`` atomically."""
-    if not isinstance(gains, Gains):
-        raise ValueError(f"gains must be a Gains, got {type(gains).__name__}")
-    values = {
-        f: to_jsonable(np.asarray(v, float)) for f, v in zip(Gains._fields, gains, strict=True)
+def gains_to_dict(gains) -> dict:
+    """``{field: number or nested list}`` of a gains NamedTuple (plain JSON)."""
+    return {f: to_jsonable(np.asarray(v, float)) for f, v in zip(gains._fields, gains, strict=True)}
+
+
+def save_gains(
+    path: str | os.PathLike, gains, info: dict | None = None, *, controller="proposed"
+) -> None:
+    """Write ``gains`` of ``controller`` (and optional JSON-able ``info``) atomically.
+
+    Args:
+      path: the file.
+      gains: the controller's gains NamedTuple.
+      info: optional description of how the gains were made.
+      controller: a built-in name, ``"package.module:attribute"`` or a ``Controller``
+        (stored by name: its built-in name, or its ``module:attribute`` if it is a
+        module-level object of an importable module).
+
+    Raises:
+      ValueError: ``gains`` is not of the controller's gains type.
+    """
+    if info is not None and not isinstance(info, dict):
+        raise ValueError(f"info must be a dict or None, got {type(info).__name__}")
+    obj = resolve_controller(controller)
+    if not isinstance(gains, obj.gains_type):
+        raise ValueError(
+            f"gains must be a {obj.gains_type.__name__} for controller {obj.name!r}, "
+            f"got {type(gains).__name__}"
+        )
+    doc = {
+        "controller": controller if isinstance(controller, str) else spec_of(obj),
+        "type": type(gains).__name__,
+        "gains": gains_to_dict(gains),
     }
-    doc = {"type": "Gains", "gains": values}
     if info is not None:
         doc["info"] = to_jsonable(info)
     atomic_write_text(path, json.dumps(doc, indent=2) + "\n")
 
 
-def gains_from_dict(values: dict, source: str = "gains") -> Gains:
-    """``Gains`` from a mapping of field -> number or [pitch, yaw]; validated.
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _numbers(value) -> bool:
+    """A finite number or a (nested) non-empty list of them."""
+    if isinstance(value, list):
+        return bool(value) and all(_numbers(v) for v in value)
+    return _is_number(value)
+
+
+def gains_from_dict(values: dict, source: str = "gains", controller="proposed"):
+    """The gains of ``controller`` from a mapping of field -> number or (nested) list.
+
+    Fields not given keep the controller's defaults. Each value must have the shape of
+    the default (or, for a per-axis field, be one number for both axes).
 
     Raises:
       ValueError: naming ``source`` and the offending field.
     """
+    obj = resolve_controller(controller)
+    defaults = obj.default_gains()
+    fields = defaults._fields
     if not isinstance(values, dict):
         raise ValueError(f"{source} must be a mapping of gain names to values")
-    unknown = sorted(set(values) - set(Gains._fields))
+    unknown = sorted(set(values) - set(fields))
     if unknown:
         raise ValueError(
-            f"{source}: unknown gain {unknown[0]!r}; choose from {', '.join(Gains._fields)}"
+            f"{source}: unknown gain {unknown[0]!r} for controller {obj.name!r}; "
+            f"choose from {', '.join(fields)}"
         )
+    shapes = obj.shapes
     updates = {}
     for name, value in values.items():
-        flat = value if isinstance(value, list) else [value]
-        if not flat or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            for v in flat
-        ):
+        if not _numbers(value):
             raise ValueError(f"{source}: {name}={value!r} must be a finite number or a list")
-        if isinstance(value, list) and (name not in VECTOR_GAINS or len(value) != 2):
+        array = np.asarray(value, float)
+        allowed = (
+            {np.shape(getattr(defaults, name)), ()}
+            if shapes is None
+            else set(shapes.get(name, ((),)))
+        )
+        if array.shape not in allowed:
             raise ValueError(
-                f"{source}: {name}={value!r} must be a number"
-                + (" or [pitch, yaw]" if name in VECTOR_GAINS else "")
+                f"{source}: {name}={value!r} has shape {array.shape}; expected one of "
+                f"{sorted(allowed)}"
             )
-        updates[name] = np.asarray(value, float)
-    gains = Gains()._replace(**updates)
-    check_pytree(source, gains, {f: ((), (2,)) for f in VECTOR_GAINS}, _GAIN_RULES)
+        updates[name] = array
+    gains = defaults._replace(**updates)
+    check_pytree(source, gains, shapes, obj.rules)
     return gains
 
 
-def load_gains(path: str | os.PathLike) -> Gains:
-    """Read a gains file written by ``save_gains`` (or by hand, see the module docstring).
-
-    Raises:
-      ValueError: a missing or unreadable file, malformed JSON, a wrong ``type``, or an
-        invalid gain (named).
-    """
-    path = Path(path)
+def _read(path: Path) -> dict:
+    where = f"gains file {str(path)!r}"
     try:
         doc = json.loads(path.read_text())
     except FileNotFoundError:
-        raise ValueError(f"gains file {str(path)!r} does not exist") from None
+        raise ValueError(f"{where} does not exist") from None
     except (OSError, UnicodeDecodeError) as err:
-        raise ValueError(f"gains file {str(path)!r} cannot be read: {err}") from None
+        raise ValueError(f"{where} cannot be read: {err}") from None
     except json.JSONDecodeError as err:
-        raise ValueError(f"gains file {str(path)!r} is not valid JSON: {err}") from None
-    if not isinstance(doc, dict) or doc.get("type") != "Gains" or "gains" not in doc:
+        raise ValueError(f"{where} is not valid JSON: {err}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("gains"), dict):
+        raise ValueError(f'{where} must be a JSON object with a "gains" mapping')
+    named = doc.get("controller", "proposed")
+    if not isinstance(named, str):
+        raise ValueError(f'{where}: "controller"={named!r} must be a string')
+    return doc
+
+
+def file_controller(path: str | os.PathLike) -> str:
+    """The controller a gains file names (``"proposed"`` for a file that names none)."""
+    return _read(Path(path)).get("controller", "proposed")
+
+
+def load_gains(path: str | os.PathLike, controller=None):
+    """Read a gains file written by ``save_gains`` (or by hand, see the module docstring).
+
+    Args:
+      path: the file.
+      controller: the controller the gains are for; default the one the file names.
+        When given, it must be the one the file names (when it names one).
+
+    Returns:
+      The controller's gains NamedTuple.
+
+    Raises:
+      ValueError: a missing or unreadable file, malformed JSON, an unknown or other
+        controller, a wrong ``type``, or an invalid gain (named).
+    """
+    path = Path(path)
+    where = f"gains file {str(path)!r}"
+    doc = _read(path)
+    named = doc.get("controller", "proposed")
+    obj = resolve_controller(named, field=f"{where}: controller")
+    wanted = None if controller is None else resolve_controller(controller)
+    if wanted is not None and wanted is not obj:
+        raise ValueError(f"{where} holds gains of controller {named!r}, not of {wanted.name!r}")
+    kind = obj.gains_type.__name__
+    if doc.get("type", kind) != kind:
         raise ValueError(
-            f'gains file {str(path)!r} must be a JSON object with "type": "Gains" and '
-            'a "gains" mapping'
+            f'{where}: "type" is {doc.get("type")!r}; controller {named!r} takes {kind}'
         )
-    return gains_from_dict(doc["gains"], source=f"gains file {str(path)!r}")
+    return gains_from_dict(doc["gains"], source=where, controller=obj)

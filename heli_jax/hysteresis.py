@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-__all__ = ["HysteresisParams", "hysteresis_step", "hysteresis_response"]
+__all__ = ["HysteresisParams", "HYSTERESIS_RULES", "hysteresis_step", "hysteresis_response"]
 
 
 class HysteresisParams(NamedTuple):
@@ -42,6 +42,13 @@ class HysteresisParams(NamedTuple):
     """Slope p_d of the hysteresis (V/V); the paper's c of Assumption 1."""
     k_v: ArrayLike = 2.0
     """Initial slope k_v after a reversal (V/V)."""
+
+
+HYSTERESIS_RULES = {
+    "k_l": (lambda v: v > 0, "must be positive"),
+    "p_d": (lambda v: v > 0, "must be positive"),
+}
+"""Value rules of the ``HysteresisParams`` fields (checked on concrete parameters)."""
 
 
 def hysteresis_step(u_act_prev, u_prev, u_next, hysteresis: HysteresisParams):

@@ -6,9 +6,8 @@ study's dtype, so it is the same helicopter in every study of that seed, and its
 does not depend on the chunk size, on the batch layout or on the number of devices.
 
 Chunks run one after another; inside a chunk the runs are split over all local JAX
-devices with ``jax.sharding`` (on a CPU,
-``XLA_FLAGS=--xla_force_host_platform_device_count=N`` set before JAX is imported makes
-N devices of the cores). With several processes (``jax.distributed``), process p runs
+devices with ``jax.sharding`` (on a CPU, ``import heli_jax`` makes one device per core,
+see ``heli_jax.devices``). With several processes (``jax.distributed``), process p runs
 the chunks c with ``c % process_count == p`` into a shared ``out_dir``, and the process
 that finds every chunk written assembles the results. With an output folder, each
 finished chunk is written atomically to ``chunks/chunk_NNNNN.npz``; ``resume=True``
@@ -17,6 +16,7 @@ skips the chunks already there, so an interrupted study loses at most one chunk.
 
 from __future__ import annotations
 
+import collections
 import functools
 import os
 import sys
@@ -28,7 +28,6 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from heli_jax.baselines import gains_type
 from heli_jax.batch import Summary, _batch_rollout, padded_size
 from heli_jax.config import SimConfig
 from heli_jax.hysteresis import HysteresisParams
@@ -39,9 +38,9 @@ from heli_jax.outputs import (
     to_jsonable,
     write_metadata,
 )
-from heli_jax.plant import PlantParams
+from heli_jax.plant import AERO, PlantParams
 from heli_jax.reference import SineReference
-from heli_jax.rollout import prepare_inputs
+from heli_jax.rollout import output_bound, prepare_inputs
 from heli_jax.uncertainty import Scenarios, Uncertainty, sample_scenarios, scenario_noise_keys
 
 __all__ = ["MonteCarloResult", "monte_carlo", "load_study"]
@@ -68,9 +67,13 @@ class MonteCarloResult(NamedTuple):
     (the result then holds this process's chunks only)."""
 
 
-def _study_spec(seed, n_runs, gains, cfg, uncertainty, model, reference, chunk_size, n_record):
+def _study_spec(
+    seed, n_runs, gains, cfg, uncertainty, model, plant, reference, chunk_size, n_record
+):
+    extra = {} if cfg.plant_model is AERO else {"plant": plant}  # AERO: the nominal is model
     return to_jsonable(
-        {
+        extra
+        | {
             "seed": seed,
             "n_runs": n_runs,
             "chunk_size": chunk_size,
@@ -98,10 +101,10 @@ def _check_args(seed, n_runs, chunk_size, n_record, gains, cfg):
         raise ValueError(f"n_record={n_record!r} must be a non-negative integer")
     if not isinstance(cfg, SimConfig):
         raise ValueError(f"cfg must be a SimConfig, got {type(cfg).__name__}")
-    kind = gains_type(cfg.controller)
+    kind = cfg.controller.gains_type
     if not isinstance(gains, kind):
         raise ValueError(
-            f"gains must be a {kind.__name__} for controller={cfg.controller!r}, "
+            f"gains must be a {kind.__name__} for controller {cfg.controller.name!r}, "
             f"got {type(gains).__name__}"
         )
 
@@ -138,6 +141,7 @@ def monte_carlo(
     chunk_size: int | None = None,
     *,
     model: PlantParams | None = None,
+    plant=None,
     reference=None,
     out_dir: str | os.PathLike | None = None,
     resume: bool = False,
@@ -156,12 +160,16 @@ def monte_carlo(
         Sensor noise of scenario i is seeded by ``uncertainty.scenario_noise_keys(seed, [i])``,
         a key of its own scenario key, so it too is independent of the chunking.
       uncertainty: scenario distribution, ``Uncertainty()`` (+-20%) by default.
-      chunk_size: runs per chunk (default ``min(n_runs, 1024 * devices)``). The compiled
+      chunk_size: runs per chunk (default ``min(n_runs, 1024)`` whatever the device
+        count, so that a study resumes on any number of devices; with many
+        cores, a larger chunk keeps every device's share large). The compiled
         batch is the chunk padded to ``batch.padded_size`` (whole groups of 16 runs per
         device, which makes results bitwise independent of the chunk size and of the
         device count); padding runs are dropped.
-      model: the controller's nominal model, Table I by default; also the nominal
-        values the plant draws multiply.
+      model: the controller's nominal model, Table I by default.
+      plant: the nominal true-plant parameters (of ``cfg.plant_model``) the relative
+        draws multiply; default ``model`` for the AERO plant (the controller's model is
+        right on average), ``cfg.plant_model.params`` for another plant.
       reference: desired trajectory shared by all runs, ``SineReference()`` by default.
       out_dir: if given, write ``study.json``, one ``chunks/chunk_NNNNN.npz`` per finished
         chunk and, at the end, ``summary.csv``, ``results.npz``, ``metadata.json``.
@@ -181,27 +189,36 @@ def monte_carlo(
     uncertainty = Uncertainty() if uncertainty is None else uncertainty
     if not isinstance(uncertainty, Uncertainty):
         raise ValueError(f"uncertainty must be an Uncertainty, got {type(uncertainty).__name__}")
+    uncertainty = uncertainty.for_plant(cfg.plant_model)
     model = PlantParams() if model is None else model
+    if plant is None:
+        plant = model if cfg.plant_model is AERO else cfg.plant_model.params
     reference = SineReference() if reference is None else reference
     devices = list(jax.local_devices() if devices is None else devices)
     n_dev = len(devices)
-    chunk = min(n_runs, 1024 * n_dev) if chunk_size is None else int(chunk_size)
+    # The default chunk does not depend on the device count (it is part of the study's
+    # spec), so a study started on one machine resumes on another.
+    chunk = min(n_runs, 1024) if chunk_size is None else int(chunk_size)
     batch = padded_size(chunk, n_dev)  # compiled batch: the chunk padded to whole SIMD groups
     n_chunks = -(-n_runs // chunk)
     # Validate everything (gains, model, reference, initial-state range) before any work.
+    q = np.asarray(output_bound(gains))
     probe = sample_scenarios(
         seed,
         np.arange(1),
         uncertainty,
-        plant=model,
-        q=gains.q,
+        plant=plant,
+        q=q,
         x_d0=np.asarray(reference(0.0)[0]),
+        plant_model=cfg.plant_model,
     )
     prepare_inputs(
         gains, cfg, probe.plant, model, probe.hysteresis, probe.x0, reference, batch_shape=(1,)
     )
 
-    spec = _study_spec(seed, n_runs, gains, cfg, uncertainty, model, reference, chunk, n_record)
+    spec = _study_spec(
+        seed, n_runs, gains, cfg, uncertainty, model, plant, reference, chunk, n_record
+    )
     out = None if out_dir is None else Path(out_dir)
     if out is None and jax.process_count() > 1:
         raise ValueError("out_dir is required for a multi-process study (a shared folder)")
@@ -217,7 +234,15 @@ def monte_carlo(
     )
     # Scenarios are always drawn in float64 (and rounded to cfg.dtype for the simulation),
     # so scenario i is the same helicopter in a float32 and in a float64 study.
-    draw = jax.jit(functools.partial(sample_scenarios, seed, uncertainty=uncertainty, plant=model))
+    draw = jax.jit(
+        functools.partial(
+            sample_scenarios,
+            seed,
+            uncertainty=uncertainty,
+            plant=plant,
+            plant_model=cfg.plant_model,
+        )
+    )
     x_d0 = np.asarray(reference(0.0)[0])
     bar = _Progress(n_runs, progress)
     process, n_processes = jax.process_index(), jax.process_count()
@@ -232,7 +257,7 @@ def monte_carlo(
         if c % n_processes != process:  # another host's chunk (multi-host studies)
             continue
         indices = c * chunk + np.minimum(np.arange(batch), n_valid - 1)  # pad with the last
-        scen = draw(indices, q=gains.q, x_d0=x_d0)
+        scen = draw(indices, q=q, x_d0=x_d0)
         inputs = prepare_inputs(
             gains, cfg, scen.plant, model, scen.hysteresis, scen.x0, reference, batch_shape=(batch,)
         )
@@ -259,9 +284,9 @@ def monte_carlo(
                 file=sys.stderr,
                 flush=True,
             )
-            return _assemble(parts, out)._replace(complete=False)
+            return _assemble(parts, out, type(plant))._replace(complete=False)
         parts = [_load_chunk(out / "chunks" / f"chunk_{c:05d}.npz") for c in range(n_chunks)]
-    result = _assemble(parts, out)
+    result = _assemble(parts, out, type(plant))
     if out is not None:
         write_study_outputs(result, spec)
     return result
@@ -286,11 +311,20 @@ def _flatten(scenarios: Scenarios, summary: Summary, t_record, z1_record) -> dic
     return {k: np.asarray(v) for k, v in flat.items()}
 
 
-def _unflatten(flat, out: Path | None) -> MonteCarloResult:
-    """Inverse of ``_flatten``."""
+def _unflatten(flat, out: Path | None, kind: type | None = None) -> MonteCarloResult:
+    """Inverse of ``_flatten``. The plant draws are of type ``kind``; by default
+    ``PlantParams`` when they have its fields, else a NamedTuple ``PlantDraws`` of the
+    fields found."""
+    plant_fields = tuple(k.split(".", 1)[1] for k in flat if k.startswith("plant."))
+    if kind is None:
+        kind = (
+            PlantParams
+            if set(plant_fields) == set(PlantParams._fields)
+            else collections.namedtuple("PlantDraws", plant_fields)
+        )
     scenarios = Scenarios(
         index=flat["index"],
-        plant=PlantParams(*(flat[f"plant.{f}"] for f in PlantParams._fields)),
+        plant=kind(*(flat[f"plant.{f}"] for f in kind._fields)),
         hysteresis=HysteresisParams(*(flat[f"hysteresis.{f}"] for f in HysteresisParams._fields)),
         x0=flat["x0"],
         in_assumptions=flat["in_assumptions"],
@@ -310,9 +344,9 @@ def _load_chunk(path: Path) -> dict:
         return {k: data[k] for k in data.files}
 
 
-def _assemble(parts: list[dict], out: Path | None) -> MonteCarloResult:
+def _assemble(parts: list[dict], out: Path | None, kind: type | None = None) -> MonteCarloResult:
     flat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "t_record"}
-    return _unflatten(flat | {"t_record": parts[0]["t_record"]}, out)  # shared time axis
+    return _unflatten(flat | {"t_record": parts[0]["t_record"]}, out, kind)  # shared time axis
 
 
 def write_study_outputs(result: MonteCarloResult, spec: dict) -> None:

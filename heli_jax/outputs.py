@@ -103,7 +103,13 @@ def provenance() -> dict:
 
 
 def to_jsonable(obj):
-    """Config dataclasses, parameter NamedTuples and arrays as plain JSON values."""
+    """Config dataclasses, parameter NamedTuples and arrays as plain JSON values; a
+    ``Controller`` or ``Plant`` as the name it is loaded by (``controllers.spec_of``)."""
+    from heli_jax.controllers import spec_of
+    from heli_jax.protocols import Controller, Plant
+
+    if isinstance(obj, (Controller, Plant)):
+        return spec_of(obj)
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
     if hasattr(obj, "_asdict"):

@@ -35,9 +35,20 @@ PAPER_CASES = {
         "fig4_case2.png",
         "Case 2: without hysteresis compensation (Fig. 4)",
     ),
+    "case2b": (
+        "no_compensation",
+        "fig4b_case2_no_compensation.png",
+        "Case 2, second reading: no compensation, omega_hat frozen (Fig. 4)",
+    ),
     "case3": ("adaptive", "fig9_case3.png", "Case 3: adaptive control, no NN (Fig. 9)"),
 }
-"""Case name -> (controller, figure file, title)."""
+"""Case name -> (controller, figure file, title). Case 2 ("without hysteresis
+compensation") has two readings: ``case2`` drops the ``varpi_hat`` term, ``case2b`` also
+freezes ``omega_hat`` (the estimate of the actuator's inverse slope) at its initial value."""
+
+EARLY_WINDOW = 2.0
+"""Start of the run (s) over which the input's oscillation is measured (Fig. 4 shows the
+input of Case 2 oscillating at the start)."""
 
 HARDWARE_CASES = {
     "case1": ("proposed", "fig6_case1_hardware.png", "Case 1: proposed control (Fig. 6)"),
@@ -62,8 +73,12 @@ def reproduce_paper(
     """Run the paper's simulation study and write its figures and metrics into ``out_dir``.
 
     Writes ``fig2_hysteresis.png``, ``fig3_case1.png``, ``fig4_case2.png``,
-    ``fig9_case3.png``, ``fig8_error_comparison.png``, ``metrics.md``, ``metrics.json``,
-    ``trajectories.npz`` and ``metadata.json``.
+    ``fig4b_case2_no_compensation.png``, ``fig9_case3.png``, ``fig8_error_comparison.png``,
+    ``metrics.md``, ``metrics.json``, ``trajectories.npz`` and ``metadata.json``.
+
+    ``metrics.json`` also compares the two readings of Case 2 with Case 1 on Fig. 4's
+    symptoms: the tracking error (peak, steady RMS) and the input's oscillation at the
+    start, the mean ``|u_k - u_(k-1)|`` over the first ``EARLY_WINDOW`` s (V per period).
 
     Args:
       out_dir: output folder (created).
@@ -129,17 +144,45 @@ def reproduce_paper(
     base = np.asarray(rows["case1"]["rms_z1_steady"])
     ratios = {
         name: (np.asarray(rows[name]["rms_z1_steady"]) / base).tolist()
-        for name in ("case2", "case3")
+        for name in ("case2", "case2b", "case3")
     }
-    result = {"cases": rows, "rms_z1_steady_ratio_to_case1": ratios}
+    symptoms = {name: _fig4_symptoms(trajs[name], trajs["case1"]) for name in ("case2", "case2b")}
+    result = {
+        "cases": rows,
+        "rms_z1_steady_ratio_to_case1": ratios,
+        "case2_readings_against_case1": symptoms,
+    }
     table = metrics_markdown({f"{n} ({PAPER_CASES[n][0]})": m for n, m in rows.items()}, t_steady)
     ratio_lines = "".join(
         f"- RMS z1 over {t_steady:g}-{t_final:g} s, {name} / case1: pitch {r[0]:.3f}, "
         f"yaw {r[1]:.3f}\n"
         for name, r in ratios.items()
     )
-    _write_metrics(out, result, table + "\n" + ratio_lines, log)
+    symptom_lines = "".join(
+        f"- {name} ({PAPER_CASES[name][0]}) / case1: peak |z1| pitch {r['max_abs_z1'][0]:.3f}, "
+        f"yaw {r['max_abs_z1'][1]:.3f}; mean |du| over 0-{EARLY_WINDOW:g} s pitch "
+        f"{r['early_du'][0]:.3f}, yaw {r['early_du'][1]:.3f}\n"
+        for name, r in symptoms.items()
+    )
+    _write_metrics(out, result, table + "\n" + ratio_lines + symptom_lines, log)
     return result
+
+
+def _early_du(traj, window: float = EARLY_WINDOW) -> np.ndarray:
+    """(2,) mean ``|u_k - u_(k-1)|`` over the commands applied in ``t < window`` (V)."""
+    t, u = np.asarray(traj.t), np.asarray(traj.u)
+    early = u[t < window - 1e-12]
+    return np.abs(np.diff(early, axis=0)).mean(axis=0)
+
+
+def _fig4_symptoms(traj, case1) -> dict:
+    """Ratios to Case 1 of the peak |z1| and of the early input oscillation, per axis."""
+    peak = np.abs(np.asarray(traj.z1)).max(axis=0) / np.abs(np.asarray(case1.z1)).max(axis=0)
+    return {
+        "max_abs_z1": peak.tolist(),
+        "early_du": (_early_du(traj) / _early_du(case1)).tolist(),
+        "early_du_volts": _early_du(traj).tolist(),
+    }
 
 
 def reproduce_hardware(

@@ -35,7 +35,17 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-__all__ = ["PlantParams", "drift", "input_matrix", "plant_rhs"]
+from heli_jax.protocols import Plant
+
+__all__ = [
+    "PlantParams",
+    "AERO",
+    "UNCERTAIN_PLANT_FIELDS",
+    "PLANT_RULES",
+    "drift",
+    "input_matrix",
+    "plant_rhs",
+]
 
 
 class PlantParams(NamedTuple):
@@ -137,3 +147,34 @@ def plant_rhs(x, u_act, plant: PlantParams, torque=None):
     theta_ddot = (tau_p + p.Kpp * u_act[0] + p.Kpy * u_act[1]) / j_p
     phi_ddot = (tau_y + p.Kyp * u_act[0] + p.Kyy * u_act[1]) / j_y
     return jnp.stack([x[2], x[3], theta_ddot, phi_ddot])
+
+
+UNCERTAIN_PLANT_FIELDS = ("Jp", "Jy", "Ma", "Dp", "Dy", "ln", "Kpp", "Kpy", "Kyp", "Kyy")
+"""Plant fields a float ``Uncertainty.plant`` level applies to (``g`` is not uncertain)."""
+
+PLANT_RULES = {
+    "Jp": (lambda v: v > 0, "must be positive (kg m^2)"),
+    "Jy": (lambda v: v > 0, "must be positive (kg m^2)"),
+    "Ma": (lambda v: v > 0, "must be positive (kg)"),
+}
+"""Value rules of the ``PlantParams`` fields (checked on concrete parameters)."""
+
+
+def _physical(p: PlantParams):
+    """Positive inertias and mass (the assumptions a Monte Carlo draw is counted against)."""
+    return jnp.all(p.Jp > 0) & jnp.all(p.Jy > 0) & jnp.all(p.Ma > 0)
+
+
+AERO = Plant(
+    name="aero",
+    rhs=plant_rhs,
+    params=PlantParams(),
+    n_states=4,
+    shapes={},
+    rules=PLANT_RULES,
+    uncertain=UNCERTAIN_PLANT_FIELDS,
+    assumptions=_physical,
+    accepts_torque=True,
+)
+"""The Quanser AERO of eqs. (1)-(7) (erratum of eq. (6) corrected), Table I's parameters:
+the default ``SimConfig.plant_model``."""

@@ -22,7 +22,8 @@ from pathlib import Path
 import jax
 
 from heli_jax.config import SimConfig
-from heli_jax.controller import VARIANTS, Gains
+from heli_jax.controller import Gains
+from heli_jax.controllers import CONTROLLERS, PAPER_CONTROLLERS
 from heli_jax.montecarlo import _check_args, monte_carlo
 from heli_jax.outputs import atomic_write_text, write_metadata
 from heli_jax.plotting import (
@@ -33,6 +34,7 @@ from heli_jax.plotting import (
     save_figure,
 )
 from heli_jax.report import report_markdown, study_statistics
+from heli_jax.rollout import output_bound
 from heli_jax.uncertainty import Uncertainty
 
 __all__ = ["robustness_study"]
@@ -107,7 +109,7 @@ def robustness_study(
 
     def stats_of(r):
         return study_statistics(
-            r.summary, gains.q, cfg.u_max, cfg.t_final, r.scenarios.in_assumptions
+            r.summary, output_bound(gains), cfg.u_max, cfg.t_final, r.scenarios.in_assumptions
         )
 
     main = study("study", cfg, uncertainty, n_runs)
@@ -117,12 +119,15 @@ def robustness_study(
     title = f"{cfg.controller} controller, {n_runs} runs, seed {seed}"
     save_figure(
         plot_quantile_bands(
-            main.t_record, main.z1_record, gains.q, f"Tracking error across scenarios: {title}"
+            main.t_record,
+            main.z1_record,
+            output_bound(gains),
+            f"Tracking error across scenarios: {title}",
         ),
         out / "bands.png",
     )
     save_figure(
-        plot_histograms(main.summary, gains.q, cfg.u_max, cfg.t_final, title),
+        plot_histograms(main.summary, output_bound(gains), cfg.u_max, cfg.t_final, title),
         out / "histograms.png",
     )
     result = {"main": stats}
@@ -165,10 +170,10 @@ def robustness_study(
 
     if compare:
         summaries, rows = {}, {}
-        for name in VARIANTS:
+        for name in PAPER_CONTROLLERS:
             r = (
                 main
-                if name == cfg.controller
+                if CONTROLLERS[name] is cfg.controller
                 else study(
                     f"controllers/{name}",
                     dataclasses.replace(cfg, controller=name),
@@ -180,7 +185,9 @@ def robustness_study(
             rows[name] = stats_of(r)
         result["controllers"] = rows
         save_figure(
-            plot_controller_comparison(summaries, gains.q, f"Same {n_runs} scenarios, seed {seed}"),
+            plot_controller_comparison(
+                summaries, output_bound(gains), f"Same {n_runs} scenarios, seed {seed}"
+            ),
             out / "controllers.png",
         )
         report += "\n## The paper's controllers on the same scenarios\n\n"

@@ -2,24 +2,25 @@
 
 One control period ``[t_k, t_k+1)``, ``t_k = k dt`` from the integer index k:
 
-1. the controller samples ``x_k`` (exactly, or through the sensors of
-   ``SimConfig.hardware``: quantised, noisy angles, estimated rates) and ``x_d(t_k)``
-   and computes ``u_k`` (eqs. 20-33, or a baseline of ``baselines.py``);
+1. the controller (``SimConfig.controller``, a ``heli_jax.Controller``) samples ``x_k``
+   (exactly, or through the sensors of ``SimConfig.hardware``: quantised, noisy angles,
+   estimated rates) and ``x_d(t_k)`` and computes ``u_k`` and its next state (for the
+   paper's controller eqs. 20-33 and one Euler step of the adaptive laws (34)-(36));
 2. the command is saturated to ``[-u_max, u_max]`` if ``SimConfig.u_max`` is set;
 3. the command applied over the period is ``u_k``, or ``u_{k-1}`` with the one-sample
    computation delay of ``Hardware.delay``;
 4. the actuator output moves exactly along the hysteresis (8) from
    ``(u_{k-1}, u_act_{k-1})`` to ``u_act_k`` and is held over the period;
-5. the adaptive laws (34)-(36) advance one Euler step;
-6. the true plant (plus any disturbance torque) is integrated by RK4 to ``x_{k+1}``
-   in ``n_substeps`` steps of the plant step ``dt / n_substeps``.
+5. the true plant (``SimConfig.plant_model``, a ``heli_jax.Plant``, plus any disturbance
+   torque) is integrated by RK4 to ``x_{k+1}`` in ``n_substeps`` steps of the plant step
+   ``dt / n_substeps``.
 
 Every hardware effect is a static switch: with all off the step is the ideal loop,
 operation for operation. The output constraint is checked on the *true* state.
 
 Output constraint. If ``x_{k+1}`` leaves ``|z_1i| < q_i`` or any state goes
 non-finite, the run is flagged (``status`` 1 or 2, ``t_fail = t_{k+1}``) and
-frozen: its state, actuator and adaptive states keep their last valid values for
+frozen: its state, actuator and controller states keep their last valid values for
 the rest of the horizon, so every recorded number stays finite. The barrier term
 is guarded (``barrier.py``), so the frozen run also keeps finite gradients; in a
 run that stays inside the bound every ``where`` selects the live branch and values
@@ -37,17 +38,7 @@ import numpy as np
 from jax.typing import ArrayLike
 
 from heli_jax.barrier import inside_bound
-from heli_jax.baselines import BASELINES, gains_type
 from heli_jax.config import SimConfig, check_pytree
-from heli_jax.controller import (
-    VARIANTS,
-    VECTOR_GAINS,
-    ControllerState,
-    Gains,
-    adaptive_update,
-    control_law,
-    init_controller_state,
-)
 from heli_jax.hardware import (
     SensorState,
     disturbance_torque,
@@ -55,10 +46,10 @@ from heli_jax.hardware import (
     measure,
     read_angles,
 )
-from heli_jax.hysteresis import HysteresisParams, hysteresis_step
+from heli_jax.hysteresis import HYSTERESIS_RULES, HysteresisParams, hysteresis_step
 from heli_jax.integrator import rk4
-from heli_jax.plant import PlantParams, plant_rhs
-from heli_jax.rbf import rbf_centres, rbf_sq_distance
+from heli_jax.plant import PLANT_RULES, PlantParams
+from heli_jax.protocols import DEFAULT_BOUND
 from heli_jax.reference import SetpointReference, SineReference
 
 __all__ = [
@@ -72,6 +63,7 @@ __all__ = [
     "scan_periods",
     "simulate",
     "prepare_inputs",
+    "output_bound",
 ]
 
 STATUS = {0: "ok", 1: "output constraint violated", 2: "non-finite state"}
@@ -84,15 +76,16 @@ class Trajectory(NamedTuple):
     ``u[k]`` and ``u_act[k]`` are the (saturated) command and the actuator output
     applied over ``[t_k, t_k+1)``; the last sample's are computed but not applied. With
     ``Hardware.delay`` the command applied at ``t_k`` is the one computed at ``t_{k-1}``.
-    ``z1`` is the true tracking error; ``z2`` is the controller's (from the measured state).
-    For a baseline controller ``z2`` is the rate error ``x_2 - x_d_dot`` and
-    ``W_hat_norm``, ``varpi_hat``, ``omega_hat`` are 0.
+    ``z1`` is the true tracking error; ``z2`` is the controller's (from the measured state):
+    for the paper's controller ``x_2 - alpha``, for others the rate error ``x_2 - x_d_dot``
+    unless their law reports one. ``W_hat_norm``, ``varpi_hat``, ``omega_hat`` are the
+    controller's ``records`` (0 for a controller without).
     """
 
     t: ArrayLike
     """(T,) time (s)."""
     x: ArrayLike
-    """(T, 4) state [theta, phi, theta_dot, phi_dot] (rad, rad/s)."""
+    """(T, n_states) plant state, first [theta, phi, theta_dot, phi_dot] (rad, rad/s)."""
     x_d: ArrayLike
     """(T, 2) desired angles (rad)."""
     z1: ArrayLike
@@ -115,31 +108,6 @@ class Trajectory(NamedTuple):
     """() time of the first invalid state (s); +inf if the run never failed."""
 
 
-_POSITIVE = (lambda v: v > 0, "must be positive")
-_NON_NEGATIVE = (lambda v: v >= 0, "must be non-negative")
-_GAIN_RULES = {
-    "k": _POSITIVE,
-    "K2": _POSITIVE,
-    "Gamma_w": _POSITIVE,
-    "Gamma_varpi": _POSITIVE,
-    "Gamma_omega": _POSITIVE,
-    "eta_w": _NON_NEGATIVE,
-    "eta_varpi": _NON_NEGATIVE,
-    "eta_omega": _NON_NEGATIVE,
-    "q": (lambda v: v > 0, "must be positive (rad)"),
-    "b1": _POSITIVE,
-    "rbf_width": _POSITIVE,
-    "gamma": _NON_NEGATIVE,
-}
-_PLANT_RULES = {
-    "Jp": (lambda v: v > 0, "must be positive (kg m^2)"),
-    "Jy": (lambda v: v > 0, "must be positive (kg m^2)"),
-    "Ma": (lambda v: v > 0, "must be positive (kg)"),
-}
-_HYSTERESIS_RULES = {
-    "k_l": (lambda v: v > 0, "must be positive"),
-    "p_d": (lambda v: v > 0, "must be positive"),
-}
 _REFERENCE_SHAPES = {
     SineReference: {"amplitude": ((2,),), "omega": ((), (2,)), "phase": ((), (2,))},
     SetpointReference: {"target": ((2,),), "start": ((2,),), "t_rise": ((),)},
@@ -167,19 +135,21 @@ def prepare_inputs(
     """
     if not isinstance(cfg, SimConfig):
         raise ValueError(f"cfg must be a SimConfig, got {type(cfg).__name__}")
-    plant = PlantParams() if plant is None else plant
+    controller, plant_model = cfg.controller, cfg.plant_model
+    gains = controller.default_gains() if gains is None else gains
+    plant = plant_model.params if plant is None else plant
     model = PlantParams() if model is None else model
     hysteresis = HysteresisParams() if hysteresis is None else hysteresis
     reference = SineReference() if reference is None else reference
     x0 = np.zeros(batch_shape + (4,)) if x0 is None else x0
-    kind = gains_type(cfg.controller)
+    kind = controller.gains_type
     if not isinstance(gains, kind):
         raise ValueError(
-            f"gains must be a {kind.__name__} for controller={cfg.controller!r}, "
+            f"gains must be a {kind.__name__} for controller {controller.name!r}, "
             f"got {type(gains).__name__}"
         )
     for name, value, kind in (
-        ("plant", plant, PlantParams),
+        ("plant", plant, type(plant_model.params)),
         ("model", model, PlantParams),
         ("hysteresis", hysteresis, HysteresisParams),
     ):
@@ -189,19 +159,14 @@ def prepare_inputs(
         raise ValueError(f"reference must be one of {[r.__name__ for r in _REFERENCE_SHAPES]}")
 
     vec = ((), (2,))
-    baseline = BASELINES.get(cfg.controller)
-    if baseline is None:
-        gain_shapes, gain_rules = {f: vec for f in VECTOR_GAINS}, _GAIN_RULES
-    else:
-        gain_shapes, gain_rules = baseline.shapes, baseline.rules
-    check_pytree("gains", gains, gain_shapes, gain_rules)
-    check_pytree("plant", plant, {}, _PLANT_RULES, batch_shape)
-    check_pytree("model", model, {}, _PLANT_RULES)
+    check_pytree("gains", gains, controller.shapes, controller.rules)
+    check_pytree("plant", plant, plant_model.shapes, plant_model.rules, batch_shape)
+    check_pytree("model", model, {}, PLANT_RULES)
     check_pytree(
         "hysteresis",
         hysteresis,
         dict.fromkeys(hysteresis._fields, vec),
-        _HYSTERESIS_RULES,
+        HYSTERESIS_RULES,
         batch_shape,
     )
     check_pytree("reference", reference, _REFERENCE_SHAPES[type(reference)], _REFERENCE_RULES)
@@ -212,13 +177,23 @@ def prepare_inputs(
     gains, plant, model, hysteresis, reference = (
         _cast_fields(p, dtype) for p in (gains, plant, model, hysteresis, reference)
     )
-    per_axis = [f for f, shapes in gain_shapes.items() if shapes == vec]
+    per_axis = [f for f, shapes in (controller.shapes or {}).items() if shapes == vec]
     gains = gains._replace(**{f: jnp.broadcast_to(getattr(gains, f), (2,)) for f in per_axis})
     x0 = jnp.asarray(x0, dtype)
-    if x0.shape != batch_shape + (4,):
-        raise ValueError(f"x0 has shape {x0.shape}; expected {batch_shape + (4,)}")
-    _check_initial_state(x0, reference, gains.q)
+    n_states = plant_model.n_states
+    if x0.shape == batch_shape + (4,) and n_states > 4:  # the plant's extra states start at 0
+        x0 = jnp.concatenate([x0, jnp.zeros(batch_shape + (n_states - 4,), dtype)], axis=-1)
+    if x0.shape != batch_shape + (n_states,):
+        expected = {batch_shape + (4,), batch_shape + (n_states,)}
+        raise ValueError(f"x0 has shape {x0.shape}; expected {' or '.join(map(str, expected))}")
+    _check_initial_state(x0, reference, output_bound(gains))
     return gains, plant, model, hysteresis, x0, reference
+
+
+def output_bound(gains):
+    """The output bound q (2,) (rad) of ``gains``: ``gains.q``, or ``DEFAULT_BOUND``."""
+    q = getattr(gains, "q", None)
+    return jnp.broadcast_to(jnp.asarray(DEFAULT_BOUND if q is None else q), (2,))
 
 
 def _cast_fields(params, dtype):
@@ -239,7 +214,7 @@ def _check_hysteresis_slopes(hysteresis: HysteresisParams) -> None:
 def _check_initial_state(x0, reference, q) -> None:
     if any(isinstance(leaf, jax.core.Tracer) for leaf in (x0, q, *reference)):
         return
-    x0_np = np.asarray(x0).reshape(-1, 4)
+    x0_np = np.asarray(x0).reshape(-1, np.shape(x0)[-1])
     z1_0 = x0_np[:, :2] - np.asarray(reference(0.0)[0])
     for ok, problem in (
         (np.all(np.isfinite(x0_np), axis=1), "must be finite"),
@@ -255,7 +230,7 @@ def _check_initial_state(x0, reference, q) -> None:
 
 
 def simulate(
-    gains=Gains(),
+    gains=None,
     cfg: SimConfig = SimConfig(),
     *,
     plant=None,
@@ -268,21 +243,22 @@ def simulate(
     """Simulate the closed loop of the paper for one scenario.
 
     Args:
-      gains: controller design constants: ``Gains`` for the paper's controllers, the
-        baseline's NamedTuple (``baselines.default_gains``) for ``"lqr"``, ``"pd"``,
-        ``"smc"``; any leaf may be traced.
-      cfg: static settings (``SimConfig``).
-      plant: true plant parameters; default Table I.
+      gains: the gains of ``cfg.controller`` (``Gains`` for the paper's controllers, the
+        baseline's NamedTuple for ``"lqr"``, ``"pd"``, ``"smc"``, a user controller's
+        own); default ``cfg.controller.default_gains()``. Any leaf may be traced.
+      cfg: static settings (``SimConfig``), the controller and plant model included.
+      plant: true plant parameters (of ``cfg.plant_model``); default its ``params``
+        (Table I for the AERO).
       model: the controller's nominal model of the plant; default Table I
         (*not* ``plant``: the controller never sees the true parameters).
       hysteresis: true actuator hysteresis; default Section IV's.
-      x0: (4,) initial state; default zeros (Section IV).
+      x0: (4,) or (n_states,) initial state of the plant; default zeros (Section IV).
       reference: ``SineReference()`` (default, Section IV) or ``SetpointReference``.
       noise_key: seed of the sensor noise (``cfg.hardware.angle_noise`` /
         ``rate_noise``): an int or a ``jax.random.key``; default 0. Unused without noise.
 
     Returns:
-      ``Trajectory`` with T = cfg.n_steps + 1 samples.
+      ``Trajectory`` with T = cfg.n_steps + 1 samples (``x`` (T, n_states)).
 
     Raises:
       ValueError: naming the field, for invalid or inconsistent inputs.
@@ -330,13 +306,13 @@ class LoopState(NamedTuple):
     """Carry of the rollout between control periods."""
 
     x: ArrayLike
-    """(4,) plant state at t_k."""
+    """(n_states,) plant state at t_k."""
     u_act: ArrayLike
     """(2,) actuator output of the previous period (V)."""
     u: ArrayLike
     """(2,) command applied in the previous period (V)."""
-    ctrl: ControllerState
-    """Controller states (``ControllerState``; a baseline's own, or ``()``)."""
+    ctrl: object
+    """The controller's state (its ``init``'s pytree)."""
     status: ArrayLike
     """() int32 status (``STATUS``)."""
     t_fail: ArrayLike
@@ -364,8 +340,9 @@ class PeriodInputs(NamedTuple):
     """``(x_d, x_d_dot, x_d_ddot)`` at t_k, each (2,)."""
     x_d_next: ArrayLike
     """(2,) x_d(t_k+1), for the output-constraint check of the new state."""
-    rbf_ref: ArrayLike | None
-    """(n_nodes,) ``rbf_sq_distance([x_d, x_d_dot], centres[:, 4:])``; ``None`` without NN."""
+    shared: object
+    """The controller's ``shared(ref, gains)`` of this period (e.g. the paper's (n_nodes,)
+    RBF reference distances); ``None`` for a controller without."""
 
 
 LANES = 16
@@ -454,10 +431,8 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
     dt = jnp.asarray(cfg.dt, dtype)
     n_steps = cfg.n_steps
     hw = cfg.hardware
-    baseline = BASELINES.get(cfg.controller)
-    if baseline is None:
-        variant = VARIANTS[cfg.controller]
-        centres = jnp.asarray(rbf_centres(cfg.n_nodes, 8, cfg.rbf_centre_range), dtype)
+    controller, plant_model = cfg.controller, cfg.plant_model
+    q = output_bound(gains)
     if hw.noisy and noise_key is None:
         raise ValueError("noise_key is required when cfg.hardware draws sensor noise")
     pole = None
@@ -466,49 +441,59 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
 
     def init(x0) -> LoopState:
         zeros2 = jnp.zeros(2, dtype)
-        if baseline is None:
-            ctrl0 = init_controller_state(gains, cfg.n_nodes, variant, dtype)
-        else:
-            ctrl0 = baseline.init(dtype)
         hw0 = HardwareState(
             pending=zeros2 if hw.delay else None,
             sensor=None if hw.velocity_cutoff is None else SensorState(read_angles(hw, x0), zeros2),
         )
         return LoopState(
-            x0, zeros2, zeros2, ctrl0, jnp.zeros((), jnp.int32), jnp.asarray(jnp.inf, dtype), hw0
+            x0,
+            zeros2,
+            zeros2,
+            controller.init(gains, dtype),
+            jnp.zeros((), jnp.int32),
+            jnp.asarray(jnp.inf, dtype),
+            hw0,
         )
 
     def inputs(ks) -> PeriodInputs:
         ref = jax.vmap(reference)(ks.astype(dtype) * dt)
         x_d_next = jax.vmap(reference)((ks + 1).astype(dtype) * dt)[0]
-        rbf_ref = None
-        if baseline is None and variant.use_nn:
-            shared = jnp.concatenate(ref[:2], axis=1)  # (m, 4): [x_d, x_d_dot]
-            rbf_ref = jax.vmap(lambda X: rbf_sq_distance(X, centres[:, 4:]))(shared)
-        return PeriodInputs(k=ks, ref=ref, x_d_next=x_d_next, rbf_ref=rbf_ref)
+        shared = None
+        if controller.shared is not None:
+            shared = jax.vmap(lambda r: controller.shared(r, gains))(ref)
+        return PeriodInputs(k=ks, ref=ref, x_d_next=x_d_next, shared=shared)
 
-    def control(x_meas, ref, rbf_ref, ctrl):
-        """Command, recorded errors, next controller state, values to check, records."""
-        if baseline is None:
-            u, aux = control_law(x_meas, ref, ctrl, gains, model, centres, variant, rbf_ref)
-            ctrl_next = adaptive_update(ctrl, aux, gains, dt, variant)
-            checked = (aux.z2, aux.psi, ctrl_next.varpi_hat, ctrl_next.omega_hat)
-            records = (jnp.linalg.norm(ctrl.W_hat), ctrl.varpi_hat, ctrl.omega_hat)
-            return u, aux.z1, aux.z2, ctrl_next, checked, records
-        u, e2, ctrl_next = baseline.law(x_meas, ref, ctrl, gains, model, dt)
-        zero = jnp.zeros((), dtype)
-        z1 = x_meas[:2] - ref[0]
-        return u, z1, e2, ctrl_next, (e2, u, *jax.tree.leaves(ctrl_next)), (zero, zero, zero)
+    def control(x_meas, ref, shared, ctrl):
+        """Command, recorded rate error, next controller state, values to check, records."""
+        args = (x_meas, ref, ctrl, gains, model, dt)
+        out = controller.law(*args) if controller.shared is None else controller.law(*args, shared)
+        u, ctrl_next = out[0], out[1]
+        signals = out[2] if len(out) == 3 else {}
+        z2 = signals.get("z2", x_meas[2:] - ref[1])
+        checked = signals.get("checked", (u, *jax.tree.leaves(ctrl_next)))
+        if controller.records is None:
+            zero = jnp.zeros((), dtype)
+            records = (zero, zero, zero)
+        else:
+            records = controller.records(ctrl)
+        return u, z2, ctrl_next, checked, records
+
+    def dynamics(x, u_act, t):
+        """The true plant's right-hand side over the period, ``x -> x_dot``."""
+        if hw.disturbed:
+            torque = disturbance_torque(hw, t)
+            return lambda s: plant_model.rhs(s, u_act, plant, torque)
+        return lambda s: plant_model.rhs(s, u_act, plant)
 
     def step(state: LoopState, shared: PeriodInputs):
         x, u_act_prev, u_prev, ctrl, status, t_fail, hw_state = state
         k, ref = shared.k, shared.ref
         alive = status == 0
         t = k.astype(dtype) * dt
-        x_meas, sensor_next = measure(hw, x, k, hw_state.sensor, noise_key, pole, dt)
-        u, z1, z2, ctrl_next, checked_ctrl, records = control(x_meas, ref, shared.rbf_ref, ctrl)
-        if not hw.ideal_sensing:  # record the true tracking error, not the measured one
-            z1 = x[:2] - ref[0]
+        x_sensed = x if plant_model.n_states == 4 else x[:4]
+        x_meas, sensor_next = measure(hw, x_sensed, k, hw_state.sensor, noise_key, pole, dt)
+        u, z2, ctrl_next, checked_ctrl, records = control(x_meas, ref, shared.shared, ctrl)
+        z1 = x[:2] - ref[0]  # the true tracking error, whatever the sensors measure
         if cfg.u_max is not None:
             u = jnp.clip(u, -cfg.u_max, cfg.u_max)
         if hw.delay:
@@ -516,8 +501,7 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
         else:
             pending_next = None
         u_act = hysteresis_step(u_act_prev, u_prev, u, hysteresis)
-        torque = disturbance_torque(hw, t) if hw.disturbed else None
-        x_next = rk4(lambda s: plant_rhs(s, u_act, plant, torque), dt, cfg.n_substeps)(x)
+        x_next = rk4(dynamics(x, u_act, t), dt, cfg.n_substeps)(x)
 
         # W_hat_next = (1 - dt Gamma_w eta_w) W_hat + dt Gamma_w z2 O^T is finite when W_hat, z2
         # and O are (O is in (0, 1] for a finite x), so the (2, n_nodes) weights need no
@@ -528,7 +512,7 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
             checked = (x_next, u_act, *checked_ctrl)
             finite = functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in checked])
             z1_next = x_next[:2] - shared.x_d_next
-            return x_next, u, u_act, finite, finite & jnp.all(inside_bound(z1_next, gains.q))
+            return x_next, u, u_act, finite, finite & jnp.all(inside_bound(z1_next, q))
 
         def past_horizon(args):
             """The last sample (k = n_steps) is recorded; its step is never flagged."""

@@ -2,7 +2,7 @@
 
 The tuner minimises ``objective.aggregate`` of the per-run costs ``objective.run_cost``
 over a Monte Carlo batch of uncertain scenarios, with respect to a user-chosen subset
-of ``Gains`` (``Parametrisation``). One iteration:
+of the gains of ``sim.controller`` (``Parametrisation``; any ``Controller``). One iteration:
 
 1. draw ``n_train`` scenarios (fresh ones each iteration, or one fixed sample);
 2. per run, the cost J_i and its gradient g_i with respect to the parameters theta
@@ -54,7 +54,8 @@ import optax
 
 from heli_jax.batch import summary_rollout
 from heli_jax.config import SimConfig
-from heli_jax.controller import VECTOR_GAINS, Gains
+from heli_jax.controller import Gains
+from heli_jax.controllers import resolve_controller
 from heli_jax.gains_io import gains_from_dict, save_gains
 from heli_jax.objective import CostWeights, aggregate, describe, run_cost
 from heli_jax.outputs import (
@@ -64,12 +65,13 @@ from heli_jax.outputs import (
     to_jsonable,
     write_metadata,
 )
+from heli_jax.plant import AERO
 from heli_jax.reference import SineReference
-from heli_jax.rollout import prepare_inputs
+from heli_jax.rollout import output_bound, prepare_inputs
 from heli_jax.uncertainty import Uncertainty, sample_scenarios, scenario_noise_keys
 
 __all__ = [
-    "TUNABLE",
+    "tunable",
     "DEFAULT_TUNABLE",
     "Parametrisation",
     "TuneConfig",
@@ -83,9 +85,6 @@ __all__ = [
     "tuning_report",
 ]
 
-TUNABLE = tuple(f for f in Gains._fields if f != "q")
-"""Gains a tuner may change: all but the output bound ``q``, which is the specification."""
-
 DEFAULT_TUNABLE = (
     "k",
     "K2",
@@ -96,71 +95,102 @@ DEFAULT_TUNABLE = (
     "eta_varpi",
     "eta_omega",
 )
-"""The design constants of the paper's Section IV (k and K2 per axis): 10 parameters."""
+"""The design constants of the paper's Section IV (k and K2 per axis): 10 parameters, the
+default of the paper's controllers; another controller's default is every field it does
+not fix (``tunable``)."""
 
-_LOWER = {"K2": 0.5}
-"""Lower bounds other than 0: theorem (51) needs K2 - I/2 > 0."""
-_FREE = ("varpi_hat0",)
-"""Gains without a sign constraint (identity parametrisation)."""
 POSITIVITY = ("log", "softplus")
+
+
+def tunable(controller) -> tuple[str, ...]:
+    """Gains fields of ``controller`` a tuner may change: all but its ``fixed`` ones (the
+    output bound ``q`` by default: it is the specification)."""
+    obj = resolve_controller(controller)
+    return tuple(f for f in obj.gains_type._fields if f not in obj.fixed)
 
 
 @dataclasses.dataclass(frozen=True)
 class Parametrisation:
-    """Unconstrained parameters theta for a subset of ``Gains``.
+    """Unconstrained parameters theta for a subset of a controller's gains.
 
     ``gain = lower + exp(theta)`` (``"log"``) or ``lower + softplus(theta)``
-    (``"softplus"``), with ``lower = 1/2`` for K2 and 0 otherwise; ``varpi_hat0`` is
-    unconstrained (``gain = theta``). Vector gains (k, K2) get one parameter per axis.
+    (``"softplus"``), with ``lower`` the controller's ``Controller.lower`` bound (1/2 for
+    the paper's K2, theorem (51)) and 0 otherwise; a field in ``Controller.free`` (the
+    paper's ``varpi_hat0``, the LQR's gain matrix ``K`` and ``u0``) is unconstrained
+    (``gain = theta``). A per-axis field (k, K2) gets one parameter per axis, an array
+    field (the LQR's ``K``) one per entry.
 
     Attributes:
-      names: the tuned fields of ``Gains``, in order.
+      names: the tuned fields, in order; ``None``: ``DEFAULT_TUNABLE`` for the paper's
+        controllers, every ``tunable`` field for another.
       positivity: ``"log"`` or ``"softplus"``.
+      controller: whose gains (a ``Controller`` or its name; stored as the object).
     """
 
-    names: tuple[str, ...] = DEFAULT_TUNABLE
+    names: tuple[str, ...] | None = None
     positivity: str = "log"
+    controller: object = "proposed"
 
     def __post_init__(self):
-        names = tuple(self.names)
+        obj = resolve_controller(self.controller, "tunable.controller")
+        object.__setattr__(self, "controller", obj)
+        allowed = tunable(obj)
+        if self.names is None:
+            paper = obj.gains_type is Gains
+            names = DEFAULT_TUNABLE if paper else allowed
+        elif isinstance(self.names, str) or not all(isinstance(n, str) for n in self.names):
+            raise ValueError(f"tunable names={self.names!r} must be a list of gain names")
+        else:
+            names = tuple(self.names)
         object.__setattr__(self, "names", names)
         if not names:
             raise ValueError("tunable is empty; name at least one gain")
         for name in names:
-            if name == "q":
+            if name in obj.fixed:
                 raise ValueError(
-                    "tunable gain 'q' is the output-constraint specification, not a design gain"
+                    f"tunable gain {name!r} is fixed for controller {obj.name!r} (the output "
+                    "bound q is the specification, not a design gain)"
                 )
-            if name not in TUNABLE:
-                raise ValueError(f"tunable gain {name!r} is unknown; choose from {list(TUNABLE)}")
+            if name not in allowed:
+                raise ValueError(
+                    f"tunable gain {name!r} is unknown for controller {obj.name!r}; "
+                    f"choose from {list(allowed)}"
+                )
         if len(set(names)) != len(names):
             raise ValueError(f"tunable={list(names)} names a gain twice")
         if self.positivity not in POSITIVITY:
             raise ValueError(f"positivity={self.positivity!r} must be one of {POSITIVITY}")
 
+    def shape(self, name: str) -> tuple[int, ...]:
+        """Shape of the parameter of field ``name``: (2,) per axis, else the default's."""
+        shapes = self.controller.shapes or {}
+        if shapes.get(name) == ((), (2,)):
+            return (2,)
+        return np.shape(getattr(self.controller.default_gains(), name))
+
     def _forward(self, name, theta):
-        if name in _FREE:
+        if name in self.controller.free:
             return theta
         pos = jnp.exp(theta) if self.positivity == "log" else jax.nn.softplus(theta)
-        return _LOWER.get(name, 0.0) + pos
+        return self.controller.lower.get(name, 0.0) + pos
 
-    def init(self, gains: Gains) -> dict:
-        """theta of ``gains`` (a dict name -> float64 array, (2,) for k and K2).
+    def init(self, gains) -> dict:
+        """theta of ``gains`` (a dict name -> float64 array of ``shape(name)``).
 
         Raises:
           ValueError: a tuned gain at or below its lower bound (non-positive, or K2 <= 1/2).
         """
         theta = {}
         for name in self.names:
-            value = np.asarray(getattr(gains, name), float)
-            if name in VECTOR_GAINS:
-                value = np.broadcast_to(value, (2,)).copy()
-            if name in _FREE:
+            value = np.broadcast_to(np.asarray(getattr(gains, name), float), self.shape(name))
+            value = value.copy()
+            if name in self.controller.free:
                 theta[name] = jnp.asarray(value)
                 continue
-            excess = value - _LOWER.get(name, 0.0)
+            lower = self.controller.lower.get(name, 0.0)
+            excess = value - lower
             if not np.all(np.isfinite(value)) or np.any(excess <= 0):
-                bound = "1/2 (theorem (51))" if name in _LOWER else "0"
+                bound = "1/2 (theorem (51))" if name == "K2" and lower == 0.5 else f"{lower:g}"
                 raise ValueError(
                     f"initial gain {name}={value.tolist()} must be finite and above {bound}"
                 )
@@ -170,29 +200,36 @@ class Parametrisation:
             theta[name] = jnp.asarray(inverse)
         return theta
 
-    def gains(self, theta: dict, base: Gains) -> Gains:
+    def gains(self, theta: dict, base):
         """``base`` with the tuned fields replaced by their values at ``theta``."""
         return base._replace(**{n: self._forward(n, theta[n]) for n in self.names})
 
     def flatten(self, theta: dict) -> np.ndarray:
         """theta as one flat float64 vector, in the order of ``labels()``."""
-        return np.concatenate([np.atleast_1d(np.asarray(theta[n], float)) for n in self.names])
+        return np.concatenate([np.ravel(np.asarray(theta[n], float)) for n in self.names])
 
     def unflatten(self, vector) -> dict:
         """The inverse of ``flatten``."""
         theta, i = {}, 0
         for name in self.names:
-            size = 2 if name in VECTOR_GAINS else 1
-            chunk = jnp.asarray(np.asarray(vector[i : i + size], float))
-            theta[name] = chunk if size == 2 else chunk[0]
+            shape = self.shape(name)
+            size = math.prod(shape)
+            chunk = np.asarray(vector[i : i + size], float)
+            theta[name] = jnp.asarray(chunk.reshape(shape))
             i += size
         return theta
 
     def labels(self) -> list[str]:
-        """One label per scalar parameter: ``k_pitch``, ``k_yaw``, ``Gamma_w``..."""
+        """One label per scalar parameter: ``k_pitch``, ``k_yaw``, ``Gamma_w``, ``K[0,3]``..."""
         out = []
         for name in self.names:
-            out += [f"{name}_pitch", f"{name}_yaw"] if name in VECTOR_GAINS else [name]
+            shape = self.shape(name)
+            if (self.controller.shapes or {}).get(name) == ((), (2,)):
+                out += [f"{name}_pitch", f"{name}_yaw"]
+            elif shape == ():
+                out.append(name)
+            else:
+                out += [f"{name}[{','.join(map(str, i))}]" for i in np.ndindex(*shape)]
         return out
 
 
@@ -206,10 +243,13 @@ class TuneConfig:
     """Everything that defines a tuning run (the sections of a ``tune`` TOML file).
 
     Attributes:
-      sim: the closed loop being tuned.
+      sim: the closed loop being tuned; its ``controller`` is the one whose gains are tuned.
       uncertainty: scenario distribution (training and validation).
-      initial: starting gains (the paper's by default); untuned fields keep these values.
-      parametrisation: tuned gains and their positivity transform.
+      initial: starting gains of ``sim.controller`` (default: its default gains, the
+        paper's for the paper's controller); untuned fields keep these values.
+      parametrisation: tuned gains and their positivity transform (default:
+        ``Parametrisation(controller=sim.controller)``); its controller must be
+        ``sim.controller``.
       weights: per-run cost and aggregate.
       steps: optimiser iterations.
       optimiser: ``"adam"`` or ``"sgd"`` (momentum 0.9).
@@ -239,8 +279,8 @@ class TuneConfig:
 
     sim: SimConfig = SimConfig(t_final=20.0, dt=1e-3, controller="proposed", u_max=24.0)
     uncertainty: Uncertainty = Uncertainty()
-    initial: Gains = Gains()
-    parametrisation: Parametrisation = Parametrisation()
+    initial: object = None
+    parametrisation: Parametrisation | None = None
     weights: CostWeights = CostWeights()
     steps: int = 60
     optimiser: str = "adam"
@@ -261,15 +301,29 @@ class TuneConfig:
     validate_every: int = 10
 
     def __post_init__(self):
+        if not isinstance(self.sim, SimConfig):
+            raise ValueError("sim must be a SimConfig")
+        controller = self.sim.controller
+        if self.initial is None:
+            object.__setattr__(self, "initial", controller.default_gains())
+        if self.parametrisation is None:
+            object.__setattr__(self, "parametrisation", Parametrisation(controller=controller))
         for name, kind in (
-            ("sim", SimConfig),
             ("uncertainty", Uncertainty),
-            ("initial", Gains),
+            ("initial", controller.gains_type),
             ("parametrisation", Parametrisation),
             ("weights", CostWeights),
         ):
             if not isinstance(getattr(self, name), kind):
-                raise ValueError(f"{name} must be a {kind.__name__}")
+                raise ValueError(
+                    f"{name} must be a {kind.__name__}"
+                    + (f" (controller {controller.name!r})" if name == "initial" else "")
+                )
+        if self.parametrisation.controller is not controller:
+            raise ValueError(
+                f"parametrisation is for controller {self.parametrisation.controller.name!r}, "
+                f"the simulation runs {controller.name!r}"
+            )
         for name in ("steps", "n_train", "n_validation", "validate_every", "grad_group"):
             _positive_int(name, getattr(self, name))
         for name in ("seed", "validation_seed"):
@@ -338,7 +392,7 @@ def _choice(name, value, options):
 _SECTIONS = {
     "simulation": {f.name for f in dataclasses.fields(SimConfig)},
     "uncertainty": {f.name for f in dataclasses.fields(Uncertainty)},
-    "initial": set(Gains._fields),
+    "initial": None,  # the fields of the controller's gains
     "tunable": {"names", "positivity"},
     "cost": {f.name for f in dataclasses.fields(CostWeights)},
     "optimiser": {"steps", "name", "learning_rate", "schedule", "clip_norm"},
@@ -357,8 +411,9 @@ _SECTIONS = {
 def load_tune_config(path: str | os.PathLike) -> TuneConfig:
     """Read a ``TuneConfig`` from TOML (see ``tuning/configs/robust.toml``).
 
-    Sections ``[simulation]`` (``SimConfig`` fields), ``[uncertainty]`` (``Uncertainty``
-    fields, float levels), ``[initial]`` (``Gains`` overrides of the paper's values),
+    Sections ``[simulation]`` (``SimConfig`` fields; ``controller`` a built-in name or
+    ``"package.module:attribute"``), ``[uncertainty]`` (``Uncertainty`` fields, float
+    levels), ``[initial]`` (overrides of the controller's default gains),
     ``[tunable]`` (``names``, ``positivity``), ``[cost]`` (``CostWeights``),
     ``[optimiser]`` (``steps``, ``name``, ``learning_rate``, ``schedule``, ``clip_norm``),
     ``[gradient]`` (``mode``, ``checkpoint_every``, ``truncate``, ``per_run_clip``,
@@ -382,11 +437,12 @@ def load_tune_config(path: str | os.PathLike) -> TuneConfig:
         if section not in _SECTIONS or not isinstance(table, dict):
             raise ValueError(f"config file {str(path)!r}: unknown section [{section}]")
         for key in table:
-            if key not in _SECTIONS[section]:
+            if _SECTIONS[section] is not None and key not in _SECTIONS[section]:
                 raise ValueError(f"config file {str(path)!r}: unknown key [{section}].{key}")
     doc = {s: {k: (None if v == "none" else v) for k, v in t.items()} for s, t in doc.items()}
     base = TuneConfig()
     sim = dataclasses.replace(base.sim, **doc.get("simulation", {}))
+    controller = sim.controller
     opt = doc.get("optimiser", {})
     grad = doc.get("gradient", {})
     scen = doc.get("scenarios", {})
@@ -394,10 +450,13 @@ def load_tune_config(path: str | os.PathLike) -> TuneConfig:
     return TuneConfig(
         sim=sim,
         uncertainty=Uncertainty(**doc.get("uncertainty", {})),
-        initial=gains_from_dict(doc.get("initial", {}), source=f"[initial] of {str(path)!r}"),
+        initial=gains_from_dict(
+            doc.get("initial", {}), source=f"[initial] of {str(path)!r}", controller=controller
+        ),
         parametrisation=Parametrisation(
-            names=tuple(tunable.get("names", DEFAULT_TUNABLE)),
+            names=tunable.get("names"),
             positivity=tunable.get("positivity", "log"),
+            controller=controller,
         ),
         weights=CostWeights(**doc.get("cost", {})),
         steps=opt.get("steps", base.steps),
@@ -509,6 +568,9 @@ class Objective:
             config.initial, cfg, None, model, None, None, self.reference
         )
         self._base, self._model, self._ref = base, model_p, ref_p
+        self._q = output_bound(base)
+        self._plant = model if cfg.plant_model is AERO else cfg.plant_model.params
+        self._uncertainty = config.uncertainty.for_plant(cfg.plant_model)
         checkpoint_every, truncate_every = config.blocks()
         param, weights = config.parametrisation, config.weights
 
@@ -520,7 +582,7 @@ class Objective:
             summary = summary_rollout(
                 cfg, gains, plant, self._model, hysteresis, x0, self._ref, key, **options
             )
-            return run_cost(summary, gains.q, cfg.u_max, cfg.t_final, weights), summary
+            return run_cost(summary, self._q, cfg.u_max, cfg.t_final, weights), summary
 
         grad_options = {"checkpoint_every": checkpoint_every, "truncate_every": truncate_every}
 
@@ -570,7 +632,13 @@ class Objective:
         (the keys are None without sensor noise); as ``monte_carlo`` draws them."""
         cfg = self.config
         scen = sample_scenarios(
-            seed, indices, cfg.uncertainty, plant=self.model, q=cfg.initial.q, x_d0=self._x_d0
+            seed,
+            indices,
+            self._uncertainty,
+            plant=self._plant,
+            q=np.asarray(self._q),
+            x_d0=self._x_d0,
+            plant_model=cfg.sim.plant_model,
         )
         n = len(indices)
         _, plant, _, hyst, x0, _ = prepare_inputs(
@@ -607,9 +675,9 @@ class Objective:
 class TuneResult(NamedTuple):
     """What ``tune`` returns."""
 
-    gains: Gains
+    gains: object
     """The best gains by validation objective (the initial gains included)."""
-    final_gains: Gains
+    final_gains: object
     """The gains of the last iterate."""
     history: list
     """One dict per iteration (the rows of ``history.csv``)."""
@@ -719,24 +787,28 @@ def tune(
     final_gains = _as_numpy(param.gains(theta, config.initial))
     if out is not None:
         info = {"validation_objective": best["validation"], "step": best["step"], "tune": spec}
-        save_gains(out / "gains.json", best_gains, info)
-        save_gains(out / "final_gains.json", final_gains, {"step": config.steps, "tune": spec})
+        controller = config.sim.controller
+        save_gains(out / "gains.json", best_gains, info, controller=controller)
+        save_gains(
+            out / "final_gains.json",
+            final_gains,
+            {"step": config.steps, "tune": spec},
+            controller=controller,
+        )
         write_metadata(
             out, spec, seed=config.seed, extra={"validation_seed": config.validation_seed}
         )
     return TuneResult(best_gains, final_gains, history, out)
 
 
-def _natural(theta: dict, param: Parametrisation, base: Gains) -> np.ndarray:
+def _natural(theta: dict, param: Parametrisation, base) -> np.ndarray:
     """The tuned gains' values at theta, flat (one entry per label)."""
     gains = param.gains(theta, base)
-    return np.concatenate(
-        [np.atleast_1d(np.asarray(getattr(gains, n), float)) for n in param.names]
-    )
+    return np.concatenate([np.ravel(np.asarray(getattr(gains, n), float)) for n in param.names])
 
 
-def _as_numpy(gains: Gains) -> Gains:
-    return Gains(*(np.asarray(v, float) for v in gains))
+def _as_numpy(gains):
+    return type(gains)(*(np.asarray(v, float) for v in gains))
 
 
 def _save_state(path: Path, theta, opt_state, best, history, next_step: int, param) -> None:
@@ -837,7 +909,7 @@ def tuning_report(result: TuneResult, config: TuneConfig, out_dir, reference=Non
             plot_quantile_bands(
                 t,
                 z1,
-                np.asarray(config.initial.q),
+                np.asarray(output_bound(config.initial)),
                 f"{name} gains, {config.n_validation} validation scenarios",
             ),
             out / f"bands_{name}.png",

@@ -30,7 +30,8 @@ import jax
 import jax.numpy as jnp
 
 from heli_jax.hysteresis import HysteresisParams
-from heli_jax.plant import PlantParams
+from heli_jax.plant import AERO, UNCERTAIN_PLANT_FIELDS, PlantParams
+from heli_jax.protocols import Plant
 
 __all__ = [
     "Dist",
@@ -43,9 +44,6 @@ __all__ = [
 ]
 
 KINDS = ("uniform", "normal", "truncnormal")
-
-UNCERTAIN_PLANT_FIELDS = ("Jp", "Jy", "Ma", "Dp", "Dy", "ln", "Kpp", "Kpy", "Kyp", "Kyy")
-"""Plant fields a float ``Uncertainty.plant`` level applies to (``g`` is not uncertain)."""
 
 
 class Dist(NamedTuple):
@@ -95,6 +93,10 @@ class Uncertainty:
         half the bound); must be in [0, 1).
       x0_rate: initial rates uniform in ``+-x0_rate`` (rad/s), default 0.
       distribution: kind used for float levels.
+      plant_fields: the plant parameters a float ``plant`` level applies to and a mapping
+        may name; default ``None``: the AERO's ``UNCERTAIN_PLANT_FIELDS``. For a user
+        plant, ``monte_carlo`` calls ``for_plant`` to spread a float level over that
+        plant's ``Plant.uncertain`` fields.
     """
 
     plant: float | Mapping = 0.2
@@ -103,12 +105,16 @@ class Uncertainty:
     x0_fraction: float = 0.5
     x0_rate: float = 0.0
     distribution: str = "uniform"
+    plant_fields: tuple | None = None
 
     def __post_init__(self):
         if self.distribution not in KINDS:
             raise ValueError(f"distribution={self.distribution!r} must be one of {KINDS}")
+        if self.plant_fields is not None:
+            object.__setattr__(self, "plant_fields", tuple(self.plant_fields))
+        plant_fields = UNCERTAIN_PLANT_FIELDS if self.plant_fields is None else self.plant_fields
         for name, fields in (
-            ("plant", UNCERTAIN_PLANT_FIELDS),
+            ("plant", plant_fields),
             ("hysteresis", HysteresisParams._fields),
         ):
             spec = getattr(self, name)
@@ -119,6 +125,34 @@ class Uncertainty:
             raise ValueError(f"x0_fraction={self.x0_fraction!r} must be in [0, 1)")
         if not self.x0_rate >= 0.0:
             raise ValueError(f"x0_rate={self.x0_rate!r} must be non-negative")
+
+    def for_plant(self, plant_model: Plant) -> Uncertainty:
+        """This specification for the parameters of ``plant_model``.
+
+        Unchanged for the plant it was written for. A float level (one distribution over
+        every field of ``plant_fields``) is spread over ``plant_model.uncertain``; a
+        mapping must name fields of that plant's parameters.
+
+        Raises:
+          ValueError: a mapping names a field the plant's parameters do not have.
+        """
+        fields = UNCERTAIN_PLANT_FIELDS if self.plant_fields is None else self.plant_fields
+        target = tuple(plant_model.uncertain)
+        if fields == target or (self.plant_fields is None and plant_model is AERO):
+            return self
+        dists = dict(self.plant)
+        level = set(dists.values())
+        if set(dists) == set(fields) and len(level) == 1:
+            return dataclasses.replace(
+                self, plant=dict.fromkeys(target, level.pop()), plant_fields=target
+            )
+        for field in dists:
+            if field not in plant_model.params._fields:
+                raise ValueError(
+                    f"uncertainty.plant: unknown parameter {field!r} of plant "
+                    f"{plant_model.name!r}; choose from {list(plant_model.params._fields)}"
+                )
+        return dataclasses.replace(self, plant=dists, plant_fields=plant_model.params._fields)
 
     def scaled(self, factor: float) -> Uncertainty:
         """The same specification with every relative scale multiplied by ``factor``."""
@@ -145,21 +179,22 @@ class Scenarios(NamedTuple):
     index: jax.Array
     """(n,) scenario indices i (int)."""
     plant: PlantParams
-    """True plant parameters, each field (n,)."""
+    """True plant parameters (of the plant model's params type), each field (n,)."""
     hysteresis: HysteresisParams
     """True hysteresis, each field (n, 2) (or (n,) without per-channel draws)."""
     x0: jax.Array
     """(n, 4) initial states."""
     in_assumptions: jax.Array
-    """(n,) bool: positive inertias, mass and ``k_l``, and ``p_d > k_v`` on both channels."""
+    """(n,) bool: the plant model's assumptions (the AERO's: positive inertias and mass),
+    positive ``k_l``, and ``p_d > k_v`` on both channels."""
 
 
-def in_assumptions(plant: PlantParams, hysteresis: HysteresisParams):
-    """Whether one scenario satisfies the model's stated assumptions (a scalar bool)."""
+def in_assumptions(plant, hysteresis: HysteresisParams, plant_model: Plant = AERO):
+    """Whether one scenario satisfies the model's stated assumptions (a scalar bool): the
+    plant model's ``assumptions`` (the AERO's: positive inertias and mass), ``k_l > 0``
+    and eq. (8)'s ``p_d > k_v`` on both channels."""
     checks = [
-        plant.Jp > 0,
-        plant.Jy > 0,
-        plant.Ma > 0,
+        True if plant_model.assumptions is None else plant_model.assumptions(plant),
         hysteresis.k_l > 0,
         hysteresis.p_d > hysteresis.k_v,
         hysteresis.p_d > 0,
@@ -192,13 +227,13 @@ def sample_scenario(
 ):
     """Draw one scenario (unbatched) from ``key``: ``(plant, hysteresis, x0)``."""
     plant_dists = dict(uncertainty.plant)
-    plant_out = PlantParams(
+    plant_out = type(plant)(
         *(
             jnp.asarray(value, dtype)
             * _draw(_field_key(key, f"plant.{f}"), plant_dists[f], (), dtype)
             if f in plant_dists
             else jnp.asarray(value, dtype)
-            for f, value in zip(PlantParams._fields, plant, strict=True)
+            for f, value in zip(plant._fields, plant, strict=True)
         )
     )
     shape = (2,) if uncertainty.hysteresis_per_channel else ()
@@ -241,20 +276,22 @@ def sample_scenarios(
     q=(0.09, 0.03),
     x_d0=(0.0, 0.0),
     dtype="float64",
+    plant_model: Plant = AERO,
 ) -> Scenarios:
     """Draw scenarios ``indices`` of ``seed`` (each from ``fold_in(key(seed), i)``).
 
     Args:
       seed: integer seed of the study.
       indices: (n,) integer scenario indices.
-      uncertainty: the distribution.
-      plant, hysteresis: nominal values the relative draws multiply (Table I and
-        Section IV by default).
+      uncertainty: the distribution (for ``plant_model``'s parameters).
+      plant, hysteresis: nominal values the relative draws multiply (``plant_model.params``
+        and Section IV's by default).
       q: (2,) output bound used for the initial-angle range (rad).
       x_d0: (2,) desired angles at t = 0 (rad).
       dtype: ``"float64"`` or ``"float32"``.
+      plant_model: the plant whose assumptions ``in_assumptions`` checks.
     """
-    plant = PlantParams() if plant is None else plant
+    plant = plant_model.params if plant is None else plant
     hysteresis = HysteresisParams() if hysteresis is None else hysteresis
     indices = jnp.asarray(indices, jnp.uint32)
     base = jax.random.key(seed)
@@ -267,5 +304,9 @@ def sample_scenarios(
 
     p, h, x0 = jax.vmap(one)(indices)
     return Scenarios(
-        index=indices, plant=p, hysteresis=h, x0=x0, in_assumptions=jax.vmap(in_assumptions)(p, h)
+        index=indices,
+        plant=p,
+        hysteresis=h,
+        x0=x0,
+        in_assumptions=jax.vmap(lambda p, h: in_assumptions(p, h, plant_model))(p, h),
     )

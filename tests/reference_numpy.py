@@ -60,12 +60,14 @@ SECTION_IV_GAINS = {
     "varpi_hat0": 0.0,
 }
 
-# Section III / IV reading of the three cases (see heli_jax.controller docstring):
-# name -> (use NN term and W_hat law, use tanh(z2/b1) varpi_hat term and its law).
+# Section III / IV reading of the cases (see heli_jax.controller docstring):
+# name -> (use NN term and W_hat law, use tanh(z2/b1) varpi_hat term and its law,
+#          adapt omega_hat by law (36)).
 VARIANTS = {
-    "proposed": (True, True),
-    "no_hysteresis_comp": (True, False),
-    "adaptive": (False, True),
+    "proposed": (True, True, True),
+    "no_hysteresis_comp": (True, False, True),
+    "adaptive": (False, True, True),
+    "no_compensation": (True, False, False),
 }
 
 
@@ -308,7 +310,7 @@ def closed_loop(
     or None). After a failure only ``x`` is filled (frozen); the rest is NaN.
     """
     reference = sine_reference() if reference is None else reference
-    use_nn, use_hc = VARIANTS[controller]
+    use_nn, use_hc, adapt_omega = VARIANTS[controller]
     centres = np.asarray(centres, float)
     n_nodes = centres.shape[0]
     k_gain = np.broadcast_to(np.asarray(gains["k"], float), (2,))
@@ -390,8 +392,10 @@ def closed_loop(
             if use_hc
             else varpi
         )
-        omega_next = omega - dt * gains["Gamma_omega"] * (
-            float(z2 @ psi) + gains["eta_omega"] * omega
+        omega_next = (
+            omega - dt * gains["Gamma_omega"] * (float(z2 @ psi) + gains["eta_omega"] * omega)
+            if adapt_omega
+            else omega
         )
 
         x_next = x

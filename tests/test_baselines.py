@@ -111,7 +111,7 @@ def test_lqr_in_rollout_matches_its_law_and_integrates_z1():
 @pytest.mark.parametrize("name", ["lqr", "pd", "smc"])
 def test_default_baselines_track_the_sine_within_24_volts(name):
     gains = hj.default_gains(name)
-    assert isinstance(gains, hj.baselines.gains_type(name))
+    assert isinstance(gains, hj.CONTROLLERS[name].gains_type)
     traj = hj.simulate(gains, hj.SimConfig(controller=name, u_max=24.0))
     assert int(traj.status) == 0
     steady = np.asarray(traj.t) >= 10.0
@@ -120,7 +120,7 @@ def test_default_baselines_track_the_sine_within_24_volts(name):
 
 
 def test_default_gains_of_the_paper_controllers():
-    for name in hj.CONTROLLERS:
+    for name in ("proposed", "no_hysteresis_comp", "adaptive", "no_compensation"):
         assert hj.default_gains(name) == hj.Gains()
     with pytest.raises(ValueError, match="controller='pid'"):
         hj.default_gains("pid")
@@ -132,7 +132,7 @@ def test_default_gains_of_the_paper_controllers():
 )
 def test_gains_of_another_controller_are_rejected(gains, controller):
     cfg = hj.SimConfig(t_final=0.01, controller=controller)
-    with pytest.raises(ValueError, match=f"gains must be a .* for controller='{controller}'"):
+    with pytest.raises(ValueError, match=f"gains must be a .* for controller '{controller}'"):
         hj.simulate(gains, cfg)
     with pytest.raises(ValueError, match="gains must be a"):
         hj.monte_carlo(0, 2, gains, cfg, progress=False)

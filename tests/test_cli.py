@@ -83,6 +83,7 @@ def test_paper_command_writes_every_figure_and_table(tmp_path):
         "fig2_hysteresis.png",
         "fig3_case1.png",
         "fig4_case2.png",
+        "fig4b_case2_no_compensation.png",
         "fig9_case3.png",
         "fig8_error_comparison.png",
         "metrics.md",
@@ -90,7 +91,15 @@ def test_paper_command_writes_every_figure_and_table(tmp_path):
         "metadata.json",
     } <= names
     metrics = json.loads((out / "metrics.json").read_text())
-    assert set(metrics["cases"]) == {"case1", "case2", "case3"}
+    assert set(metrics["cases"]) == {"case1", "case2", "case2b", "case3"}
+    readings = metrics["case2_readings_against_case1"]
+    traj = np.load(out / "trajectories.npz")
+    for name in ("case2", "case2b"):  # recomputed from the saved trajectories
+        t, u1, u = traj["case1_t"], traj["case1_u"], traj[f"{name}_u"]
+        early = t < 2.0 - 1e-12
+        du = np.abs(np.diff(u[early], axis=0)).mean(axis=0)
+        du1 = np.abs(np.diff(u1[early], axis=0)).mean(axis=0)
+        np.testing.assert_allclose(readings[name]["early_du"], du / du1, rtol=1e-12)
 
 
 def test_console_script_error_has_no_traceback(tmp_path):

@@ -37,7 +37,9 @@ def test_gains_defaults_are_section_iv():
 
 
 @pytest.mark.parametrize("u_max", [None, 24.0])
-@pytest.mark.parametrize("controller", ["proposed", "no_hysteresis_comp", "adaptive"])
+@pytest.mark.parametrize(
+    "controller", ["proposed", "no_hysteresis_comp", "adaptive", "no_compensation"]
+)
 def test_rollout_matches_numpy_closed_loop(controller, u_max):
     """0.5 s of the Section IV scenario: the JAX rollout equals the per-step NumPy loop."""
     cfg = hj.SimConfig(t_final=0.5, controller=controller, u_max=u_max)
@@ -46,12 +48,14 @@ def test_rollout_matches_numpy_closed_loop(controller, u_max):
         n_steps=cfg.n_steps, dt=cfg.dt, centres=hj.rbf_centres(), controller=controller, u_max=u_max
     )
     assert int(traj.status) == want["status"] == 0
-    if u_max is not None:
+    if u_max is not None and controller != "no_compensation":  # its command stays below 24 V
         assert np.any(np.abs(want["u"]) == u_max)  # the saturation is exercised
     if controller == "adaptive":
         assert np.all(want["W_hat_norm"] == 0.0)
-    if controller == "no_hysteresis_comp":
+    if controller in ("no_hysteresis_comp", "no_compensation"):
         assert np.all(want["varpi_hat"] == 0.0)
+    if controller == "no_compensation":
+        assert np.all(want["omega_hat"] == ref.SECTION_IV_GAINS["omega_hat0"])
     _assert_matches(traj, want)
 
 
@@ -75,7 +79,11 @@ def test_rollout_matches_numpy_with_everything_non_default():
     x0 = (0.02, -0.01, 0.1, -0.05)
     setpoint = {"target": (0.1, -0.05), "start": (0.0, 0.0), "t_rise": 1.0}
     cfg = hj.SimConfig(
-        t_final=0.5, dt=2e-3, u_max=24.0, n_substeps=2, n_nodes=32, rbf_centre_range=0.8
+        t_final=0.5,
+        dt=2e-3,
+        u_max=24.0,
+        n_substeps=2,
+        controller=hj.adaptive_nn(n_nodes=32, centre_range=0.8),
     )
     traj = hj.simulate(
         hj.Gains(**gains),

@@ -283,12 +283,16 @@ def test_cli_simulate_baseline_with_hardware_preset(tmp_path, capsys):
     assert "status: ok" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("section", ["Hardware-realistic loop", "Baselines and comparison"])
-def test_readme_examples_run(section):
+@pytest.mark.parametrize("page", ["hardware.md", "baselines.md"])
+def test_docs_examples_run(page):
+    """The Python example of the page runs and gives a finite, in-bound run."""
     from pathlib import Path
 
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    start = text.index(f"## {section}\n")
-    body = text[start : text.find("\n## ", start + 1)]
-    block = body.split("```python\n")[1].split("```")[0]
-    exec(compile("import heli_jax as hj\n" + block, section, "exec"), {})
+    text = (Path(__file__).resolve().parents[1] / "docs" / page).read_text()
+    block = text.split("```python\n")[1].split("```")[0]
+    scope = {}
+    exec(compile("import heli_jax as hj\n" + block, page, "exec"), scope)
+    traj = scope["traj"]
+    assert int(traj.status) == 0 and np.all(np.isfinite(np.asarray(traj.z1)))
+    if "result" in scope:
+        assert len(scope["result"].summary.status) == 64

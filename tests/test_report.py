@@ -10,6 +10,7 @@ from scipy.stats import binomtest
 
 import heli_jax as hj
 from heli_jax.batch import Summary
+from heli_jax.controllers import PAPER_CONTROLLERS
 from heli_jax.montecarlo import load_study
 from heli_jax.report import clopper_pearson, report_markdown, study_statistics
 from heli_jax.robustness import robustness_study
@@ -227,7 +228,7 @@ def test_robustness_study_end_to_end(tmp_path):
         assert row["n_runs"] == 16
         assert row["n_failed"] == int(np.count_nonzero(study.summary.status))
 
-    assert set(on_disk["controllers"]) == set(hj.CONTROLLERS)
+    assert set(on_disk["controllers"]) == set(PAPER_CONTROLLERS)
     assert on_disk["controllers"]["proposed"] == on_disk["main"]
     for name in hj.CONTROLLERS:
         if name == cfg.controller:

@@ -32,8 +32,7 @@ SHORT = hj.SimConfig(t_final=0.01)
         ({"u_max": math.inf}, "u_max"),
         ({"n_substeps": 0}, "n_substeps"),
         ({"n_substeps": 1.5}, "n_substeps"),
-        ({"n_nodes": 0}, "n_nodes"),
-        ({"rbf_centre_range": 0.0}, "rbf_centre_range"),
+        ({"plant_model": "aero"}, "plant_model"),
     ],
 )
 def test_simconfig_rejects(kwargs, field):

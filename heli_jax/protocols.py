@@ -1,0 +1,170 @@
+"""The two extension points of the closed loop: ``Controller`` and ``Plant``.
+
+Each is a frozen object of pure functions, like optax's ``GradientTransformation``: the
+rollout (``rollout.closed_loop``) calls them and never asks which controller or plant it
+runs. The paper's controller (``controller.adaptive_nn``), the baselines
+(``baselines.py``) and the Quanser AERO model (``plant.AERO``) are instances; a user's
+controller or plant is an instance of the user's own (``examples/``).
+
+Both hash and compare by identity: ``SimConfig`` is a static argument of ``jax.jit``, so a
+new object, even with the same name and functions, always compiles its own loop and never
+reuses one compiled for another.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable, Mapping
+from typing import Any
+
+__all__ = ["Controller", "Plant", "DEFAULT_BOUND"]
+
+DEFAULT_BOUND = (0.09, 0.03)
+"""Output bound q (rad) [pitch, yaw] of Section IV: used when the gains have no ``q``."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Controller:
+    """A digital controller of the 2-DOF helicopter, sampled once per control period.
+
+    Required:
+      name: label used in reports, file names and gains files.
+      init: ``init(gains, dtype) -> state``: the controller's state at t = 0 (any pytree
+        of arrays of ``dtype``; ``()`` for a static law).
+      law: ``law(x_meas, ref, state, gains, model, dt) -> (u, state_next)``:
+
+        * ``x_meas`` (4,) the measured ``[theta, phi, theta_dot, phi_dot]`` (rad, rad/s);
+        * ``ref = (x_d, x_d_dot, x_d_ddot)``, each (2,) [pitch, yaw] (rad, rad/s, rad/s^2);
+        * ``state`` the controller's state at t_k, ``gains`` its gains (a NamedTuple,
+          every leaf possibly traced), ``model`` its nominal ``PlantParams``, ``dt`` the
+          control period (s);
+        * ``u`` (2,) commanded voltages [V_p, V_y] before saturation; ``state_next`` the
+          state at t_k+1.
+
+        It may return a third element, a dict of signals: ``"z2"`` (2,) recorded as
+        ``Trajectory.z2`` (default ``x_meas[2:] - x_d_dot``) and ``"checked"``, a tuple of
+        arrays whose finiteness is checked every period (default ``u`` and the leaves of
+        ``state_next``).
+      default_gains: ``() -> gains``, the documented defaults (often the NamedTuple type).
+
+    Optional:
+      shapes: gains field -> allowed shapes, a field not listed must be a scalar;
+        ``((), (2,))`` marks a per-axis field (a scalar is broadcast to both axes).
+        ``None`` (default): any shape.
+      rules: gains field -> ``(predicate on a NumPy array, message)``; checked on concrete
+        gains before anything is traced (``config.check_pytree``).
+      shared: ``shared(ref, gains) -> pytree``: inputs of a period that every run of a
+        batch shares (computed once per period for the batch, e.g. the RBF reference
+        distances); when set, ``law`` receives it as a seventh argument.
+      records: ``records(state) -> (W_hat_norm, varpi_hat, omega_hat)``, three scalars
+        recorded in ``Trajectory``; default zeros.
+      lower: tuner lower bounds other than 0, field -> bound (the paper's ``K2 > 1/2``).
+      free: fields the tuner leaves without a sign constraint.
+      fixed: fields the tuner never changes (the output bound ``q`` is the specification).
+
+    The output bound the rollout enforces, ``|z1_i| < q_i``, is ``gains.q`` when the gains
+    have a ``q`` field and ``DEFAULT_BOUND`` otherwise.
+    """
+
+    name: str
+    init: Callable
+    law: Callable
+    default_gains: Callable
+    shapes: Mapping | None = None
+    rules: Mapping = dataclasses.field(default_factory=dict)
+    shared: Callable | None = None
+    records: Callable | None = None
+    lower: Mapping = dataclasses.field(default_factory=dict)
+    free: tuple = ()
+    fixed: tuple = ("q",)
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"Controller name={self.name!r} must be a non-empty string")
+        for field in ("init", "law", "default_gains"):
+            if not callable(getattr(self, field)):
+                raise ValueError(f"Controller {self.name!r}: {field} must be callable")
+        for field in ("shared", "records"):
+            value = getattr(self, field)
+            if value is not None and not callable(value):
+                raise ValueError(f"Controller {self.name!r}: {field} must be callable or None")
+
+    @functools.cached_property
+    def gains_type(self) -> type:
+        """The type of this controller's gains (that of ``default_gains()``)."""
+        return type(self.default_gains())
+
+    def __repr__(self) -> str:
+        return f"Controller({self.name!r})"
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Plant:
+    """The true plant a closed loop integrates (by RK4, ``integrator.rk4``).
+
+    Required:
+      name: label used in reports.
+      rhs: ``rhs(x, u_act, params) -> x_dot``: ``x`` (n_states,) whose first four entries
+        are ``[theta, phi, theta_dot, phi_dot]`` (rad, rad/s; more may follow, e.g. motor
+        states), ``u_act`` (2,) the actuator output (V), ``params`` the plant parameters.
+
+    Optional:
+      params: default (nominal) parameters, a NamedTuple of arrays (``PlantParams()`` by
+        default). Monte Carlo draws multiply its fields.
+      n_states: length of the state (>= 4). A (4,) initial state given to ``simulate``
+        starts the extra states at 0.
+      shapes: params field -> allowed shapes of one scenario (a field not listed must be
+        a scalar); ``None`` (default): any shape.
+      rules: params field -> ``(predicate, message)``, checked on concrete parameters.
+      uncertain: fields a float ``Uncertainty.plant`` level perturbs; ``None``: every field.
+      assumptions: ``assumptions(params) -> bool`` (a scalar array): whether a drawn
+        scenario satisfies the model's stated assumptions (Monte Carlo counts those that
+        do not); default always true.
+      accepts_torque: ``rhs`` takes a fourth argument, the (2,) [pitch, yaw] disturbance
+        torque (N m) of ``Hardware.disturbance``; a plant without it refuses a disturbed
+        ``SimConfig``.
+    """
+
+    name: str
+    rhs: Callable
+    params: Any = None
+    n_states: int = 4
+    shapes: Mapping | None = None
+    rules: Mapping = dataclasses.field(default_factory=dict)
+    uncertain: tuple | None = None
+    assumptions: Callable | None = None
+    accepts_torque: bool = False
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"Plant name={self.name!r} must be a non-empty string")
+        if not callable(self.rhs):
+            raise ValueError(f"Plant {self.name!r}: rhs must be callable")
+        if self.params is None:
+            from heli_jax.plant import PlantParams
+
+            object.__setattr__(self, "params", PlantParams())
+        if not hasattr(self.params, "_fields"):
+            raise ValueError(
+                f"Plant {self.name!r}: params must be a NamedTuple, "
+                f"got {type(self.params).__name__}"
+            )
+        if not (
+            isinstance(self.n_states, int)
+            and not isinstance(self.n_states, bool)
+            and self.n_states >= 4
+        ):
+            raise ValueError(f"Plant {self.name!r}: n_states={self.n_states!r} must be an int >= 4")
+        fields = self.params._fields
+        uncertain = fields if self.uncertain is None else tuple(self.uncertain)
+        for name in uncertain:
+            if name not in fields:
+                raise ValueError(
+                    f"Plant {self.name!r}: uncertain field {name!r} is not a field of its "
+                    f"params; choose from {list(fields)}"
+                )
+        object.__setattr__(self, "uncertain", uncertain)
+
+    def __repr__(self) -> str:
+        return f"Plant({self.name!r})"
