@@ -85,6 +85,12 @@ _CONTROLLER_HELP = (
 )
 
 
+_PLANT_HELP = (
+    "the true plant: aero (default, the Quanser AERO) or package.module:attribute naming a "
+    "heli_jax.Plant (importable from the working directory)"
+)
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="heli-jax", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -128,6 +134,7 @@ def _parser() -> argparse.ArgumentParser:
     sim = sub.add_parser("simulate", help="one configurable closed-loop run")
     common(sim)
     sim.add_argument("--controller", default=None, help=_CONTROLLER_HELP)
+    sim.add_argument("--plant", default="aero", help=_PLANT_HELP)
     sim.add_argument(
         "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
     )
@@ -153,6 +160,7 @@ def _parser() -> argparse.ArgumentParser:
     mc.add_argument("--runs", type=int, default=1024, help="number of scenarios (default 1024)")
     mc.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
     mc.add_argument("--controller", default=None, help=_CONTROLLER_HELP)
+    mc.add_argument("--plant", default="aero", help=_PLANT_HELP)
     mc.add_argument(
         "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
     )
@@ -215,6 +223,7 @@ def _sim_config(args) -> SimConfig:
         args.preset,
         t_final=args.t_final,
         controller=_controller(args),
+        plant_model=args.plant,
         dtype=args.dtype,
         **overrides,
     )

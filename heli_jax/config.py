@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from heli_jax.hardware import AERO_ENCODER_COUNTS, Hardware
-from heli_jax.plant import AERO
+from heli_jax.plant import AERO, resolve_plant
 from heli_jax.protocols import Controller, Plant
 
 __all__ = ["SimConfig", "DTYPES", "PRESETS", "preset", "check_pytree"]
@@ -38,8 +38,9 @@ class SimConfig:
         ``"no_compensation"`` (Case 2's two readings), ``"adaptive"`` (Case 3), the
         baselines ``"lqr"``, ``"pd"``, ``"smc"``) or ``"package.module:attribute"``. Stored
         as the object.
-      plant_model: the true plant's model, a ``heli_jax.Plant`` (default ``heli_jax.AERO``);
-        its parameters are the ``plant=`` argument of ``simulate``.
+      plant_model: the true plant's model, a ``heli_jax.Plant`` or the name of one
+        (``"aero"``, the default ``heli_jax.AERO``, or ``"package.module:attribute"``);
+        stored as the object. Its parameters are the ``plant=`` argument of ``simulate``.
       u_max: symmetric voltage limit (V) applied to the command before the
         actuator hysteresis, or ``None`` for none (the paper's Section IV);
         Section V's hardware limit is 24 V.
@@ -60,7 +61,7 @@ class SimConfig:
     n_substeps: int = 1
     plant_dt: float | None = None
     hardware: Hardware = Hardware()
-    plant_model: Plant = AERO
+    plant_model: Plant | str = AERO
 
     def __post_init__(self):
         from heli_jax.controllers import resolve_controller
@@ -77,12 +78,7 @@ class SimConfig:
             f"must be a positive multiple of dt={self.dt}",
         )
         object.__setattr__(self, "controller", resolve_controller(self.controller))
-        _require(
-            isinstance(self.plant_model, Plant),
-            "plant_model",
-            self.plant_model,
-            "must be a heli_jax.Plant",
-        )
+        object.__setattr__(self, "plant_model", resolve_plant(self.plant_model))
         _require(
             self.u_max is None or (_finite(self.u_max) and self.u_max > 0),
             "u_max",

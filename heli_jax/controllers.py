@@ -14,7 +14,7 @@ import importlib
 
 from heli_jax.baselines import LQR, PD, SMC
 from heli_jax.controller import adaptive_nn
-from heli_jax.protocols import Controller
+from heli_jax.protocols import Controller, load_object
 
 __all__ = ["CONTROLLERS", "PAPER_CONTROLLERS", "resolve_controller", "default_gains", "spec_of"]
 
@@ -31,53 +31,22 @@ CONTROLLERS: dict[str, Controller] = {
 
 
 def resolve_controller(spec, field: str = "controller") -> Controller:
-    """The ``Controller`` that ``spec`` names.
-
-    Args:
-      spec: a ``Controller``; a built-in name (``CONTROLLERS``); or
-        ``"package.module:attribute"``, an attribute that is a ``Controller`` of a module
-        importable from ``sys.path`` (the working directory included for the CLI).
-      field: name used in error messages.
+    """The ``Controller`` that ``spec`` names: a ``Controller``, a built-in name
+    (``CONTROLLERS``) or ``"package.module:attribute"`` (``protocols.load_object``).
 
     Raises:
-      ValueError: naming ``field`` and ``spec``, for an unknown name, a module that
-        cannot be imported, a missing attribute or one that is not a ``Controller``.
+      ValueError: naming ``field`` and ``spec``.
     """
-    if isinstance(spec, Controller):
-        return spec
-    if not isinstance(spec, str):
-        raise ValueError(
-            f"{field}={spec!r} must be a heli_jax.Controller, a built-in name or "
-            "'package.module:attribute'"
-        )
-    if spec in CONTROLLERS:
-        return CONTROLLERS[spec]
-    module_name, sep, attribute = spec.partition(":")
-    if not sep or not module_name or not attribute:
-        raise ValueError(
-            f"{field}={spec!r} is unknown; choose one of {list(CONTROLLERS)} or give "
-            "'package.module:attribute'"
-        )
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as err:
-        raise ValueError(f"{field}={spec!r}: cannot import {module_name!r} ({err})") from None
-    value = getattr(module, attribute, None)
-    if not isinstance(value, Controller):
-        raise ValueError(
-            f"{field}={spec!r}: {module_name}.{attribute} is "
-            + ("missing" if value is None else f"a {type(value).__name__}, not a Controller")
-        )
-    return value
+    return load_object(spec, Controller, CONTROLLERS, field)
 
 
 def spec_of(obj) -> str:
     """How to name a ``Controller`` (or ``Plant``) in a file: its built-in name, else
     ``module:attribute`` when it is a module-level attribute of an importable module, else
     its ``name``."""
-    from heli_jax.plant import AERO
+    from heli_jax.plant import PLANTS
 
-    for name, builtin in (*CONTROLLERS.items(), ("aero", AERO)):
+    for name, builtin in (*CONTROLLERS.items(), *PLANTS.items()):
         if builtin is obj:
             return name
     function = obj.law if isinstance(obj, Controller) else obj.rhs

@@ -35,11 +35,13 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from heli_jax.protocols import Plant
+from heli_jax.protocols import Plant, load_object
 
 __all__ = [
     "PlantParams",
     "AERO",
+    "PLANTS",
+    "resolve_plant",
     "UNCERTAIN_PLANT_FIELDS",
     "PLANT_RULES",
     "drift",
@@ -178,3 +180,16 @@ AERO = Plant(
 )
 """The Quanser AERO of eqs. (1)-(7) (erratum of eq. (6) corrected), Table I's parameters:
 the default ``SimConfig.plant_model``."""
+
+PLANTS = {"aero": AERO}
+"""The built-in plants by name."""
+
+
+def resolve_plant(spec, field: str = "plant_model") -> Plant:
+    """The ``Plant`` that ``spec`` names: a ``Plant``, a built-in name (``PLANTS``) or
+    ``"package.module:attribute"`` (``protocols.load_object``).
+
+    Raises:
+      ValueError: naming ``field`` and ``spec``.
+    """
+    return load_object(spec, Plant, PLANTS, field)

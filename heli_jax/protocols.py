@@ -15,10 +15,11 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib
 from collections.abc import Callable, Mapping
 from typing import Any
 
-__all__ = ["Controller", "Plant", "DEFAULT_BOUND"]
+__all__ = ["Controller", "Plant", "DEFAULT_BOUND", "load_object"]
 
 DEFAULT_BOUND = (0.09, 0.03)
 """Output bound q (rad) [pitch, yaw] of Section IV: used when the gains have no ``q``."""
@@ -168,3 +169,47 @@ class Plant:
 
     def __repr__(self) -> str:
         return f"Plant({self.name!r})"
+
+
+def load_object(spec, kind: type, builtins: dict, field: str):
+    """The ``kind`` object (``Controller`` or ``Plant``) that ``spec`` names.
+
+    Args:
+      spec: an instance of ``kind``; a key of ``builtins``; or
+        ``"package.module:attribute"``, a module-level ``kind`` of a module importable from
+        ``sys.path`` (the command line adds its working directory).
+      kind: the class expected.
+      builtins: name -> object.
+      field: name used in error messages.
+
+    Raises:
+      ValueError: naming ``field`` and ``spec``: an unknown name, a module that cannot be
+        imported, a missing attribute or one of another type.
+    """
+    what = kind.__name__
+    if isinstance(spec, kind):
+        return spec
+    if not isinstance(spec, str):
+        raise ValueError(
+            f"{field}={spec!r} must be a heli_jax.{what}, a built-in name or "
+            "'package.module:attribute'"
+        )
+    if spec in builtins:
+        return builtins[spec]
+    module_name, sep, attribute = spec.partition(":")
+    if not sep or not module_name or not attribute:
+        raise ValueError(
+            f"{field}={spec!r} is unknown; choose one of {list(builtins)} or give "
+            "'package.module:attribute'"
+        )
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise ValueError(f"{field}={spec!r}: cannot import {module_name!r} ({err})") from None
+    value = getattr(module, attribute, None)
+    if not isinstance(value, kind):
+        raise ValueError(
+            f"{field}={spec!r}: {module_name}.{attribute} is "
+            + ("missing" if value is None else f"a {type(value).__name__}, not a {what}")
+        )
+    return value

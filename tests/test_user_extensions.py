@@ -251,6 +251,7 @@ TUNE_TOML = """\
 t_final = 1.0
 dt = 0.001
 controller = "examples.pid_controller:PID"
+plant_model = "examples.coulomb_plant:COULOMB"
 u_max = "none"
 
 [tunable]
@@ -288,6 +289,8 @@ def test_cli_tune_user_controller_writes_loadable_gains(tmp_path, monkeypatch, c
         value = np.asarray(getattr(gains, name), float)
         assert value.shape == (2,) and np.all(np.isfinite(value)) and np.all(value > 0)
     hj.simulate(gains, _cfg(t_final=0.01))  # the loaded gains are accepted
+    tune_json = json.loads((out / "tune.json").read_text())
+    assert tune_json["sim"]["plant_model"] == "examples.coulomb_plant:COULOMB"
 
 
 def _console_script() -> list[str]:
@@ -298,6 +301,18 @@ def _console_script() -> list[str]:
 def test_cli_simulate_user_controller_from_repo_root(tmp_path):
     out = tmp_path / "sim"
     argv = ["simulate", "--controller", "examples.pid_controller:PID", "--t-final", "1"]
+    proc = subprocess.run(
+        [*_console_script(), *argv, "--plant", "examples.coulomb_plant:COULOMB"]
+        + ["--out", str(tmp_path / "coulomb")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    with np.load(tmp_path / "coulomb" / "trajectory.npz") as traj:
+        want = uref.closed_loop(n_steps=1000, gains=_gains_dict(PIDGains()))
+        _assert_close(traj["x"], want["x"], "x")  # the Coulomb plant, its default friction
     proc = subprocess.run(
         [*_console_script(), *argv, "--out", str(out)],
         cwd=ROOT,

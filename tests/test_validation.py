@@ -32,7 +32,7 @@ SHORT = hj.SimConfig(t_final=0.01)
         ({"u_max": math.inf}, "u_max"),
         ({"n_substeps": 0}, "n_substeps"),
         ({"n_substeps": 1.5}, "n_substeps"),
-        ({"plant_model": "aero"}, "plant_model"),
+        ({"plant_model": "nope"}, "plant_model"),
     ],
 )
 def test_simconfig_rejects(kwargs, field):
