@@ -287,44 +287,63 @@ def _default_comparison(args) -> dict:
         f"{cores} cores available; {args.repeats} timed calls per process, "
         f"{args.default_rounds} process(es) per row (median of the medians)"
     )
-    print("| row | devices | compile (s) | median call (s) | run-steps/s | per core |")
-    print("|---|---|---|---|---|---|")
+    print(
+        "| row | devices | compile (s) | median call (s) | run-steps/s | per core "
+        "| fastest call (s) | run-steps/s, fastest | per core, fastest |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
     rows = {}
     for name, results in runs.items():
         devices = results[0]["devices"]
         rate = statistics.median(r["run_steps_per_s"] for r in results)
+        # The fastest call: the least disturbed by other work on a shared machine.
+        best_s = min(r["min_s"] for r in results)
+        best = max(r["run_steps_per_s"] * r["median_s"] / r["min_s"] for r in results)
         used = min(devices, cores)
         rows[name] = {
             "devices": devices,
             "cores_used": used,
             "run_steps_per_s": rate,
             "run_steps_per_s_per_core": rate / used,
+            "fastest_call_s": best_s,
+            "run_steps_per_s_fastest": best,
             "processes": results,
         }
         compile_s = statistics.median(r["compile_s"] for r in results)
         median_s = statistics.median(r["median_s"] for r in results)
         print(
             f"| {name} | {devices} | {compile_s:.2f} | {median_s:.3f} | {rate:.3g} | "
-            f"{rate / used:.3g} |",
+            f"{rate / used:.3g} | {best_s:.3f} | {best:.3g} | {best / used:.3g} |",
             flush=True,
         )
-    rate = {name: row["run_steps_per_s"] for name, row in rows.items()}
-    default, plain = (
-        rate["default process (simulate_batch, no flag)"],
-        rate["plain sharded rollout"],
-    )
-    lib1, plain1 = rate["simulate_batch, HELI_JAX_DEVICES=1"], rate["plain rollout, 1 device"]
-    ratios = {
-        "default / plain sharded": default / plain,
-        "default / simulate_batch on 1 device": default / lib1,
-        "plain sharded / plain on 1 device": plain / plain1,
-        "simulate_batch / plain, 1 device": lib1 / plain1,
-    }
-    for name, value in ratios.items():
-        print(f"{name}: {value:.2f}x")
-    met = ratios["default / plain sharded"] >= 2.0
+    ratios = {}
+    for key, label in (("run_steps_per_s", "median"), ("run_steps_per_s_fastest", "fastest")):
+        rate = {name: row[key] for name, row in rows.items()}
+        default, plain = (
+            rate["default process (simulate_batch, no flag)"],
+            rate["plain sharded rollout"],
+        )
+        lib1, plain1 = rate["simulate_batch, HELI_JAX_DEVICES=1"], rate["plain rollout, 1 device"]
+        ratios[label] = {
+            "default / plain sharded": default / plain,
+            "default / simulate_batch on 1 device": default / lib1,
+            "plain sharded / plain on 1 device": plain / plain1,
+            "simulate_batch / plain, 1 device": lib1 / plain1,
+        }
+    for name in ratios["median"]:
+        print(
+            f"{name}: {ratios['median'][name]:.2f}x (fastest calls: {ratios['fastest'][name]:.2f}x)"
+        )
+    met = ratios["median"]["default / plain sharded"] >= 2.0
     print(f"target default >= 2.0x plain sharded: {'met' if met else 'not met'}")
-    return {"n": n, "t_final": t_final, "dtype": dtype, "cores": cores, "rows": rows, **ratios}
+    return {
+        "n": n,
+        "t_final": t_final,
+        "dtype": dtype,
+        "cores": cores,
+        "rows": rows,
+        "ratios": ratios,
+    }
 
 
 def _table(args):
