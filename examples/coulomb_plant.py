@@ -15,36 +15,19 @@ fields of the AERO and the friction torque.
     traj = hj.simulate(hj.Gains(), cfg, plant=CoulombParams(Fc_y=3e-3))
 """
 
-from typing import NamedTuple
-
 import jax.numpy as jnp
 
 import heli_jax as hj
 
-_AERO = hj.PlantParams()
-
-
-class CoulombParams(NamedTuple):
-    Jp: float = _AERO.Jp
-    Jy: float = _AERO.Jy
-    Ma: float = _AERO.Ma
-    Dp: float = _AERO.Dp
-    Dy: float = _AERO.Dy
-    ln: float = _AERO.ln
-    Kpp: float = _AERO.Kpp
-    Kpy: float = _AERO.Kpy
-    Kyp: float = _AERO.Kyp
-    Kyy: float = _AERO.Kyy
-    g: float = _AERO.g
-    Fc_y: float = 2e-3  # Coulomb friction torque on yaw (N m)
-    v_eps: float = 0.05  # smoothing rate of tanh(phi_dot / v_eps) (rad/s)
-
-
-_N_AERO = len(hj.PlantParams._fields)
+CoulombParams = hj.extend_params(
+    "CoulombParams",
+    Fc_y=2e-3,  # Coulomb friction torque on yaw (N m)
+    v_eps=0.05,  # smoothing rate of tanh(phi_dot / v_eps) (rad/s)
+)
 
 
 def rhs(x, u_act, p):
-    x_dot = hj.plant_rhs(x, u_act, hj.PlantParams(*p[:_N_AERO]))
+    x_dot = hj.plant_rhs(x, u_act, hj.aero_params(p))
     j_yaw = p.Jy + p.Ma * p.ln**2 * jnp.cos(x[0]) ** 2
     return x_dot.at[3].add(-p.Fc_y * jnp.tanh(x[3] / p.v_eps) / j_yaw)
 

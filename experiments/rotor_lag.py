@@ -41,7 +41,6 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -49,7 +48,13 @@ from matplotlib.ticker import FormatStrFormatter
 
 import heli_jax as hj
 from heli_jax.outputs import atomic_write_text, write_metadata
-from heli_jax.plant import PLANT_RULES, UNCERTAIN_PLANT_FIELDS, PlantParams, plant_rhs
+from heli_jax.plant import (
+    PLANT_RULES,
+    UNCERTAIN_PLANT_FIELDS,
+    aero_params,
+    extend_params,
+    plant_rhs,
+)
 from heli_jax.plotting import plt, save_figure  # plotting selects the Agg backend
 from heli_jax.report import study_statistics
 from heli_jax.rollout import output_bound
@@ -59,32 +64,18 @@ LABELS = {"proposed": "proposed (paper's gains)", "lqr": "LQR+I"}
 MIN_TAU_STEPS = 4.0
 """Smallest non-zero tau, in plant steps (RK4 on the lag is accurate above it)."""
 
-_AERO = PlantParams()
-_N_AERO = len(PlantParams._fields)
-
-
-class LagParams(NamedTuple):
-    """The AERO's parameters (Table I) and the rotor time constant ``tau`` (s)."""
-
-    Jp: float = _AERO.Jp
-    Jy: float = _AERO.Jy
-    Ma: float = _AERO.Ma
-    Dp: float = _AERO.Dp
-    Dy: float = _AERO.Dy
-    ln: float = _AERO.ln
-    Kpp: float = _AERO.Kpp
-    Kpy: float = _AERO.Kpy
-    Kyp: float = _AERO.Kyp
-    Kyy: float = _AERO.Kyy
-    g: float = _AERO.g
-    tau: float = 0.01
-    """Time constant of the rotors' effective voltage (s), the same on both rotors."""
+LagParams = extend_params(
+    "LagParams",
+    "The AERO's parameters (Table I) and the rotors' time constant ``tau`` (s), the same on "
+    "both rotors.",
+    tau=0.01,
+)
 
 
 def lag_rhs(x, u_act, p: LagParams, torque=None):
     """``[plant_rhs(x[:4], v), (u_act - v) / tau]`` for the state ``x = [..., v_p, v_y]``."""
     v = x[4:6]
-    body = plant_rhs(x[:4], v, PlantParams(*p[:_N_AERO]), torque)
+    body = plant_rhs(x[:4], v, aero_params(p), torque)
     return jnp.concatenate([body, (u_act - v) / p.tau])
 
 
@@ -105,7 +96,7 @@ ROTOR_LAG = hj.Plant(
 def plant_for(tau: float) -> tuple[hj.Plant, object]:
     """The plant model and its nominal parameters for a time constant ``tau`` (s)."""
     if tau == 0.0:
-        return hj.AERO, PlantParams()
+        return hj.AERO, hj.PlantParams()
     return ROTOR_LAG, LagParams(tau=tau)
 
 

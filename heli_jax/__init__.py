@@ -28,7 +28,15 @@ from heli_jax.hardware import Hardware, quantise  # noqa: E402
 from heli_jax.hysteresis import HysteresisParams, hysteresis_response, hysteresis_step  # noqa: E402
 from heli_jax.montecarlo import MonteCarloResult, load_study, monte_carlo  # noqa: E402
 from heli_jax.objective import CostWeights  # noqa: E402
-from heli_jax.plant import AERO, PlantParams, drift, input_matrix, plant_rhs  # noqa: E402
+from heli_jax.plant import (  # noqa: E402
+    AERO,
+    PlantParams,
+    aero_params,
+    drift,
+    extend_params,
+    input_matrix,
+    plant_rhs,
+)
 from heli_jax.protocols import Controller, Plant  # noqa: E402
 from heli_jax.rbf import rbf_activation, rbf_centres, rbf_sq_distance  # noqa: E402
 from heli_jax.reference import SetpointReference, SineReference  # noqa: E402
@@ -48,6 +56,8 @@ __all__ = [
     "save_gains",
     "load_gains",
     "AERO",
+    "aero_params",
+    "extend_params",
     "CONTROLLERS",
     "Controller",
     "LQR",

@@ -30,6 +30,7 @@ uncertainty terms: the uncertainty is the difference between the true
 
 from __future__ import annotations
 
+import collections
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -42,6 +43,8 @@ __all__ = [
     "AERO",
     "PLANTS",
     "resolve_plant",
+    "extend_params",
+    "aero_params",
     "UNCERTAIN_PLANT_FIELDS",
     "PLANT_RULES",
     "drift",
@@ -193,3 +196,24 @@ def resolve_plant(spec, field: str = "plant_model") -> Plant:
       ValueError: naming ``field`` and ``spec``.
     """
     return load_object(spec, Plant, PLANTS, field)
+
+
+def extend_params(typename: str, doc: str = "", **extra: float) -> type:
+    """A NamedTuple type for a plant built on the AERO: ``PlantParams``' fields (Table I
+    defaults) followed by ``extra`` (name -> default value), for a user ``Plant``'s params.
+
+    ``LagParams = extend_params("LagParams", tau=0.01)``; ``aero_params`` recovers the
+    ``PlantParams`` part of an instance (for ``plant_rhs``).
+    """
+    clash = sorted(set(extra) & set(PlantParams._fields))
+    if clash:
+        raise ValueError(f"extend_params: {clash[0]!r} is already a field of PlantParams")
+    defaults = [*PlantParams(), *extra.values()]
+    kind = collections.namedtuple(typename, [*PlantParams._fields, *extra], defaults=defaults)
+    kind.__doc__ = doc or f"PlantParams' fields (Table I), then {', '.join(extra)}."
+    return kind
+
+
+def aero_params(params) -> PlantParams:
+    """The ``PlantParams`` part (the first fields) of an ``extend_params`` instance."""
+    return PlantParams(*params[: len(PlantParams._fields)])

@@ -227,3 +227,13 @@ def test_gradient_through_a_user_controller():
     eps = 1e-6
     fd = [(run(u0.at[i].add(eps)) - run(u0.at[i].add(-eps))) / (2 * eps) for i in range(2)]
     np.testing.assert_allclose(np.asarray(grad), np.asarray(fd), rtol=1e-5)
+
+
+def test_extend_params_adds_fields_after_table_i():
+    Lag = hj.extend_params("Lag", tau=0.01)
+    p = Lag(Jp=0.03)
+    assert Lag._fields == (*hj.PlantParams._fields, "tau")
+    assert p.tau == 0.01 and p.Jp == 0.03 and p.Ma == hj.PlantParams().Ma
+    assert hj.aero_params(p) == hj.PlantParams(Jp=0.03)
+    with pytest.raises(ValueError, match="'Jp' is already a field"):
+        hj.extend_params("Bad", Jp=1.0)
