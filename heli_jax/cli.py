@@ -1,7 +1,11 @@
 """Command line: ``heli-jax paper``, ``simulate``, ``montecarlo`` and ``tune``.
 
-Errors in the input (bad values, unknown names) print one line on stderr and exit
-with status 2; no traceback.
+One error boundary (``main``): every error a user can cause (bad values, unknown names,
+an ``--out`` that is a file, lies under a file or cannot be written, numbers too large)
+prints one line ``heli-jax: error: ...`` on stderr and exits with status 2, no traceback;
+an interruption (Ctrl-C, SIGINT) prints one line and exits with status 130. Every command
+checks all its input, then claims its ``--out`` folder (``outputs.claim_output``), before it
+writes anything. Progress goes to stderr (``heli_jax.progress``), results to stdout.
 """
 
 from __future__ import annotations
@@ -18,6 +22,13 @@ from heli_jax.config import PRESETS, SimConfig, preset
 from heli_jax.controllers import CONTROLLERS, default_gains
 
 __all__ = ["main"]
+
+_DESCRIPTION = (
+    "Simulate the adaptive neural-network controller of a 2-DOF helicopter (Quanser AERO): "
+    "reproduce the paper, run one configurable closed loop, Monte Carlo robustness studies "
+    "and gain tuning."
+)
+_RESUMABLE = ("montecarlo", "tune")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -49,7 +60,10 @@ def parse_gains(items: list[str], controller: str = "proposed", base=None):
                 f"unknown gain {name!r} for controller {controller!r}; "
                 f"choose from {', '.join(gains._fields)}"
             )
-        values = _floats(value)
+        try:
+            values = _floats(value)
+        except argparse.ArgumentTypeError as err:
+            raise ValueError(f"--gain {name}={value!r}: {err}") from None
         shape = np.shape(getattr(gains, name))
         if len(shape) == 2 and len(values) == np.prod(shape):
             updates[name] = np.reshape(values, shape)
@@ -92,7 +106,7 @@ _PLANT_HELP = (
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="heli-jax", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="heli-jax", description=_DESCRIPTION)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     def common(p):
@@ -288,8 +302,9 @@ def _run_paper(args) -> None:
 
 def _run_simulate(args) -> None:
     from heli_jax.metrics import trajectory_metrics
-    from heli_jax.outputs import atomic_write_text, save_npz, write_metadata
+    from heli_jax.outputs import atomic_write_text, claim_output, save_npz, write_metadata
     from heli_jax.plotting import plot_case, save_figure
+    from heli_jax.progress import announce_run
     from heli_jax.reference import SetpointReference, SineReference
     from heli_jax.rollout import output_bound, prepare_inputs, simulate
 
@@ -301,10 +316,10 @@ def _run_simulate(args) -> None:
         else SetpointReference(target=args.target, t_rise=args.t_rise)
     )
     prepare_inputs(gains, cfg, None, None, None, args.x0, reference)  # validate before writing
-    args.out.mkdir(parents=True, exist_ok=True)
-    write_metadata(
-        args.out, {"sim_config": cfg, "gains": gains, "reference": reference, "x0": args.x0}
-    )
+    config = {"sim_config": cfg, "gains": gains, "reference": reference, "x0": args.x0}
+    claim_output(args.out, "simulate", config)
+    write_metadata(args.out, config)
+    announce_run("[simulate]", gains, cfg, x0=args.x0, reference=reference)
     traj = simulate(gains, cfg, x0=args.x0, reference=reference)
     save_npz(args.out / "trajectory.npz", **traj._asdict())
     metrics = trajectory_metrics(traj, t_steady=args.t_final / 2)
@@ -320,9 +335,11 @@ def _run_simulate(args) -> None:
 
 
 def _run_tune(args) -> None:
+    from heli_jax.outputs import claim_output
     from heli_jax.tuning import load_tune_config, tune, tuning_report
 
     config = load_tune_config(args.config)
+    claim_output(args.out, "tune", config, resume=args.resume)
     result = tune(config, args.out, resume=args.resume, progress=not args.quiet)
     summary = tuning_report(result, config, args.out)
     print(
@@ -331,22 +348,55 @@ def _run_tune(args) -> None:
     )
 
 
+def _one_line(err: BaseException) -> str:
+    """The message of ``err`` on one line; an ``OSError`` as its reason and path(s)."""
+    if isinstance(err, OSError) and err.filename is not None:
+        text = f"{err.strerror or err}: {os.fsdecode(err.filename)}"
+        if err.filename2 is not None:
+            text += f" -> {os.fsdecode(err.filename2)}"
+    elif isinstance(err, MemoryError):
+        text = f"out of memory{f' ({err})' if str(err) else ''}; use fewer runs or a smaller chunk"
+    else:
+        text = str(err) or type(err).__name__
+    return "; ".join(line.strip() for line in text.splitlines() if line.strip())
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``heli-jax`` command; returns the exit status."""
+    """Entry point of the ``heli-jax`` command; returns the exit status (0; 2 for an error
+    in the input or the file system; 130 when interrupted)."""
+    from heli_jax import progress
+    from heli_jax.outputs import check_out_dir
+
     if os.getcwd() not in sys.path:  # --controller my_module:CONTROLLER from the working directory
         sys.path.insert(0, os.getcwd())
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = _parser()
+    if not argv:
+        parser.print_usage(sys.stderr)
+        return 2
+    command = None
     try:
-        args = _parser().parse_args(argv)
+        args = parser.parse_args(argv)
+        command = args.command
+        check_out_dir(args.out)  # before any work
         commands = {
             "paper": _run_paper,
             "simulate": _run_simulate,
             "montecarlo": _run_montecarlo,
             "tune": _run_tune,
         }
-        commands[args.command](args)
-    except (ValueError, argparse.ArgumentTypeError) as err:
-        print(f"heli-jax: error: {err}", file=sys.stderr)
+        commands[command](args)
+    except KeyboardInterrupt:
+        progress.close_all()
+        hint = "; resume with --resume" if command in _RESUMABLE else ""
+        print(f"heli-jax: interrupted{hint}", file=sys.stderr, flush=True)
+        return 130
+    except (ValueError, argparse.ArgumentTypeError, OverflowError, OSError, MemoryError) as err:
+        progress.close_all()
+        print(f"heli-jax: error: {_one_line(err)}", file=sys.stderr, flush=True)
         return 2
+    finally:
+        progress.close_all()
     return 0
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from collections.abc import Callable, Mapping
 
 import jax
@@ -21,9 +22,34 @@ from heli_jax.hardware import AERO_ENCODER_COUNTS, Hardware
 from heli_jax.plant import AERO, resolve_plant
 from heli_jax.protocols import Controller, Plant
 
-__all__ = ["SimConfig", "DTYPES", "PRESETS", "preset", "check_pytree"]
+__all__ = [
+    "SimConfig",
+    "DTYPES",
+    "PRESETS",
+    "MAX_STEPS",
+    "MAX_RECORD_BYTES",
+    "preset",
+    "check_pytree",
+    "check_real",
+    "check_int",
+    "check_bool",
+]
 
 DTYPES = ("float64", "float32")
+
+MAX_STEPS = 10**8
+"""Most control periods of one run (``SimConfig.n_steps``), and most RK4 plant steps
+(``n_steps * n_substeps``). One core runs the paper's loop at about 1.5e5 periods/s
+(float64: a 20 s run of 2*10^4 periods in 0.13 s, docs/speed.md), so 10^8 periods is
+about 11 min of compute for a single run, and a batch or a study multiplies it; a longer
+horizon is refused by ``SimConfig`` before anything is compiled."""
+
+MAX_RECORD_BYTES = 4 * 2**30
+"""Largest trajectory ``simulate`` records (4 GiB): it keeps every sample, T = n_steps + 1
+samples of 14 + n_states numbers (18 for the AERO: 144 bytes a period in float64, so
+about 8 h of simulated time at 1 kHz). A longer horizon is refused before anything is
+traced; ``simulate_batch`` (per-run statistics accumulated in the scan, memory independent
+of the horizon) runs it."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,11 +92,18 @@ class SimConfig:
     def __post_init__(self):
         from heli_jax.controllers import resolve_controller
 
-        _require(_finite(self.dt) and self.dt > 0, "dt", self.dt, "must be a positive number")
-        _require(
-            _finite(self.t_final) and self.t_final > 0, "t_final", self.t_final, "must be positive"
+        dt = check_real("dt", self.dt, "must be a finite positive number (s)", lambda v: v > 0)
+        t_final = check_real(
+            "t_final", self.t_final, "must be a finite positive number (s)", lambda v: v > 0
         )
-        ratio = self.t_final / self.dt
+        ratio = t_final / dt
+        _require(
+            ratio <= MAX_STEPS + 0.5,
+            "t_final",
+            self.t_final,
+            f"is {ratio:.3g} control periods of dt={self.dt}; at most MAX_STEPS={MAX_STEPS:.0e} "
+            "per run (heli_jax.config.MAX_STEPS: about 11 min of compute for one run)",
+        )
         _require(
             round(ratio) >= 1 and abs(ratio - round(ratio)) <= 1e-9 * ratio,
             "t_final",
@@ -79,19 +112,24 @@ class SimConfig:
         )
         object.__setattr__(self, "controller", resolve_controller(self.controller))
         object.__setattr__(self, "plant_model", resolve_plant(self.plant_model))
+        if self.u_max is not None:
+            check_real(
+                "u_max", self.u_max, "must be None or a positive number (V)", lambda v: v > 0
+            )
         _require(
-            self.u_max is None or (_finite(self.u_max) and self.u_max > 0),
-            "u_max",
-            self.u_max,
-            "must be None or a positive number (V)",
+            isinstance(self.dtype, str) and self.dtype in DTYPES,
+            "dtype",
+            self.dtype,
+            f"must be one of {DTYPES}",
         )
-        _require(self.dtype in DTYPES, "dtype", self.dtype, f"must be one of {DTYPES}")
-        _require(
-            isinstance(self.n_substeps, int) and self.n_substeps >= 1,
+        n_substeps = check_int(
             "n_substeps",
             self.n_substeps,
-            "must be a positive integer",
+            f"must be a positive integer, at most MAX_STEPS={MAX_STEPS:.0e}",
+            1,
+            MAX_STEPS,
         )
+        object.__setattr__(self, "n_substeps", n_substeps)
         _require(
             isinstance(self.hardware, Hardware),
             "hardware",
@@ -106,15 +144,14 @@ class SimConfig:
             "(Plant.accepts_torque)",
         )
         if self.plant_dt is not None:
-            _require(
-                _finite(self.plant_dt) and self.plant_dt > 0,
-                "plant_dt",
-                self.plant_dt,
-                "must be None or a positive number (s)",
+            plant_dt = check_real(
+                "plant_dt", self.plant_dt, "must be None or a positive number (s)", lambda v: v > 0
             )
-            ratio = self.dt / self.plant_dt
+            ratio = dt / plant_dt
             _require(
-                round(ratio) >= 1 and abs(ratio - round(ratio)) <= 1e-9 * ratio,
+                ratio <= MAX_STEPS + 0.5
+                and round(ratio) >= 1
+                and abs(ratio - round(ratio)) <= 1e-9 * ratio,
                 "plant_dt",
                 self.plant_dt,
                 f"must divide the control period dt={self.dt} a whole number of times",
@@ -126,6 +163,14 @@ class SimConfig:
                 f"contradicts plant_dt={self.plant_dt} (dt / plant_dt = {round(ratio)})",
             )
             object.__setattr__(self, "n_substeps", round(ratio))
+        plant_steps = self.n_steps * self.n_substeps
+        _require(
+            plant_steps <= MAX_STEPS,
+            "n_substeps",
+            self.n_substeps,
+            f"makes {plant_steps:.3g} RK4 plant steps over t_final={self.t_final}; at most "
+            f"MAX_STEPS={MAX_STEPS:.0e} per run (heli_jax.config.MAX_STEPS)",
+        )
 
     @property
     def n_steps(self) -> int:
@@ -168,13 +213,88 @@ def preset(name: str, **overrides) -> SimConfig:
     return SimConfig(**(PRESETS[name] | overrides))
 
 
-def _finite(value) -> bool:
-    return isinstance(value, (int, float, np.number)) and math.isfinite(value)
-
-
 def _require(ok: bool, field: str, value, message: str) -> None:
     if not ok:
-        raise ValueError(f"{field}={value!r} {message}")
+        raise ValueError(f"{field}={show_value(value)} {message}")
+
+
+def show_value(value) -> str:
+    """``repr(value)`` for a message: a huge integer as its digit count, a long text cut."""
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        value = int(value)
+        if abs(value) >= 10**20:
+            try:
+                digits = len(str(abs(value)))
+            except ValueError:  # beyond int's string-conversion limit
+                digits = math.floor(value.bit_length() * math.log10(2)) + 1
+            return f"{'-' if value < 0 else ''}<{digits}-digit integer>"
+    try:
+        text = repr(value)
+    except ValueError:  # e.g. an integer inside a container beyond int's string limit
+        return f"<{type(value).__name__}>"
+    return text if len(text) <= 120 else f"{text[:100]}... ({len(text)} characters)"
+
+
+def _is_real(value) -> bool:
+    """A real number: a Python or NumPy int or float, not a bool (nor a str, None, ...)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def check_real(
+    field: str,
+    value,
+    requirement: str = "must be a finite number",
+    ok: Callable[[float], bool] | None = None,
+) -> float:
+    """``value`` as a float if it is a finite real number satisfying ``ok``.
+
+    A real number is a Python or NumPy int or float (a ``numbers.Real``); a bool, a string,
+    None, a container or an integer too large for a float is not. This is the one check of
+    every scalar setting (``SimConfig``, ``Uncertainty``, ``TuneConfig``, gains files, ...).
+
+    Raises:
+      ValueError: ``"{field}={value!r} {requirement}"``.
+    """
+    if _is_real(value):
+        try:
+            number = float(value)
+        except (OverflowError, ValueError, TypeError):
+            number = math.nan
+        if math.isfinite(number) and (ok is None or ok(number)):
+            return number
+    raise ValueError(f"{field}={show_value(value)} {requirement}")
+
+
+def check_int(
+    field: str,
+    value,
+    requirement: str = "must be an integer",
+    low: int | None = None,
+    high: int | None = None,
+) -> int:
+    """``value`` as an int if it is a Python or NumPy integer (not a bool, not a float) in
+    ``[low, high]``.
+
+    Raises:
+      ValueError: ``"{field}={value!r} {requirement}"``.
+    """
+    if isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_)):
+        number = int(value)
+        if (low is None or number >= low) and (high is None or number <= high):
+            return number
+    raise ValueError(f"{field}={show_value(value)} {requirement}")
+
+
+def check_bool(field: str, value) -> bool:
+    """``value`` if it is a bool (a Python or NumPy bool; not a string such as ``"no"``, not
+    0 or 1).
+
+    Raises:
+      ValueError: ``"{field}={value!r} must be true or false"``.
+    """
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    raise ValueError(f"{field}={show_value(value)} must be true or false (a bool)")
 
 
 def _is_traced(leaf) -> bool:
@@ -187,8 +307,13 @@ def check_pytree(
     shapes: Mapping[str, tuple[tuple[int, ...], ...]],
     rules: Mapping[str, tuple[Callable, str]] = {},
     batch_shape: tuple[int, ...] = (),
+    dtype=None,
 ) -> None:
     """Check the fields of a parameter NamedTuple; raise ``ValueError`` naming the first bad one.
+
+    Each field must be numeric (``numeric_leaf``: a number, an array or a nested list of
+    real numbers; not a bool, a string, None, a dict...), have an allowed shape, be finite
+    (in ``dtype`` when given: 1e39 is not a float32) and satisfy its rule.
 
     Args:
       name: name of the argument, used in messages (``"gains"``, ``"plant"``...).
@@ -198,13 +323,14 @@ def check_pytree(
       rules: field -> ``(predicate on a NumPy array, message)``; run on concrete
         (non-traced) leaves only, after the finiteness check.
       batch_shape: leading batch axes every field must carry.
+      dtype: the precision the values will be cast to (``None``: float64).
     """
     if not hasattr(tree, "_fields"):
         raise ValueError(f"{name} must be a NamedTuple, got {type(tree).__name__}")
+    limit = np.finfo(np.float64 if dtype is None else np.dtype(dtype)).max
     for field, leaf in zip(tree._fields, tree, strict=True):
         label = f"{name}.{field}"
-        if isinstance(leaf, (tuple, list)):  # e.g. a tuple of tracers under jax.grad
-            leaf = jnp.asarray(leaf)
+        leaf = numeric_leaf(label, leaf)
         shape = tuple(np.shape(leaf))
         if shapes is None:
             if shape[: len(batch_shape)] != batch_shape:
@@ -216,14 +342,85 @@ def check_pytree(
         if _is_traced(leaf):
             continue
         value = np.asarray(leaf, dtype=float)
-        finite = np.isfinite(value)
+        finite = np.isfinite(value) & (np.abs(value) <= limit)
         if not np.all(finite):
-            raise ValueError(f"{_show(label, value, finite)} must be finite")
+            precision = "" if dtype is None else f" in {np.dtype(dtype).name}"
+            raise ValueError(f"{_show(label, value, finite)} must be finite{precision}")
         if field in rules:
             predicate, message = rules[field]
             ok = predicate(value)
             if not np.all(ok):
                 raise ValueError(f"{_show(label, value, ok)} {message}")
+
+
+_NUMERIC_KINDS = "iuf"  # signed and unsigned integers, floats: not bool, complex, str, object
+
+
+def numeric_leaf(label: str, leaf):
+    """``leaf`` as an array (NumPy, or a JAX array or tracer as given) if it is numeric.
+
+    Numeric: a real number (``check_real``'s kind, not a bool), an integer or floating
+    NumPy/JAX array, or a (nested) list or tuple of real numbers (or of tracers, e.g.
+    under ``jax.grad``) of one shape. Values are not checked (see ``check_pytree``).
+
+    Raises:
+      ValueError: ``"{label}={leaf!r} must be a number ..."`` for anything else.
+    """
+    if _is_traced(leaf):
+        return leaf
+    problem = f"{label}={show_value(leaf)} must be a number or an array of numbers"
+    if isinstance(leaf, (tuple, list)):
+        entries = _entries(leaf)
+        if entries is None:
+            raise ValueError(problem)
+        if any(_is_traced(v) for v in entries):  # e.g. a tuple of tracers under jax.grad
+            try:
+                return jnp.asarray(leaf)
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"{problem} of one shape ({err})") from None
+        for v in entries:
+            if not _is_real(v) and not (
+                isinstance(v, (np.ndarray, jax.Array))
+                and np.ndim(v) == 0
+                and np.dtype(v.dtype).kind in _NUMERIC_KINDS
+            ):
+                raise ValueError(problem)
+        try:
+            return np.asarray(leaf, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{problem} of one shape") from None
+        except OverflowError:
+            raise ValueError(f"{label}={show_value(leaf)} must be finite") from None
+    if isinstance(leaf, (bool, np.bool_)):
+        raise ValueError(problem)
+    if _is_real(leaf):
+        try:
+            return np.asarray(float(leaf))
+        except OverflowError:
+            raise ValueError(f"{label}={show_value(leaf)} must be finite") from None
+    try:
+        array = np.asarray(leaf)
+    except Exception:  # noqa: BLE001 - e.g. a PRNG key array, an object without __array__
+        raise ValueError(problem) from None
+    if array.dtype.kind not in _NUMERIC_KINDS:
+        raise ValueError(problem)
+    return leaf
+
+
+def _entries(value, depth: int = 0):
+    """The scalars of a nested list/tuple (None when nested too deeply: not numeric)."""
+    if depth > 32:
+        return None
+    out = []
+    for v in value:
+        if isinstance(v, (tuple, list)):
+            inner = _entries(v, depth + 1)
+            if inner is None:
+                return None
+            out += inner
+        else:
+            out.append(v)
+    return out
 
 
 def _show(label: str, value: np.ndarray, ok: np.ndarray) -> str:

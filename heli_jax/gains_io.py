@@ -18,13 +18,12 @@ objects) holds the paper's ``Gains``.
 from __future__ import annotations
 
 import json
-import math
 import os
 from pathlib import Path
 
 import numpy as np
 
-from heli_jax.config import check_pytree
+from heli_jax.config import check_pytree, check_real, show_value
 from heli_jax.controllers import resolve_controller, spec_of
 from heli_jax.outputs import atomic_write_text, to_jsonable
 
@@ -71,7 +70,13 @@ def save_gains(
 
 
 def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    """A finite real number (``config.check_real``: not a bool, not a string, and not an
+    integer too large for a float, such as a 401-digit one in a hand-written file)."""
+    try:
+        check_real("value", v)
+    except ValueError:
+        return False
+    return True
 
 
 def _numbers(value) -> bool:
@@ -95,18 +100,25 @@ def gains_from_dict(values: dict, source: str = "gains", controller="proposed"):
     fields = defaults._fields
     if not isinstance(values, dict):
         raise ValueError(f"{source} must be a mapping of gain names to values")
-    unknown = sorted(set(values) - set(fields))
+    unknown = sorted(repr(k) for k in values if k not in fields)
     if unknown:
         raise ValueError(
-            f"{source}: unknown gain {unknown[0]!r} for controller {obj.name!r}; "
+            f"{source}: unknown gain {unknown[0]} for controller {obj.name!r}; "
             f"choose from {', '.join(fields)}"
         )
     shapes = obj.shapes
     updates = {}
     for name, value in values.items():
         if not _numbers(value):
-            raise ValueError(f"{source}: {name}={value!r} must be a finite number or a list")
-        array = np.asarray(value, float)
+            raise ValueError(
+                f"{source}: {name}={show_value(value)} must be a finite number or a list of them"
+            )
+        try:
+            array = np.asarray(value, float)
+        except ValueError:  # nested lists of different lengths
+            raise ValueError(
+                f"{source}: {name}={show_value(value)} must be a number or a list of one shape"
+            ) from None
         allowed = (
             {np.shape(getattr(defaults, name)), ()}
             if shapes is None
@@ -131,7 +143,7 @@ def _read(path: Path) -> dict:
         raise ValueError(f"{where} does not exist") from None
     except (OSError, UnicodeDecodeError) as err:
         raise ValueError(f"{where} cannot be read: {err}") from None
-    except json.JSONDecodeError as err:
+    except (ValueError, RecursionError) as err:  # JSONDecodeError, too many digits, nesting
         raise ValueError(f"{where} is not valid JSON: {err}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("gains"), dict):
         raise ValueError(f'{where} must be a JSON object with a "gains" mapping')

@@ -62,19 +62,25 @@ AERO_ENCODER_COUNTS = 2048
 
 
 def _finite(value) -> bool:
-    return isinstance(value, (int, float, np.number)) and math.isfinite(value)
+    """A finite real number (not a bool, a string or a huge integer)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
 
 
 def _pair(name: str, value) -> tuple[float, float]:
     if _finite(value):
         return (float(value), float(value))
     try:
-        values = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
+        values = tuple(value) if not isinstance(value, (str, bytes)) else ()
+    except TypeError:
         values = ()
-    if len(values) != 2 or not all(math.isfinite(v) for v in values):
+    if len(values) != 2 or not all(_finite(v) for v in values):
         raise ValueError(f"{name}={value!r} must be a finite number or a (pitch, yaw) pair (N m)")
-    return values
+    return tuple(float(v) for v in values)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,7 +118,11 @@ class Hardware:
         require(isinstance(self.delay, bool), "delay", "must be True or False")
         require(
             self.encoder_counts is None
-            or (isinstance(self.encoder_counts, int) and self.encoder_counts > 0),
+            or (
+                isinstance(self.encoder_counts, int)
+                and not isinstance(self.encoder_counts, bool)
+                and 0 < self.encoder_counts < 2**31
+            ),
             "encoder_counts",
             "must be None or a positive integer (counts per revolution)",
         )

@@ -20,7 +20,6 @@ import collections
 import functools
 import os
 import sys
-import time
 from pathlib import Path
 from typing import NamedTuple
 
@@ -29,7 +28,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from heli_jax.batch import Summary, _batch_rollout, padded_size
-from heli_jax.config import SimConfig
+from heli_jax.config import SimConfig, check_int, check_pytree
 from heli_jax.hysteresis import HysteresisParams
 from heli_jax.outputs import (
     atomic_write_text,
@@ -38,7 +37,7 @@ from heli_jax.outputs import (
     to_jsonable,
     write_metadata,
 )
-from heli_jax.plant import AERO, PlantParams
+from heli_jax.plant import AERO, PLANT_RULES, PlantParams
 from heli_jax.reference import SineReference
 from heli_jax.rollout import output_bound, prepare_inputs
 from heli_jax.uncertainty import Scenarios, Uncertainty, sample_scenarios, scenario_noise_keys
@@ -88,17 +87,27 @@ def _study_spec(
     )
 
 
-def _check_args(seed, n_runs, chunk_size, n_record, gains, cfg):
-    if not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed={seed!r} must be a non-negative integer")
-    if not isinstance(n_runs, (int, np.integer)) or n_runs <= 0:
-        raise ValueError(f"n_runs={n_runs!r} must be a positive integer")
-    if chunk_size is not None and (
-        not isinstance(chunk_size, (int, np.integer)) or chunk_size <= 0
-    ):
-        raise ValueError(f"chunk_size={chunk_size!r} must be a positive integer or None")
-    if not isinstance(n_record, (int, np.integer)) or n_record < 0:
-        raise ValueError(f"n_record={n_record!r} must be a non-negative integer")
+def _check_args(seed, n_runs, chunk_size, n_record, gains, cfg, devices=None):
+    """Check the arguments of ``monte_carlo``; returns the devices to shard over."""
+    max_runs = 2**32  # scenario indices are uint32 (uncertainty.sample_scenarios)
+    rule = "must be an integer in [0, 2**63) (a jax.random.key seed)"
+    check_int("seed", seed, rule, 0, 2**63 - 1)
+    check_int("n_runs", n_runs, f"must be a positive integer, at most {max_runs}", 1, max_runs)
+    if chunk_size is not None:
+        rule = f"must be None or a positive integer, at most {max_runs}"
+        check_int("chunk_size", chunk_size, rule, 1, max_runs)
+    check_int("n_record", n_record, "must be a non-negative integer", 0)
+    given = devices
+    if devices is None:
+        devices = jax.local_devices()
+    elif isinstance(devices, jax.Device):
+        devices = [devices]
+    try:
+        devices = list(devices)
+    except TypeError:
+        devices = []
+    if not devices or not all(isinstance(d, jax.Device) for d in devices):
+        raise ValueError(f"devices={given!r} must be None or a non-empty list of JAX devices")
     if not isinstance(cfg, SimConfig):
         raise ValueError(f"cfg must be a SimConfig, got {type(cfg).__name__}")
     kind = cfg.controller.gains_type
@@ -107,29 +116,23 @@ def _check_args(seed, n_runs, chunk_size, n_record, gains, cfg):
             f"gains must be a {kind.__name__} for controller {cfg.controller.name!r}, "
             f"got {type(gains).__name__}"
         )
+    return devices
 
 
 class _Progress:
-    """One line per chunk on stderr: runs done, runs/s, ETA."""
+    """A study's progress on stderr, one update per chunk (``heli_jax.progress``): chunks
+    loaded from disk are counted, not timed; the first computed chunk (with compilation)
+    is left out of the rate."""
 
     def __init__(self, n_runs: int, enabled: bool):
-        self.n_runs, self.enabled = n_runs, enabled
-        self.start, self.done, self.timed = time.perf_counter(), 0, 0
+        from heli_jax.progress import Progress
+
+        self.bar = Progress("[monte carlo]", n_runs, "runs", enabled=enabled)
 
     def update(self, n: int, computed: bool, label: str):
-        self.done += n
-        self.timed += n if computed else 0
-        if not self.enabled:
-            return
-        elapsed = time.perf_counter() - self.start
-        rate = self.timed / elapsed if elapsed > 0 and self.timed else float("nan")
-        eta = (self.n_runs - self.done) / rate if rate == rate and rate > 0 else float("nan")
-        print(
-            f"[monte carlo] {self.done}/{self.n_runs} runs ({label}), {rate:.0f} runs/s, "
-            f"ETA {eta:.0f} s",
-            file=sys.stderr,
-            flush=True,
-        )
+        self.bar.update(n, computed, label)
+        if self.bar.done >= self.bar.total:
+            self.bar.close()
 
 
 def monte_carlo(
@@ -185,16 +188,24 @@ def monte_carlo(
     Raises:
       ValueError: bad arguments, or an ``out_dir`` that holds another study.
     """
-    _check_args(seed, n_runs, chunk_size, n_record, gains, cfg)
+    devices = _check_args(seed, n_runs, chunk_size, n_record, gains, cfg, devices)
     uncertainty = Uncertainty() if uncertainty is None else uncertainty
     if not isinstance(uncertainty, Uncertainty):
         raise ValueError(f"uncertainty must be an Uncertainty, got {type(uncertainty).__name__}")
     uncertainty = uncertainty.for_plant(cfg.plant_model)
     model = PlantParams() if model is None else model
+    # The nominal model and plant get the value rules (the draws only shape and finiteness
+    # checks, see rollout.prepare_inputs): check them before drawing from them.
+    if not isinstance(model, PlantParams):
+        raise ValueError(f"model must be a PlantParams, got {type(model).__name__}")
+    check_pytree("model", model, {}, PLANT_RULES)
     if plant is None:
         plant = model if cfg.plant_model is AERO else cfg.plant_model.params
+    nominal = type(cfg.plant_model.params)
+    if not isinstance(plant, nominal):
+        raise ValueError(f"plant must be a {nominal.__name__}, got {type(plant).__name__}")
+    check_pytree("plant", plant, cfg.plant_model.shapes, cfg.plant_model.rules)
     reference = SineReference() if reference is None else reference
-    devices = list(jax.local_devices() if devices is None else devices)
     n_dev = len(devices)
     # The default chunk does not depend on the device count (it is part of the study's
     # spec), so a study started on one machine resumes on another.
@@ -251,9 +262,13 @@ def monte_carlo(
         path = None if out is None else out / "chunks" / f"chunk_{c:05d}.npz"
         n_valid = min(chunk, n_runs - c * chunk)
         if path is not None and path.exists():
-            parts.append(_load_chunk(path))
-            bar.update(n_valid, False, f"chunk {c + 1}/{n_chunks} from disk")
-            continue
+            # a bad chunk of another process is left to it (and named by the assembly)
+            then = "recomputing" if c % n_processes == process else None
+            part = _load_chunk(path, spec, c, then)
+            if part is not None:
+                parts.append(part)
+                bar.update(n_valid, False, f"chunk {c + 1}/{n_chunks} from disk")
+                continue
         if c % n_processes != process:  # another host's chunk (multi-host studies)
             continue
         indices = c * chunk + np.minimum(np.arange(batch), n_valid - 1)  # pad with the last
@@ -269,23 +284,27 @@ def monte_carlo(
         keep = max(0, min(n_valid, n_record - c * chunk))
         part = _to_numpy(scen, summary, n_valid, t_rec, z1_rec[:keep])
         if path is not None:
-            save_npz(path, **part)
+            _save_chunk(path, part, spec, c)
         parts.append(part)
         bar.update(n_valid, True, f"chunk {c + 1}/{n_chunks}")
 
     if n_processes > 1:
-        missing = [
-            c for c in range(n_chunks) if not (out / "chunks" / f"chunk_{c:05d}.npz").exists()
+        then = "its process recomputes it when resumed"
+        loaded = [
+            _load_chunk(out / "chunks" / f"chunk_{c:05d}.npz", spec, c, then)
+            for c in range(n_chunks)
         ]
+        missing = [c for c, part in enumerate(loaded) if part is None]
         if missing:
             print(
                 f"[monte carlo] process {process}: done; {len(missing)} chunk(s) of other "
-                "processes not written yet; rerun with resume=True once they are, to assemble",
+                "processes not written yet (or bad); rerun with resume=True once they are, "
+                "to assemble",
                 file=sys.stderr,
                 flush=True,
             )
             return _assemble(parts, out, type(plant))._replace(complete=False)
-        parts = [_load_chunk(out / "chunks" / f"chunk_{c:05d}.npz") for c in range(n_chunks)]
+        parts = loaded
     result = _assemble(parts, out, type(plant))
     if out is not None:
         write_study_outputs(result, spec)
@@ -339,9 +358,30 @@ def _to_numpy(scen: Scenarios, summary: Summary, n_valid: int, t_rec, z1_rec) ->
     return _flatten(*valid, t_rec, z1_rec)
 
 
-def _load_chunk(path: Path) -> dict:
-    with np.load(path) as data:
-        return {k: data[k] for k in data.files}
+def _save_chunk(path: Path, part: dict, spec: dict, c: int) -> None:
+    """Write chunk ``c`` of the study ``spec`` as a checked file (``heli_jax.integrity``)."""
+    from heli_jax.integrity import save_checked, study_id
+
+    save_checked(path, part, study=study_id(spec), index=c, kind="chunk")
+
+
+def _load_chunk(path: Path, spec: dict, c: int, then: str | None) -> dict | None:
+    """Chunk ``c`` of the study ``spec`` from ``path``, verified (``heli_jax.integrity``:
+    readable, of this study, of index ``c``, arrays matching their checksum); ``None`` when
+    it is missing, or bad: a bad file is then named on stderr, with ``then`` (what is done
+    about it; None: nothing is printed)."""
+    from heli_jax.integrity import IntegrityError, read_checked, study_id
+    from heli_jax.progress import note
+
+    if not path.exists():
+        return None
+    try:
+        checked = read_checked(path, study=study_id(spec), kind="chunk", index=c)
+    except IntegrityError as err:
+        if then is not None:
+            note(f"[monte carlo] {err.path}: {err.reason}; {then}")
+        return None
+    return checked.arrays
 
 
 def _assemble(parts: list[dict], out: Path | None, kind: type | None = None) -> MonteCarloResult:

@@ -70,6 +70,12 @@ class CostWeights:
     u_ref: float = 24.0
 
     def __post_init__(self):
+        def real(value) -> bool:
+            """A real number (not a bool) that converts to a float."""
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                return False
+            return isinstance(value, float) or abs(value) < 2**1000
+
         for name in (
             "tracking",
             "effort",
@@ -80,19 +86,19 @@ class CostWeights:
             "mean_weight",
         ):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            if not (real(value) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"weights.{name}={value!r} must be a non-negative number")
-        if self.aggregate not in AGGREGATES:
+        if not isinstance(self.aggregate, str) or self.aggregate not in AGGREGATES:
             raise ValueError(
                 f"weights.aggregate={self.aggregate!r} is unknown; choose one of {AGGREGATES}"
             )
         for name, lo, hi in (("bound_margin", 0.0, 1.0), ("beta", 0.0, 1.0)):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and lo < value < hi):
+            if not (real(value) and lo < value < hi):
                 raise ValueError(f"weights.{name}={value!r} must lie in ({lo:g}, {hi:g})")
         for name in ("tau", "u_ref"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            if not (real(value) and math.isfinite(value) and value > 0):
                 raise ValueError(f"weights.{name}={value!r} must be a positive number")
 
 

@@ -29,6 +29,9 @@ __all__ = [
     "to_jsonable",
     "write_metadata",
     "claim_folder",
+    "check_out_dir",
+    "claim_output",
+    "MARKER",
 ]
 
 _PACKAGES = ("heli-jax", "jax", "jaxlib", "numpy", "optax", "matplotlib", "scipy")
@@ -55,10 +58,39 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
 
 
 def save_npz(path: str | os.PathLike, **arrays) -> None:
-    """Atomically write a compressed ``.npz`` of NumPy-convertible arrays."""
+    """Atomically and durably write a compressed ``.npz`` of NumPy-convertible arrays
+    (``durable_write_bytes``: after a crash, ``path`` is either its old or its new file)."""
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **{k: np.asarray(v) for k, v in arrays.items()})
-    atomic_write_bytes(path, buffer.getvalue())
+    durable_write_bytes(path, buffer.getvalue())
+
+
+def durable_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """``atomic_write_bytes`` that also flushes to the disk: the temporary file is
+    ``fsync``-ed before the rename, and the folder (where the system allows) after it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    try:  # make the rename itself durable (POSIX; not possible on Windows)
+        folder = os.open(path.parent, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(folder)
+    except OSError:
+        pass
+    finally:
+        os.close(folder)
 
 
 def _git_revision() -> str:
@@ -150,9 +182,17 @@ def claim_folder(
       ValueError: another job's folder, results present without ``resume``, or a
         non-empty folder without ``spec_name``.
     """
+    check_out_dir(out_dir)
     spec_file = out_dir / spec_name
     if spec_file.exists():
-        if _fingerprint(json.loads(spec_file.read_text())) != _fingerprint(spec):
+        try:
+            held = json.loads(spec_file.read_text())
+        except (OSError, ValueError, RecursionError) as err:  # unreadable, not JSON (corrupt)
+            raise ValueError(
+                f"out_dir={str(out_dir)!r}: {str(spec_file)!r} is corrupt, it cannot be read as "
+                f"JSON ({err}); use a new folder"
+            ) from None
+        if _fingerprint(held) != _fingerprint(spec):
             raise ValueError(
                 f"out_dir={str(out_dir)!r} holds another {what}'s results (different "
                 "configuration, seed or size); use a new folder"
@@ -162,7 +202,88 @@ def claim_folder(
                 f"out_dir={str(out_dir)!r} already holds results of this {what}; "
                 "pass resume=True (--resume) to continue it, or use a new folder"
             )
-    elif out_dir.exists() and any(out_dir.iterdir()):
+    elif out_dir.exists() and any(p.name != MARKER for p in out_dir.iterdir()):
         raise ValueError(f"out_dir={str(out_dir)!r} is not empty and holds no {spec_name}")
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(spec_file, json.dumps(spec, indent=2, sort_keys=True) + "\n")
+
+
+MARKER = ".heli_jax"
+"""The file by which ``claim_output`` marks a command's output folder: JSON with the
+command and the configuration that made it."""
+
+
+def check_out_dir(out_dir: str | os.PathLike) -> Path:
+    """Check, creating nothing, that ``out_dir`` is a folder or can be created as one, and
+    that it can be written.
+
+    Raises:
+      ValueError: naming the path: ``out_dir`` is an existing file, lies under a file, or
+        its nearest existing folder is not writable.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out_dir={str(out)!r} is an existing file, not a folder")
+    existing = out
+    while not os.path.lexists(existing) and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(
+            f"out_dir={str(out)!r} lies under {str(existing)!r}, which is not a folder"
+        )
+    if not os.access(existing, os.W_OK | os.X_OK):
+        where = "" if existing == out else f": {str(existing)!r} is not writable"
+        raise ValueError(f"out_dir={str(out)!r} cannot be written (permission denied{where})")
+    return out
+
+
+def claim_output(
+    out_dir: str | os.PathLike,
+    command: str,
+    config: dict,
+    *,
+    resume: bool = False,
+    what: str | None = None,
+) -> Path:
+    """Make ``out_dir`` the output folder of ``heli-jax <command>`` run with ``config``.
+
+    The one claim of a command's top-level folder: the folder is checked
+    (``check_out_dir``), then a new or empty folder gets ``MARKER`` (``.heli_jax``)
+    recording ``command`` and ``config`` (JSON-able, e.g. ``SimConfig`` and gains). A folder
+    is refused when it was made by another command, by the same command with another
+    configuration, or when it is not empty and holds no marker (results of something
+    else). A folder of the same command and configuration is accepted: ``simulate`` and
+    ``paper`` rewrite their (identical) results, and the resumable commands check their
+    own state (``claim_folder`` with ``resume``) below it.
+
+    Args:
+      resume: the command's ``--resume`` (recorded nowhere; passed to ``claim_folder``).
+      what: the name of a run in the messages (default ``"heli-jax <command> run"``).
+
+    Returns:
+      ``Path(out_dir)``, which exists afterwards.
+
+    Raises:
+      ValueError: as above, naming the folder.
+    """
+    out = check_out_dir(out_dir)
+    what = f"heli-jax {command} run" if what is None else what
+    marker = out / MARKER
+    if marker.is_file():
+        try:
+            held = json.loads(marker.read_text()).get("command")
+        except (OSError, ValueError, RecursionError, AttributeError):
+            held = command  # corrupt: claim_folder says so
+        if held != command:
+            raise ValueError(
+                f"out_dir={str(out)!r} holds the results of heli-jax {held}, not of heli-jax "
+                f"{command}; use a new folder"
+            )
+    elif out.exists() and any(out.iterdir()):
+        raise ValueError(
+            f"out_dir={str(out)!r} is not empty and was not made by heli-jax {command} (it "
+            f"holds no {MARKER} file); use a new or an empty folder"
+        )
+    spec = {"command": command, "config": to_jsonable(config)}
+    claim_folder(out, MARKER, spec, resume, False, what)
+    return out

@@ -15,7 +15,7 @@ from heli_jax.config import PRESETS, SimConfig, preset
 from heli_jax.controller import Gains
 from heli_jax.hysteresis import HysteresisParams, hysteresis_response
 from heli_jax.metrics import metrics_markdown, trajectory_metrics
-from heli_jax.outputs import atomic_write_text, save_npz, write_metadata
+from heli_jax.outputs import atomic_write_text, claim_output, save_npz, write_metadata
 from heli_jax.plotting import (
     plot_case,
     plot_error_comparison,
@@ -23,8 +23,9 @@ from heli_jax.plotting import (
     plot_hysteresis_loop,
     save_figure,
 )
+from heli_jax.progress import Progress, announce_run, echo
 from heli_jax.reference import SineReference
-from heli_jax.rollout import simulate
+from heli_jax.rollout import prepare_inputs, simulate
 
 __all__ = ["PAPER_CASES", "HARDWARE_CASES", "reproduce_paper", "reproduce_hardware"]
 
@@ -68,7 +69,8 @@ def reproduce_paper(
     dt: float = 1e-3,
     dtype: str = "float64",
     gains: Gains = Gains(),
-    log: Callable[[str], None] = print,
+    log: Callable[[str], None] = echo,
+    progress: bool = True,
 ) -> dict:
     """Run the paper's simulation study and write its figures and metrics into ``out_dir``.
 
@@ -85,7 +87,12 @@ def reproduce_paper(
       t_final, dt, dtype: as in ``SimConfig``; the paper's are 20 s and (our gap
         default) 1 ms.
       gains: controller constants (default Section IV's).
-      log: progress sink (one line per step).
+      log: sink of the result lines (default ``progress.echo``: stdout).
+      progress: progress over the cases on stderr (``heli_jax.progress``; for a long
+        horizon a line with the estimated time first).
+
+    Everything is checked (every case's configuration with ``gains``) before the first
+    file is written; ``out_dir`` is claimed for ``paper`` (``outputs.claim_output``).
 
     The steady-state RMS error is taken over the second half of the horizon (10-20 s
     for the paper's 20 s).
@@ -98,11 +105,11 @@ def reproduce_paper(
         name: SimConfig(t_final=t_final, dt=dt, controller=ctrl, dtype=dtype)
         for name, (ctrl, _, _) in PAPER_CASES.items()
     }
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    write_metadata(
-        out, {"cases": configs, "gains": gains, "reference": SineReference(), "t_steady": t_steady}
-    )
+    for cfg in configs.values():  # check every case before writing anything
+        prepare_inputs(gains, cfg, None, None, None, None, SineReference())
+    config = {"cases": configs, "gains": gains, "reference": SineReference(), "t_steady": t_steady}
+    out = claim_output(out_dir, "paper", {"preset": "ideal", **config})
+    write_metadata(out, config)
 
     t_loop = np.linspace(0.0, 4.0 * np.pi / 2.3 * 2, 4001)
     u_loop = 5.5 * np.sin(2.3 * t_loop)
@@ -118,16 +125,19 @@ def reproduce_paper(
     log(f"wrote {out / 'fig2_hysteresis.png'}")
 
     trajs, rows = {}, {}
-    for name, (_, fig_name, title) in PAPER_CASES.items():
-        start = time.perf_counter()
-        traj = simulate(gains, configs[name])
-        rows[name] = trajectory_metrics(traj, t_steady)
-        trajs[name] = traj
-        save_figure(plot_case(traj, gains.q, title), out / fig_name)
-        log(
-            f"{name}: {time.perf_counter() - start:.1f} s, status {rows[name]['status_text']}, "
-            f"wrote {out / fig_name}"
-        )
+    announce_run("[paper]", gains, configs["case1"], runs=len(configs), enabled=progress)
+    with Progress("[paper]", len(configs), "cases", enabled=progress, warmup=False) as bar:
+        for name, (_, fig_name, title) in PAPER_CASES.items():
+            start = time.perf_counter()
+            traj = simulate(gains, configs[name])
+            rows[name] = trajectory_metrics(traj, t_steady)
+            trajs[name] = traj
+            save_figure(plot_case(traj, gains.q, title), out / fig_name)
+            log(
+                f"{name}: {time.perf_counter() - start:.1f} s, status "
+                f"{rows[name]['status_text']}, wrote {out / fig_name}"
+            )
+            bar.update(1, note=name)
 
     save_figure(
         plot_error_comparison(
@@ -191,7 +201,8 @@ def reproduce_hardware(
     t_final: float = 20.0,
     dtype: str = "float64",
     gains: Gains = Gains(),
-    log: Callable[[str], None] = print,
+    log: Callable[[str], None] = echo,
+    progress: bool = True,
 ) -> dict:
     """Section V's Cases 1-2 under the ``"hardware"`` preset, beside the ideal-sensing runs.
 
@@ -200,7 +211,8 @@ def reproduce_hardware(
     ``preset("ideal")`` (Section IV's loop). Writes ``fig6_case1_hardware.png``,
     ``fig7_case2_hardware.png``, ``fig8_error_comparison_hardware.png`` (Case 1 against
     Case 2 on hardware), ``ideal_vs_hardware.png``, ``metrics.md``, ``metrics.json``,
-    ``trajectories.npz`` and ``metadata.json`` into ``out_dir``.
+    ``trajectories.npz`` and ``metadata.json`` into ``out_dir``. ``log``, ``progress``, the
+    checks and the claim of ``out_dir`` are as in ``reproduce_paper``.
 
     Returns:
       The metrics dict written to ``metrics.json``: ``cases`` keyed
@@ -212,32 +224,35 @@ def reproduce_hardware(
         for name, (ctrl, _, _) in HARDWARE_CASES.items()
         for kind in ("ideal", "hardware")
     }
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    write_metadata(
-        out,
-        {
-            "cases": {f"{n} {k}": c for (n, k), c in configs.items()},
-            "presets": PRESETS,
-            "gains": gains,
-            "reference": SineReference(),
-            "t_steady": t_steady,
-        },
-        seed=0,
-    )
+    for cfg in configs.values():  # check every case before writing anything
+        prepare_inputs(gains, cfg, None, None, None, None, SineReference())
+    config = {
+        "cases": {f"{n} {k}": c for (n, k), c in configs.items()},
+        "presets": PRESETS,
+        "gains": gains,
+        "reference": SineReference(),
+        "t_steady": t_steady,
+    }
+    out = claim_output(out_dir, "paper", {"preset": "hardware", **config})
+    write_metadata(out, config, seed=0)
     trajs, rows = {}, {}
-    for (name, kind), cfg in configs.items():
-        start = time.perf_counter()
-        traj = simulate(gains, cfg, noise_key=0)
-        key = f"{name} {kind}"
-        rows[key] = trajectory_metrics(traj, t_steady)
-        trajs[key] = traj
-        message = f"{key}: {time.perf_counter() - start:.1f} s, status {rows[key]['status_text']}"
-        if kind == "hardware":
-            fig_name, title = HARDWARE_CASES[name][1:]
-            save_figure(plot_case(traj, gains.q, f"{title}, hardware preset"), out / fig_name)
-            message += f", wrote {out / fig_name}"
-        log(message)
+    longest = max(configs.values(), key=lambda c: c.n_steps * c.n_substeps)
+    announce_run("[paper]", gains, longest, runs=len(configs), enabled=progress, noise_key=0)
+    with Progress("[paper]", len(configs), "cases", enabled=progress, warmup=False) as bar:
+        for (name, kind), cfg in configs.items():
+            start = time.perf_counter()
+            traj = simulate(gains, cfg, noise_key=0)
+            key = f"{name} {kind}"
+            rows[key] = trajectory_metrics(traj, t_steady)
+            trajs[key] = traj
+            elapsed = time.perf_counter() - start
+            message = f"{key}: {elapsed:.1f} s, status {rows[key]['status_text']}"
+            if kind == "hardware":
+                fig_name, title = HARDWARE_CASES[name][1:]
+                save_figure(plot_case(traj, gains.q, f"{title}, hardware preset"), out / fig_name)
+                message += f", wrote {out / fig_name}"
+            log(message)
+            bar.update(1, note=key)
 
     save_figure(
         plot_error_comparison(

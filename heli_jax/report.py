@@ -11,7 +11,7 @@ from scipy.stats import beta
 
 from heli_jax.batch import Summary
 
-__all__ = ["clopper_pearson", "study_statistics", "report_markdown"]
+__all__ = ["clopper_pearson", "study_statistics", "report_markdown", "SUMMARY_COLUMNS"]
 
 QUANTILES = (0.05, 0.5, 0.95)
 
@@ -102,7 +102,7 @@ def report_markdown(stats: dict, title: str) -> str:
         ("peak abs z1 / q", "max_abs_z1_over_q", ".3f"),
         ("peak abs u (V)", "max_abs_u", ".1f"),
         ("RMS u (V)", "rms_u", ".2f"),
-        ("time in saturation (fraction)", "sat_fraction", ".3f"),
+        ("time at the voltage limit (fraction of the horizon)", "sat_fraction", ".3f"),
     )
     for label, key, fmt in rows:
         if stats[key] is None:
@@ -111,5 +111,27 @@ def report_markdown(stats: dict, title: str) -> str:
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     if stats["u_max"] is None:
         lines.append("")
-        lines.append("No voltage limit (time in saturation is 0 by construction).")
+        lines.append("No voltage limit (the time at the limit is 0 by construction).")
     return "\n".join(lines) + "\n"
+
+
+SUMMARY_COLUMNS = (
+    "The `summary.csv` of each study has one row per run (`_pitch`, `_yaw`: one column per "
+    "axis); its columns and their units:",
+    "",
+    "- `index`: scenario index; `in_assumptions`: 1 if the draw satisfies the model's "
+    "assumptions, else 0",
+    "- `plant.*`: the drawn plant, SI units (`Jp`, `Jy` kg m^2; `Ma` kg; `Dp`, `Dy` "
+    "N m s/rad; `ln` m; `Kpp`, `Kpy`, `Kyp`, `Kyy` N m/V; `g` m/s^2)",
+    "- `hysteresis.*`: `k_l` (1/V), `p_d` and `k_v` (V/V)",
+    "- `x0_theta`, `x0_phi` (rad), `x0_theta_dot`, `x0_phi_dot` (rad/s): initial state",
+    "- `rms_z1`, `max_abs_z1` (rad): RMS and peak tracking error over the whole horizon",
+    "- `rms_u`, `max_abs_u` (V): RMS and peak applied command",
+    "- `sat_time` (s): time the applied command spent at the voltage limit (the table "
+    "above divides it by the horizon)",
+    "- `mean_abs_du` (V per control period): mean change of the command (chattering)",
+    "- `status`: 0 ok, 1 the error reached its bound q, 2 non-finite state; `t_fail` (s): "
+    "failure time, inf for runs that never failed",
+)
+"""Lines describing ``summary.csv`` with units (the end of a robustness study's
+``report.md``)."""

@@ -15,17 +15,19 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 from collections.abc import Sequence
-from pathlib import Path
 
 import jax
+import numpy as np
 
-from heli_jax.config import SimConfig
+from heli_jax.config import SimConfig, check_int
 from heli_jax.controller import Gains
 from heli_jax.controllers import CONTROLLERS, PAPER_CONTROLLERS
 from heli_jax.montecarlo import _check_args, monte_carlo
-from heli_jax.outputs import atomic_write_text, write_metadata
+from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
+from heli_jax.plant import AERO, PlantParams
 from heli_jax.plotting import (
     plot_controller_comparison,
     plot_failure_vs_level,
@@ -33,11 +35,72 @@ from heli_jax.plotting import (
     plot_quantile_bands,
     save_figure,
 )
-from heli_jax.report import report_markdown, study_statistics
-from heli_jax.rollout import output_bound
-from heli_jax.uncertainty import Uncertainty
+from heli_jax.progress import note
+from heli_jax.reference import SineReference
+from heli_jax.report import SUMMARY_COLUMNS, report_markdown, study_statistics
+from heli_jax.rollout import output_bound, prepare_inputs
+from heli_jax.uncertainty import Uncertainty, sample_scenarios
 
 __all__ = ["robustness_study"]
+
+MAX_SWEEP_LEVEL = 10.0
+"""Sweep levels lie in [0, MAX_SWEEP_LEVEL): each names its folder ``level_NNNN`` in per
+mille (four digits)."""
+
+
+def _level_folder(level: float) -> str:
+    return f"sweep/level_{round(1000 * level):04d}"
+
+
+def _check_sweep(sweep_levels, sweep_runs) -> list[float] | None:
+    """The sweep levels as floats, checked: finite, in [0, MAX_SWEEP_LEVEL), and naming
+    distinct folders (two levels that round to the same per mille are refused)."""
+    if sweep_runs is not None:
+        check_int("sweep_runs", sweep_runs, "must be a positive integer, at most 2**32", 1, 2**32)
+    if sweep_levels is None:
+        return None
+    rule = f"must be a non-empty list of finite levels in [0, {MAX_SWEEP_LEVEL:g})"
+    try:
+        given = list(sweep_levels)
+        levels = [float(lv) for lv in given if not isinstance(lv, str | bytes | bool)]
+        levels = levels if len(levels) == len(given) else None  # text or booleans
+    except (TypeError, ValueError):
+        levels = None
+    if not levels or not all(math.isfinite(lv) and 0 <= lv < MAX_SWEEP_LEVEL for lv in levels):
+        shown = sweep_levels if levels is None else levels
+        raise ValueError(f"sweep_levels={shown!r} {rule}")
+    seen: dict[str, float] = {}
+    for level in levels:
+        folder = _level_folder(level)
+        if folder in seen:
+            raise ValueError(
+                f"sweep_levels={levels!r}: levels {seen[folder]!r} and {level!r} both make "
+                f"{folder} (levels are named in per mille); give distinct levels"
+            )
+        seen[folder] = level
+    return levels
+
+
+def _check_study(seed: int, n_runs: int, gains, cfg: SimConfig, uncertainty, chunk_size) -> None:
+    """The checks ``monte_carlo`` makes before it writes, for one study of the run: the
+    arguments, then gains, configuration and initial-state range on one drawn scenario."""
+    _check_args(seed, n_runs, chunk_size, 0, gains, cfg)
+    if not isinstance(uncertainty, Uncertainty):
+        raise ValueError(f"uncertainty must be an Uncertainty, got {type(uncertainty).__name__}")
+    reference = SineReference()
+    probe = sample_scenarios(
+        seed,
+        np.arange(1),
+        uncertainty.for_plant(cfg.plant_model),
+        plant=PlantParams() if cfg.plant_model is AERO else cfg.plant_model.params,
+        q=np.asarray(output_bound(gains)),
+        x_d0=np.asarray(reference(0.0)[0]),
+        plant_model=cfg.plant_model,
+    )
+    model = PlantParams()
+    prepare_inputs(
+        gains, cfg, probe.plant, model, probe.hysteresis, probe.x0, reference, batch_shape=(1,)
+    )
 
 
 def _cell(stats: dict, key: str, level: int, fmt: str) -> str:
@@ -74,27 +137,42 @@ def robustness_study(
       sweep_runs: runs per sweep level (default ``n_runs``).
       compare: also run every controller of ``CONTROLLERS`` on the same scenarios.
       resume: resume every (sub)study found in ``out_dir``.
-      progress: progress lines on stderr.
+      progress: progress lines on stderr (``heli_jax.progress``).
+
+    Every study of the run (main, sweep levels, controllers) is checked before the first
+    file is written; ``out_dir`` is then claimed (``outputs.claim_output``, command
+    ``montecarlo``): a folder of another command or of another main study is refused.
 
     Returns:
       The dict written to ``robustness.json``.
     """
-    _check_args(seed, n_runs, chunk_size, 0, gains, cfg)
     if jax.process_count() > 1 and (sweep_levels is not None or compare):
         raise ValueError("a multi-process run supports the main study only (no sweep, compare)")
     uncertainty = Uncertainty() if uncertainty is None else uncertainty
+    _check_study(seed, n_runs, gains, cfg, uncertainty, chunk_size)
+    sweep_levels = _check_sweep(sweep_levels, sweep_runs)
     if sweep_levels is not None:
-        bad = [lv for lv in sweep_levels if not lv >= 0.0]
-        if bad or len(sweep_levels) == 0:
-            raise ValueError(f"sweep_levels={list(sweep_levels)!r} must be non-negative levels")
-    if sweep_runs is not None and sweep_runs <= 0:
-        raise ValueError(f"sweep_runs={sweep_runs!r} must be a positive integer")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+        base = max(d.scale for _, d in (*uncertainty.plant, *uncertainty.hysteresis)) or 1.0
+        runs = n_runs if sweep_runs is None else sweep_runs
+        _check_args(seed, runs, chunk_size, 0, gains, cfg)
+        levels = {level: uncertainty.scaled(level / base) for level in sweep_levels}
+    if compare:
+        for name in PAPER_CONTROLLERS:
+            if CONTROLLERS[name] is not cfg.controller:
+                other = dataclasses.replace(cfg, controller=name)
+                _check_study(seed, n_runs, gains, other, uncertainty, chunk_size)
+    main_study = {
+        "seed": seed,
+        "n_runs": n_runs,
+        "chunk_size": chunk_size,
+        "sim_config": cfg,
+        "gains": gains,
+        "uncertainty": uncertainty.describe(),
+    }
+    out = claim_output(out_dir, "montecarlo", main_study, resume=resume, what="study")
 
     def study(sub: str, config: SimConfig, unc: Uncertainty, runs: int):
-        if progress:
-            print(f"[robustness] {sub}: {runs} runs, controller {config.controller}", flush=True)
+        note(f"[robustness] {sub}: {runs} runs, controller {config.controller.name}", progress)
         return monte_carlo(
             seed,
             runs,
@@ -134,16 +212,9 @@ def robustness_study(
     report = report_markdown(stats, f"Monte Carlo study: {title}")
 
     if sweep_levels is not None:
-        runs = n_runs if sweep_runs is None else sweep_runs
-        base = max(d.scale for _, d in (*uncertainty.plant, *uncertainty.hysteresis)) or 1.0
         rows = []
         for level in sweep_levels:
-            r = study(
-                f"sweep/level_{round(1000 * level):04d}",
-                cfg,
-                uncertainty.scaled(level / base),
-                runs,
-            )
+            r = study(_level_folder(level), cfg, levels[level], runs)
             rows.append({"level": level, **stats_of(r)})
         result["sweep"] = rows
         save_figure(
@@ -193,7 +264,7 @@ def robustness_study(
         report += "\n## The paper's controllers on the same scenarios\n\n"
         report += (
             "| controller | failures | median RMS z1 / q | 95% RMS z1 / q "
-            "| median peak abs u (V) | median RMS u (V) | median time at the limit |\n"
+            "| median peak abs u (V) | median RMS u (V) | median fraction of time at the limit |\n"
             "|---|---|---|---|---|---|---|\n"
         )
         for name, s in rows.items():
@@ -203,6 +274,7 @@ def robustness_study(
                 f"| {_cell(s, 'rms_u', 1, '.2f')} | {_cell(s, 'sat_fraction', 1, '.3f')} |\n"
             )
 
+    report += "\n## Columns of summary.csv\n\n" + "\n".join(SUMMARY_COLUMNS) + "\n"
     atomic_write_text(out / "robustness.json", json.dumps(result, indent=2) + "\n")
     atomic_write_text(out / "report.md", report)
     write_metadata(

@@ -38,7 +38,7 @@ import numpy as np
 from jax.typing import ArrayLike
 
 from heli_jax.barrier import inside_bound
-from heli_jax.config import SimConfig, check_pytree
+from heli_jax.config import MAX_RECORD_BYTES, SimConfig, check_pytree, numeric_leaf, show_value
 from heli_jax.hardware import (
     SensorState,
     disturbance_torque,
@@ -124,17 +124,31 @@ def prepare_inputs(
     x0,
     reference,
     batch_shape: tuple[int, ...] = (),
+    *,
+    record: bool | None = None,
 ):
     """Fill defaults, validate, broadcast and cast every input to ``cfg.dtype``.
 
     Raises ``ValueError`` naming the offending field. Value checks run on concrete
-    inputs only (see ``config.check_pytree``).
+    inputs only (see ``config.check_pytree``): every leaf must be numeric, of an allowed
+    shape and finite in ``cfg.dtype``. The value rules (positive inertias, ``k_l``,
+    ``p_d > k_v``, ...) hold for the gains, the nominal ``model``, the reference and an
+    unbatched ``plant`` / ``hysteresis``; batched ones (``batch_shape`` non-empty: Monte
+    Carlo draws, ``simulate_batch``) get the shape and finiteness checks only, and a draw
+    outside the model's assumptions is simulated as drawn (a run that goes non-finite is
+    flagged, status 2) and counted by ``uncertainty.in_assumptions``.
+
+    Args:
+      record: whether the caller records every sample (``simulate``); then a record over
+        ``config.MAX_RECORD_BYTES`` is refused. Default: unbatched calls record.
 
     Returns:
       ``(gains, plant, model, hysteresis, x0, reference)`` as arrays of ``cfg.dtype``.
     """
     if not isinstance(cfg, SimConfig):
         raise ValueError(f"cfg must be a SimConfig, got {type(cfg).__name__}")
+    if record if record is not None else not batch_shape:
+        _check_record(cfg)
     controller, plant_model = cfg.controller, cfg.plant_model
     gains = controller.default_gains() if gains is None else gains
     plant = plant_model.params if plant is None else plant
@@ -159,21 +173,26 @@ def prepare_inputs(
         raise ValueError(f"reference must be one of {[r.__name__ for r in _REFERENCE_SHAPES]}")
 
     vec = ((), (2,))
-    check_pytree("gains", gains, controller.shapes, controller.rules)
-    check_pytree("plant", plant, plant_model.shapes, plant_model.rules, batch_shape)
-    check_pytree("model", model, {}, PLANT_RULES)
+    dtype = jnp.dtype(cfg.dtype)
+    batched = bool(batch_shape)  # draws: shapes and finiteness only (see the docstring)
+    check_pytree("gains", gains, controller.shapes, controller.rules, dtype=dtype)
+    plant_rules = {} if batched else plant_model.rules
+    check_pytree("plant", plant, plant_model.shapes, plant_rules, batch_shape, dtype)
+    check_pytree("model", model, {}, PLANT_RULES, dtype=dtype)
     check_pytree(
         "hysteresis",
         hysteresis,
         dict.fromkeys(hysteresis._fields, vec),
-        HYSTERESIS_RULES,
+        {} if batched else HYSTERESIS_RULES,
         batch_shape,
+        dtype,
     )
-    check_pytree("reference", reference, _REFERENCE_SHAPES[type(reference)], _REFERENCE_RULES)
-    if not batch_shape:  # a batch may hold draws outside eq. (8)'s p_d > k_v (see montecarlo)
+    reference_shapes = _REFERENCE_SHAPES[type(reference)]
+    check_pytree("reference", reference, reference_shapes, _REFERENCE_RULES, dtype=dtype)
+    if not batched:
         _check_hysteresis_slopes(hysteresis)
+    x0 = numeric_leaf("x0", x0)
 
-    dtype = jnp.dtype(cfg.dtype)
     gains, plant, model, hysteresis, reference = (
         _cast_fields(p, dtype) for p in (gains, plant, model, hysteresis, reference)
     )
@@ -199,6 +218,20 @@ def output_bound(gains):
 def _cast_fields(params, dtype):
     """Each field of a parameter NamedTuple as one array of ``dtype`` (tuple defaults included)."""
     return type(params)(*(jnp.asarray(field, dtype) for field in params))
+
+
+def _check_record(cfg: SimConfig) -> None:
+    """Refuse a ``simulate`` record (every sample) larger than ``MAX_RECORD_BYTES``."""
+    n_samples = cfg.n_steps + 1
+    per_sample = 4 + 5 * 2 + cfg.plant_model.n_states  # Trajectory: 4 scalars, 5 pairs, x
+    size = n_samples * per_sample * jnp.dtype(cfg.dtype).itemsize
+    if size > MAX_RECORD_BYTES:
+        raise ValueError(
+            f"t_final={cfg.t_final!r} is {n_samples:.3g} samples of {per_sample} numbers: a "
+            f"{size / 2**30:.3g} GiB trajectory, over simulate's record limit of "
+            f"{MAX_RECORD_BYTES / 2**30:g} GiB (heli_jax.config.MAX_RECORD_BYTES); use "
+            "simulate_batch (per-run statistics, memory independent of the horizon)"
+        )
 
 
 def _check_hysteresis_slopes(hysteresis: HysteresisParams) -> None:
@@ -278,9 +311,13 @@ def noise_keys(cfg: SimConfig, noise_key, n: int | None = None):
     """
     if not cfg.hardware.noisy:
         return None
+    if isinstance(noise_key, (bool, np.bool_)):
+        raise ValueError(f"noise_key={noise_key!r} must be a non-negative integer or a key")
     if noise_key is None or isinstance(noise_key, (int, np.integer)):
-        if isinstance(noise_key, (int, np.integer)) and noise_key < 0:
-            raise ValueError(f"noise_key={noise_key!r} must be a non-negative integer or a key")
+        if isinstance(noise_key, (int, np.integer)) and not 0 <= noise_key < 2**63:
+            raise ValueError(
+                f"noise_key={show_value(noise_key)} must be an integer in [0, 2**63) or a key"
+            )
         noise_key = jax.random.key(0 if noise_key is None else int(noise_key))
     if not jnp.issubdtype(getattr(noise_key, "dtype", None), jax.dtypes.prng_key):
         raise ValueError(f"noise_key must be an int seed or a jax.random.key, got {noise_key!r}")

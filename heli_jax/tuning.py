@@ -53,15 +53,24 @@ import numpy as np
 import optax
 
 from heli_jax.batch import summary_rollout
-from heli_jax.config import SimConfig
+from heli_jax.config import (
+    MAX_STEPS,
+    PRESETS,
+    SimConfig,
+    check_bool,
+    check_int,
+    check_real,
+    preset,
+    show_value,
+)
 from heli_jax.controller import Gains
 from heli_jax.controllers import resolve_controller
 from heli_jax.gains_io import gains_from_dict, save_gains
+from heli_jax.hardware import Hardware
 from heli_jax.objective import CostWeights, aggregate, describe, run_cost
 from heli_jax.outputs import (
     atomic_write_text,
     claim_folder,
-    save_npz,
     to_jsonable,
     write_metadata,
 )
@@ -138,7 +147,9 @@ class Parametrisation:
         if self.names is None:
             paper = obj.gains_type is Gains
             names = DEFAULT_TUNABLE if paper else allowed
-        elif isinstance(self.names, str) or not all(isinstance(n, str) for n in self.names):
+        elif not isinstance(self.names, (list, tuple)) or not all(
+            isinstance(n, str) for n in self.names
+        ):
             raise ValueError(f"tunable names={self.names!r} must be a list of gain names")
         else:
             names = tuple(self.names)
@@ -256,9 +267,14 @@ class TuneConfig:
       learning_rate: peak step size in theta (for ``"log"``, 0.05 ~ 5% per step).
       schedule: ``"constant"`` or ``"cosine"`` (decay to 10% over ``steps``).
       clip_norm: global-norm clip of the aggregated gradient (None: none).
-      grad_mode: ``"reverse"`` (checkpointed scan), ``"forward"`` (one JVP per parameter)
-        or ``"smoothing"`` (the gradient of the Gaussian-smoothed objective from antithetic
-        pairs of forward runs, no derivative of the loop; see ``smoothing_sigma``).
+      grad_mode: ``"smoothing"`` (default: the gradient of the Gaussian-smoothed objective
+        from antithetic pairs of forward runs, no derivative of the loop; see
+        ``smoothing_sigma``), ``"reverse"`` (checkpointed scan) or ``"forward"`` (one JVP
+        per parameter). Smoothing is the default because the default ``sim`` has the 24 V
+        limit, where the paper's loop can fall into a period-2 oscillation between the
+        limits and the exact gradient of a 20 s cost reaches 1e19 to 1e145 or inf
+        (docs/tuning.md); ``"reverse"`` is the better estimator in the smooth loop without
+        a voltage limit (``u_max=None``, ``tuning/configs/ideal.toml``).
       checkpoint_every: periods per checkpointed block in reverse mode; None picks
         ~sqrt(n_steps); 0 disables checkpointing.
       truncate: truncated-backpropagation window (s), None for the full horizon.
@@ -287,7 +303,7 @@ class TuneConfig:
     learning_rate: float = 0.05
     schedule: str = "constant"
     clip_norm: float | None = None
-    grad_mode: str = "reverse"
+    grad_mode: str = "smoothing"
     checkpoint_every: int | None = None
     truncate: float | None = None
     per_run_clip: float | None = 10.0
@@ -326,10 +342,17 @@ class TuneConfig:
             )
         for name in ("steps", "n_train", "n_validation", "validate_every", "grad_group"):
             _positive_int(name, getattr(self, name))
-        for name in ("seed", "validation_seed"):
+        for name in ("n_train", "n_validation"):  # scenario indices are uint32
             value = getattr(self, name)
-            if not (isinstance(value, int) and not isinstance(value, bool) and value >= 0):
-                raise ValueError(f"{name}={value!r} must be a non-negative integer")
+            check_int(name, value, f"must be at most {_MAX_SCENARIOS}", 1, _MAX_SCENARIOS)
+        check_bool("fresh", self.fresh)
+        if self.fresh and self.steps * self.n_train > _MAX_SCENARIOS:
+            raise ValueError(
+                f"steps={self.steps} x n_train={self.n_train} fresh scenarios exceed "
+                f"{_MAX_SCENARIOS} (scenario indices are uint32); use fewer or fresh=false"
+            )
+        for name in ("seed", "validation_seed"):
+            check_int(name, getattr(self, name), _SEED_RULE, 0, _MAX_SEED)
         if self.seed == self.validation_seed:
             raise ValueError(
                 f"validation_seed={self.validation_seed} equals seed: validation scenarios "
@@ -343,13 +366,16 @@ class TuneConfig:
         for name in ("clip_norm", "per_run_clip", "truncate"):
             if getattr(self, name) is not None:
                 _positive_float(name, getattr(self, name))
-        if self.checkpoint_every is not None and not (
-            isinstance(self.checkpoint_every, int) and self.checkpoint_every >= 0
-        ):
-            raise ValueError(f"checkpoint_every={self.checkpoint_every!r} must be an integer >= 0")
+        if self.checkpoint_every is not None:
+            rule = "must be None or an integer >= 0"
+            check_int("checkpoint_every", self.checkpoint_every, rule, 0)
         if self.truncate is not None:
             ratio = self.truncate / self.sim.dt
-            if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * ratio:
+            if (
+                not ratio <= MAX_STEPS
+                or round(ratio) < 1
+                or abs(ratio - round(ratio)) > 1e-9 * ratio
+            ):
                 raise ValueError(
                     f"truncate={self.truncate!r} must be a positive multiple of dt={self.sim.dt}"
                 )
@@ -357,8 +383,8 @@ class TuneConfig:
             raise ValueError(
                 f"truncate applies to grad_mode='reverse' only, not {self.grad_mode!r}"
             )
+        prepare_inputs(self.initial, self.sim, None, None, None, None, None, record=False)
         self.parametrisation.init(self.initial)  # initial gains inside the constraints
-        prepare_inputs(self.initial, self.sim, None, None, None, None, None)
 
     def blocks(self) -> tuple[int | None, int | None]:
         """``(checkpoint_every, truncate_every)`` in periods for ``summary_rollout``; the
@@ -369,28 +395,28 @@ class TuneConfig:
         return self.checkpoint_every or math.isqrt(self.sim.n_steps) + 1, truncate
 
 
+_MAX_SCENARIOS = 2**32
+"""Scenario indices are uint32 (``uncertainty.sample_scenarios``)."""
+_MAX_SEED = 2**63 - 1
+_SEED_RULE = "must be an integer in [0, 2**63) (a jax.random.key seed)"
+
+
 def _positive_int(name, value):
-    if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
-        raise ValueError(f"{name}={value!r} must be a positive integer")
+    check_int(name, value, "must be a positive integer", 1)
 
 
 def _positive_float(name, value):
-    if (
-        not (
-            isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-        )
-        or value <= 0
-    ):
-        raise ValueError(f"{name}={value!r} must be a positive number")
+    check_real(name, value, "must be a positive number", lambda v: v > 0)
 
 
 def _choice(name, value, options):
-    if value not in options:
-        raise ValueError(f"{name}={value!r} is unknown; choose one of {list(options)}")
+    if not isinstance(value, str) or value not in options:
+        raise ValueError(f"{name}={show_value(value)} is unknown; choose one of {list(options)}")
 
 
 _SECTIONS = {
-    "simulation": {f.name for f in dataclasses.fields(SimConfig)},
+    "simulation": {f.name for f in dataclasses.fields(SimConfig)} - {"hardware"} | {"preset"},
+    "hardware": {f.name for f in dataclasses.fields(Hardware)},
     "uncertainty": {f.name for f in dataclasses.fields(Uncertainty)},
     "initial": None,  # the fields of the controller's gains
     "tunable": {"names", "positivity"},
@@ -411,54 +437,79 @@ _SECTIONS = {
 def load_tune_config(path: str | os.PathLike) -> TuneConfig:
     """Read a ``TuneConfig`` from TOML (see ``tuning/configs/robust.toml``).
 
-    Sections ``[simulation]`` (``SimConfig`` fields; ``controller`` a built-in name or
-    ``"package.module:attribute"``), ``[uncertainty]`` (``Uncertainty`` fields, float
-    levels), ``[initial]`` (overrides of the controller's default gains),
+    Sections ``[simulation]`` (``SimConfig`` fields but ``hardware``; ``controller`` a
+    built-in name or ``"package.module:attribute"``; ``preset = "ideal"`` or
+    ``"hardware"`` starts from that preset, ``config.PRESETS``, instead of ``TuneConfig``'s
+    default ``sim``, and the other keys override its values; ``n_substeps`` without
+    ``plant_dt`` replaces the preset's plant step, as on the command line), ``[hardware]``
+    (``heli_jax.hardware.Hardware`` fields, overriding those of the preset or of the
+    default loop; a (pitch, yaw) pair as a list), ``[uncertainty]`` (``Uncertainty``
+    fields, float levels), ``[initial]`` (overrides of the controller's default gains),
     ``[tunable]`` (``names``, ``positivity``), ``[cost]`` (``CostWeights``),
     ``[optimiser]`` (``steps``, ``name``, ``learning_rate``, ``schedule``, ``clip_norm``),
     ``[gradient]`` (``mode``, ``checkpoint_every``, ``truncate``, ``per_run_clip``,
     ``smoothing_sigma``, ``grad_group``),
     ``[scenarios]`` (``n_train``, ``fresh``, ``seed``, ``n_validation``,
     ``validation_seed``, ``validate_every``). Omitted keys take ``TuneConfig``'s
-    defaults; ``"none"`` stands for None.
+    defaults; ``"none"`` stands for None. Every value is type-checked (a number where a
+    number is expected, true/false for ``fresh`` and ``delay``, ...) before use.
 
     Raises:
       ValueError: a missing or malformed file, an unknown section or key (named), or
-        a value ``TuneConfig`` refuses.
+        a value ``TuneConfig`` refuses (naming the file and the field).
     """
     path = Path(path)
+    where = f"config file {str(path)!r}"
     try:
         doc = tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise ValueError(f"config file {str(path)!r} does not exist") from None
+        raise ValueError(f"{where} does not exist") from None
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        raise ValueError(f"config file {str(path)!r} is not valid TOML: {err}") from None
+        raise ValueError(f"{where} is not valid TOML: {err}") from None
     for section, table in doc.items():
         if section not in _SECTIONS or not isinstance(table, dict):
-            raise ValueError(f"config file {str(path)!r}: unknown section [{section}]")
+            raise ValueError(f"{where}: unknown section [{section}]")
         for key in table:
             if _SECTIONS[section] is not None and key not in _SECTIONS[section]:
-                raise ValueError(f"config file {str(path)!r}: unknown key [{section}].{key}")
+                hint = (
+                    " (a [hardware] table)" if (section, key) == ("simulation", "hardware") else ""
+                )
+                raise ValueError(f"{where}: unknown key [{section}].{key}{hint}")
     doc = {s: {k: (None if v == "none" else v) for k, v in t.items()} for s, t in doc.items()}
+    try:
+        return _tune_config_from(doc, where)
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from None
+
+
+def _tune_config_from(doc: dict, where: str) -> TuneConfig:
+    """``load_tune_config``'s ``TuneConfig`` from the parsed, checked sections."""
     base = TuneConfig()
-    sim = dataclasses.replace(base.sim, **doc.get("simulation", {}))
+    sim = _sim_from(doc.get("simulation", {}), doc.get("hardware"), base.sim)
     controller = sim.controller
     opt = doc.get("optimiser", {})
     grad = doc.get("gradient", {})
     scen = doc.get("scenarios", {})
     tunable = doc.get("tunable", {})
+    names = tunable.get("names")
+    if names is not None and not (
+        isinstance(names, list) and all(isinstance(n, str) for n in names)
+    ):
+        raise ValueError(f"tunable.names={show_value(names)} must be a list of gain names")
+    cost = doc.get("cost", {})
+    for key, value in cost.items():  # CostWeights' numbers: not a bool, not a string
+        if key != "aggregate":
+            check_real(f"weights.{key}", value, "must be a number")
     return TuneConfig(
         sim=sim,
         uncertainty=Uncertainty(**doc.get("uncertainty", {})),
-        initial=gains_from_dict(
-            doc.get("initial", {}), source=f"[initial] of {str(path)!r}", controller=controller
-        ),
+        initial=gains_from_dict(doc.get("initial", {}), source="[initial]", controller=controller),
         parametrisation=Parametrisation(
-            names=tunable.get("names"),
+            names=None if names is None else tuple(names),
             positivity=tunable.get("positivity", "log"),
             controller=controller,
         ),
-        weights=CostWeights(**doc.get("cost", {})),
+        weights=CostWeights(**cost),
         steps=opt.get("steps", base.steps),
         optimiser=opt.get("name", base.optimiser),
         learning_rate=opt.get("learning_rate", base.learning_rate),
@@ -472,6 +523,49 @@ def load_tune_config(path: str | os.PathLike) -> TuneConfig:
         grad_group=grad.get("grad_group", base.grad_group),
         **{k: scen.get(k, getattr(base, k)) for k in _SECTIONS["scenarios"]},
     )
+
+
+def _sim_from(keys: dict, hardware: dict | None, default: SimConfig) -> SimConfig:
+    """The ``SimConfig`` of ``[simulation]`` (with its ``preset``) and ``[hardware]``."""
+    keys = dict(keys)
+    name = keys.pop("preset", None)
+    if name is not None and (not isinstance(name, str) or name not in PRESETS):
+        raise ValueError(
+            f"simulation.preset={show_value(name)} is unknown; choose one of {list(PRESETS)}"
+        )
+    start = default.hardware if name is None else PRESETS[name].get("hardware", Hardware())
+    if hardware is not None:
+        keys["hardware"] = dataclasses.replace(start, **_hardware_fields(hardware))
+    if name is None:
+        return dataclasses.replace(default, **keys)
+    if "n_substeps" in keys and "plant_dt" not in keys:  # the plant step is then dt / n_substeps
+        keys["plant_dt"] = None
+    return preset(name, **keys)
+
+
+def _hardware_fields(table: dict) -> dict:
+    """``[hardware]`` values, type-checked (``Hardware`` checks their ranges); lists of a
+    (pitch, yaw) pair as tuples."""
+    out = {}
+    for key, value in table.items():
+        field = f"hardware.{key}"
+        if key == "delay":
+            value = check_bool(field, value)
+        elif key == "encoder_counts":
+            if value is not None:
+                value = check_int(field, value, "must be None or a positive integer", 1)
+        elif key in ("disturbance", "disturbance_amplitude"):
+            pair = "must be a number or a [pitch, yaw] pair of numbers (N m)"
+            if isinstance(value, list):
+                if len(value) != 2:
+                    raise ValueError(f"{field}={show_value(value)} {pair}")
+                value = tuple(check_real(field, v, pair) for v in value)
+            else:
+                value = check_real(field, value, pair)
+        elif value is not None or key != "velocity_cutoff":
+            value = check_real(field, value, "must be a number")
+        out[key] = value
+    return out
 
 
 def combine_run_gradients(costs, grads: dict, weights: CostWeights, per_run_clip):
@@ -565,7 +659,7 @@ class Objective:
         cfg = config.sim
         self._x_d0 = np.asarray(self.reference(0.0)[0])
         base, _, model_p, _, _, ref_p = prepare_inputs(
-            config.initial, cfg, None, model, None, None, self.reference
+            config.initial, cfg, None, model, None, None, self.reference, record=False
         )
         self._base, self._model, self._ref = base, model_p, ref_p
         self._q = output_bound(base)
@@ -743,8 +837,8 @@ def tune(
     history: list[dict] = []
     start = 0
     state_file = None if out is None else out / "state.npz"
-    if state_file is not None and resume and state_file.exists():
-        theta, opt_state, best, history, start = _load_state(state_file, opt_state, param)
+    if state_file is not None and resume and _has_state(state_file):
+        theta, opt_state, best, history, start = _load_state(state_file, opt_state, param, spec)
     run_steps = history[-1]["run_steps"] if history else 0
     wall0 = history[-1]["wall_s"] if history else 0.0
     val_indices = np.arange(config.n_validation)
@@ -779,10 +873,10 @@ def tune(
             updates, opt_state = opt.update(grad, opt_state, theta)
             theta = optax.apply_updates(theta, updates)
         if out is not None:
-            _save_state(state_file, theta, opt_state, best, history, step + 1, param)
+            _save_state(state_file, theta, opt_state, best, history, step + 1, param, spec)
             _write_history(out / "history.csv", history, param)
         if progress:
-            _print_progress(row, config.steps)
+            _print_progress(row, config.steps, start, history)
     best_gains = _as_numpy(param.gains(best["theta"], config.initial))
     final_gains = _as_numpy(param.gains(theta, config.initial))
     if out is not None:
@@ -811,32 +905,88 @@ def _as_numpy(gains):
     return type(gains)(*(np.asarray(v, float) for v in gains))
 
 
-def _save_state(path: Path, theta, opt_state, best, history, next_step: int, param) -> None:
+def _save_state(
+    path: Path, theta, opt_state, best, history, next_step: int, param, spec: dict
+) -> None:
+    """``state.npz`` of the tuning run ``spec`` before step ``next_step``, a checked file
+    (``heli_jax.integrity``, index ``next_step``). The state it replaces, if it verifies,
+    is first copied to ``state.prev.npz``: after a crash at any point both files are
+    whole, and one of them is good."""
+    from heli_jax.integrity import copy_checked, save_checked, study_id
+
+    study = study_id(spec)
+    copy_checked(path, path.with_name("state.prev.npz"), study=study, kind="tuning state")
     leaves = jax.tree.leaves(opt_state)
-    save_npz(
-        path,
-        theta=param.flatten(theta),
-        best_theta=param.flatten(best["theta"]),
-        best_validation=best["validation"],
-        best_step=best["step"],
-        next_step=next_step,
-        history=json.dumps(history),
+    arrays = {
+        "theta": param.flatten(theta),
+        "best_theta": param.flatten(best["theta"]),
+        "best_validation": best["validation"],
+        "best_step": best["step"],
+        "next_step": next_step,
+        "history": json.dumps(history),
         **{f"opt_{i}": leaf for i, leaf in enumerate(leaves)},
-    )
+    }
+    save_checked(path, arrays, study=study, index=next_step, kind="tuning state")
 
 
-def _load_state(path: Path, opt_state_template, param: Parametrisation):
-    with np.load(path) as data:
-        treedef = jax.tree.structure(opt_state_template)
-        leaves = [jnp.asarray(data[f"opt_{i}"]) for i in range(treedef.num_leaves)]
+def _has_state(path: Path) -> bool:
+    return path.exists() or path.with_name("state.prev.npz").exists()
+
+
+def _read_state(path: Path, study: str, n_leaves: int):
+    """The verified arrays of a state file, and its history (``IntegrityError`` if bad)."""
+    from heli_jax.integrity import IntegrityError, read_checked
+
+    checked = read_checked(path, study=study, kind="tuning state", owner="tuning run")
+    data = checked.arrays
+    try:
         history = json.loads(str(data["history"]))
-        best = {
-            "validation": float(data["best_validation"]),
-            "theta": param.unflatten(data["best_theta"]),
-            "step": int(data["best_step"]),
-        }
-        theta = param.unflatten(data["theta"])
-        next_step = int(data["next_step"])
+        consistent = (
+            int(data["next_step"]) == checked.index == len(history)
+            and [row["step"] for row in history] == list(range(len(history)))
+            and all(f"opt_{i}" in data for i in range(n_leaves))
+        )
+    except (KeyError, TypeError, ValueError):
+        consistent = False
+    if not consistent:
+        raise IntegrityError(path, f"inconsistent contents (step {checked.index})")
+    return data, history
+
+
+def _load_state(path: Path, opt_state_template, param: Parametrisation, spec: dict):
+    """The state to resume the tuning run ``spec`` from: ``path`` (``state.npz``) if it
+    verifies, else ``state.prev.npz`` (one step older) if that does, naming on stderr
+    what happened.
+
+    Raises:
+      ValueError: neither verifies (named, with the reasons).
+    """
+    from heli_jax.integrity import IntegrityError, study_id
+    from heli_jax.progress import note
+
+    study = study_id(spec)
+    treedef = jax.tree.structure(opt_state_template)
+    prev = path.with_name("state.prev.npz")
+    try:
+        data, history = _read_state(path, study, treedef.num_leaves)
+    except IntegrityError as err:
+        try:
+            data, history = _read_state(prev, study, treedef.num_leaves)
+        except IntegrityError as err_prev:
+            raise ValueError(
+                f"cannot resume from {str(path.parent)!r}: {err} and {err_prev}; delete "
+                f"{path.name} and {prev.name} and start again without --resume "
+                "(resume=False), or use a new folder"
+            ) from None
+        note(f"[tune] {path}: {err.reason}; resuming from {prev.name} (before step {len(history)})")
+    leaves = [jnp.asarray(data[f"opt_{i}"]) for i in range(treedef.num_leaves)]
+    best = {
+        "validation": float(data["best_validation"]),
+        "theta": param.unflatten(data["best_theta"]),
+        "step": int(data["best_step"]),
+    }
+    theta = param.unflatten(data["theta"])
+    next_step = int(data["next_step"])
     return theta, jax.tree.unflatten(treedef, leaves), best, history, next_step
 
 
@@ -848,8 +998,19 @@ def _write_history(path: Path, history: list[dict], param: Parametrisation) -> N
     atomic_write_text(path, buffer.getvalue())
 
 
-def _print_progress(row: dict, steps: int) -> None:
-    parts = [f"[tune] step {row['step']}/{steps}"]
+def _print_progress(row: dict, steps: int, start: int, history: list[dict]) -> None:
+    """One progress update per iteration on stderr (``heli_jax.progress``): the objective,
+    validation and clipped / dropped runs of ``row``; the first iteration of this call
+    (``start``, which compiles) is left out of the rate."""
+    from heli_jax.progress import shared
+
+    # this call's first iteration ran before its bar is made: its training wall time
+    first_s = row["wall_s"] - (history[start - 1]["wall_s"] if start else 0.0)
+    new = row["step"] == start
+    bar = shared(
+        "[tune]", steps, "steps", new=new, initial=start, elapsed=first_s, stream=sys.stderr
+    )
+    parts = []
     if "objective" in row:
         parts.append(f"objective {row['objective']:.4g}")
     if "validation" in row:
@@ -858,10 +1019,10 @@ def _print_progress(row: dict, steps: int) -> None:
         parts.append(f"{row['n_clipped']} runs clipped")
     if row.get("n_dropped"):
         parts.append(f"{row['n_dropped']} non-finite dropped")
-    wall = row["wall_s"]
-    done = row["step"] + 1
-    parts.append(f"{wall:.0f} s, ETA {wall / done * max(steps - row['step'], 0):.0f} s")
-    print(", ".join(parts), file=sys.stderr, flush=True)
+    final = row["step"] >= steps  # the last row: the final validation, no iteration
+    bar.update(0 if final else 1, not final, ", ".join(parts))
+    if final:
+        bar.close()
 
 
 def tuning_report(result: TuneResult, config: TuneConfig, out_dir, reference=None) -> dict:

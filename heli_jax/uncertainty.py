@@ -29,6 +29,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from heli_jax.config import check_bool, check_real, show_value
 from heli_jax.hysteresis import HysteresisParams
 from heli_jax.plant import AERO, UNCERTAIN_PLANT_FIELDS, PlantParams
 from heli_jax.protocols import Plant
@@ -58,21 +59,36 @@ class Dist(NamedTuple):
 
 
 def _as_dists(name: str, spec, fields, kind: str) -> tuple[tuple[str, Dist], ...]:
-    if isinstance(spec, Mapping | tuple):  # a tuple: the normalised form Uncertainty stores
+    label = f"uncertainty.{name}"
+    if isinstance(spec, Mapping):
+        items = dict(spec)
+    elif isinstance(spec, tuple):  # the normalised form Uncertainty stores: (field, Dist) pairs
+        if not all(isinstance(pair, tuple) and len(pair) == 2 for pair in spec):
+            raise ValueError(
+                f"{label}={show_value(spec)} must be a level, a mapping or (field, Dist) pairs"
+            )
         items = dict(spec)
     else:
-        items = dict.fromkeys(fields, Dist(float(spec), kind))
+        level = check_real(
+            label,
+            spec,
+            "must be a non-negative relative level (a number) or a mapping field -> Dist | level",
+            lambda v: v >= 0.0,
+        )
+        items = dict.fromkeys(fields, Dist(level, kind))
+    for field in items:
+        if not isinstance(field, str) or field not in fields:
+            raise ValueError(f"{label}: unknown parameter {field!r}; choose from {list(fields)}")
     out = []
     for field, dist in sorted(items.items()):
-        if field not in fields:
-            raise ValueError(f"{name}: unknown parameter {field!r}; choose from {list(fields)}")
-        dist = Dist(float(dist), kind) if not isinstance(dist, Dist) else dist
-        if not (dist.scale >= 0.0):
-            raise ValueError(f"{name}.{field}: scale={dist.scale} must be non-negative")
-        if dist.kind not in KINDS:
-            raise ValueError(f"{name}.{field}: kind={dist.kind!r} must be one of {KINDS}")
-        if not dist.bound > 0.0:
-            raise ValueError(f"{name}.{field}: bound={dist.bound} must be positive")
+        where = f"{label}.{field}"
+        if not isinstance(dist, Dist):
+            scale = check_real(where, dist, "must be a Dist or a non-negative scale (a number)")
+            dist = Dist(scale, kind)
+        check_real(f"{where}: scale", dist.scale, "must be a non-negative number", lambda v: v >= 0)
+        if not isinstance(dist.kind, str) or dist.kind not in KINDS:
+            raise ValueError(f"{where}: kind={show_value(dist.kind)} must be one of {KINDS}")
+        check_real(f"{where}: bound", dist.bound, "must be a positive number", lambda v: v > 0)
         out.append((field, dist))
     return tuple(out)
 
@@ -108,23 +124,41 @@ class Uncertainty:
     plant_fields: tuple | None = None
 
     def __post_init__(self):
-        if self.distribution not in KINDS:
-            raise ValueError(f"distribution={self.distribution!r} must be one of {KINDS}")
+        if not isinstance(self.distribution, str) or self.distribution not in KINDS:
+            raise ValueError(
+                f"uncertainty.distribution={show_value(self.distribution)} must be one of {KINDS}"
+            )
         if self.plant_fields is not None:
-            object.__setattr__(self, "plant_fields", tuple(self.plant_fields))
+            fields = self.plant_fields
+            if isinstance(fields, str) or not isinstance(fields, tuple | list):
+                fields = None
+            if fields is None or not all(isinstance(f, str) for f in fields):
+                raise ValueError(
+                    f"uncertainty.plant_fields={show_value(self.plant_fields)} must be None or "
+                    "a list of parameter names"
+                )
+            object.__setattr__(self, "plant_fields", tuple(fields))
         plant_fields = UNCERTAIN_PLANT_FIELDS if self.plant_fields is None else self.plant_fields
         for name, fields in (
             ("plant", plant_fields),
             ("hysteresis", HysteresisParams._fields),
         ):
             spec = getattr(self, name)
-            if not isinstance(spec, Mapping | tuple) and not float(spec) >= 0.0:
-                raise ValueError(f"{name}={spec!r} must be a non-negative relative level")
             object.__setattr__(self, name, _as_dists(name, spec, fields, self.distribution))
-        if not 0.0 <= self.x0_fraction < 1.0:
-            raise ValueError(f"x0_fraction={self.x0_fraction!r} must be in [0, 1)")
-        if not self.x0_rate >= 0.0:
-            raise ValueError(f"x0_rate={self.x0_rate!r} must be non-negative")
+        per_channel = check_bool("uncertainty.hysteresis_per_channel", self.hysteresis_per_channel)
+        object.__setattr__(self, "hysteresis_per_channel", per_channel)
+        check_real(
+            "uncertainty.x0_fraction",
+            self.x0_fraction,
+            "must be a number in [0, 1)",
+            lambda v: 0.0 <= v < 1.0,
+        )
+        check_real(
+            "uncertainty.x0_rate",
+            self.x0_rate,
+            "must be a non-negative number (rad/s)",
+            lambda v: v >= 0.0,
+        )
 
     def for_plant(self, plant_model: Plant) -> Uncertainty:
         """This specification for the parameters of ``plant_model``.

@@ -172,6 +172,23 @@ def test_baseline_gradient_matches_finite_differences():
 
 
 def test_baselines_in_monte_carlo():
+    """A Monte Carlo study of the SMC: every run ok, and each run's RMS error and peak
+    command equal NumPy statistics of hj.simulate on that run's scenario (1e-9 relative:
+    the 24 V limit is active, where batched and single programs round differently)."""
     cfg = hj.SimConfig(t_final=1.0, controller="smc", u_max=24.0)
-    r = hj.monte_carlo(0, 8, hj.default_gains("smc"), cfg, progress=False, n_record=0)
+    gains = hj.default_gains("smc")
+    r = hj.monte_carlo(0, 8, gains, cfg, progress=False, n_record=0)
     assert r.summary.rms_z1.shape == (8, 2) and np.all(r.summary.status == 0)
+    s = r.scenarios
+    for i in (0, 5):
+        traj = hj.simulate(
+            gains,
+            cfg,
+            plant=type(s.plant)(*(np.asarray(v)[i] for v in s.plant)),
+            hysteresis=type(s.hysteresis)(*(np.asarray(v)[i] for v in s.hysteresis)),
+            x0=s.x0[i],
+        )
+        z1, u = np.asarray(traj.z1), np.asarray(traj.u)
+        np.testing.assert_allclose(r.summary.rms_z1[i], np.sqrt(np.mean(z1**2, 0)), rtol=1e-9)
+        np.testing.assert_allclose(r.summary.max_abs_u[i], np.abs(u).max(0), rtol=1e-9)
+        assert np.all(np.abs(z1) < np.asarray(gains.q))

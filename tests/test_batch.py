@@ -69,7 +69,7 @@ def test_summary_equals_numpy_statistics_of_single_runs():
         for name, value in want.items():
             got = np.asarray(getattr(summary, name))[i]
             assert got.dtype == np.float64, name
-            np.testing.assert_allclose(got, value, rtol=1e-10, atol=0, err_msg=f"{name}[{i}]")
+            np.testing.assert_allclose(got, value, rtol=1e-12, atol=0, err_msg=f"{name}[{i}]")
         assert int(summary.status[i]) == int(traj.status)
         assert float(summary.t_fail[i]) == float(traj.t_fail)
         statuses.append(int(traj.status))
@@ -81,8 +81,7 @@ def test_summary_equals_numpy_statistics_of_single_runs():
 def test_summary_with_saturation_equals_numpy_statistics_of_its_record():
     """With u_max = 24 V (saturation active): the Summary equals NumPy statistics of the
     call's own full-rate record (record_every = 1): rms, peaks and sat_time = count(|u| >=
-    u_max) * dt. It also agrees with single hj.simulate runs (status and t_fail exactly;
-    values loosely, as bang-bang control amplifies batched-vs-single rounding)."""
+    u_max) * dt, over 0.3 s."""
     cfg = hj.SimConfig(t_final=T_FINAL, u_max=24.0)
     plant, hyst, _, x0 = _failing_batch()
     summary, (t, z1, u) = simulate_batch(
@@ -98,15 +97,34 @@ def test_summary_with_saturation_equals_numpy_statistics_of_its_record():
         for name, value in want.items():
             got = np.asarray(getattr(summary, name))[i]
             np.testing.assert_allclose(got, value, rtol=1e-13, atol=0, err_msg=f"{name}[{i}]")
+
+
+def test_saturated_summary_equals_numpy_statistics_of_single_runs():
+    """With u_max = 24 V, every field of the batch Summary equals NumPy statistics of the
+    single-run hj.simulate trajectory of the same scenario to 1e-12 relative (status and
+    t_fail exactly, the saturated-period count exactly), float64. The horizon is 0.12 s,
+    where every ok run already spends periods at the limit on at least one axis: over
+    longer horizons the chattering loop amplifies the last-bit differences between the
+    batched and the single program (1e-10 relative at 0.3 s for one of these runs)."""
+    cfg = hj.SimConfig(t_final=0.12, u_max=24.0)
+    plant, hyst, _, x0 = _failing_batch()
+    summary = simulate_batch(hj.Gains(), cfg, plant=plant, hysteresis=hyst, x0=x0)
+    sat = np.asarray(summary.sat_time)
+    assert np.all(sat[[0, 1, 3, 4]] > 0) and np.all(sat[[0, 1, 3, 4]].min(axis=1) < cfg.t_final)
+    for i in range(N):
         traj = hj.simulate(
             hj.Gains(), cfg, plant=_run(plant, i), hysteresis=_run(hyst, i), x0=x0[i]
         )
         assert int(summary.status[i]) == int(traj.status)
         assert float(summary.t_fail[i]) == float(traj.t_fail)
-        single = _numpy_summary(traj.z1, traj.u, cfg.dt, 24.0)
-        for name, value in single.items():
+        want = _numpy_summary(traj.z1, traj.u, cfg.dt, 24.0)
+        n_sat = np.count_nonzero(np.abs(np.asarray(traj.u)[:-1]) >= 24.0, axis=0)
+        np.testing.assert_array_equal(np.round(sat[i] / cfg.dt), n_sat)
+        for name, value in want.items():
             got = np.asarray(getattr(summary, name))[i]
-            np.testing.assert_allclose(got, value, rtol=1e-6, atol=3 * cfg.dt, err_msg=name)
+            assert got.dtype == np.float64, name
+            np.testing.assert_allclose(got, value, rtol=1e-12, atol=0, err_msg=f"{name}[{i}]")
+    assert np.asarray(summary.status).tolist() == [0, 0, 1, 0, 0]
 
 
 def test_sat_time_never_exceeds_the_horizon():

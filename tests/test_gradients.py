@@ -160,3 +160,63 @@ def test_batch_statistic_gradient_is_finite_with_a_failed_member(controller):
     assert np.isfinite(float(value))
     for name, leaf in zip(grads._fields, grads, strict=True):
         assert np.all(np.isfinite(np.asarray(leaf))), name
+
+
+def _as(tree, dtype):
+    return type(tree)(*(jnp.asarray(v, dtype) for v in tree))
+
+
+def test_float32_gradient_agrees_with_float64():
+    """jax.grad of a 0.2 s tracking cost with dtype float32 (gradient computed in float32)
+    equals the float64 gradient to 1e-3 relative, every Gains field and component."""
+    cfgs = {d: hj.SimConfig(t_final=0.2, dtype=d) for d in ("float64", "float32")}
+    grads, costs = {}, {}
+    for dtype, cfg in cfgs.items():
+        gains = _as(hj.Gains(), dtype)
+        costs[dtype], grads[dtype] = jax.value_and_grad(lambda g, c=cfg: _cost(g, c))(gains)
+    assert costs["float32"].dtype == jnp.float32 and costs["float64"].dtype == jnp.float64
+    assert float(costs["float32"]) == pytest.approx(float(costs["float64"]), rel=1e-4)
+    for name in hj.Gains._fields:
+        g32 = np.asarray(getattr(grads["float32"], name))
+        g64 = np.asarray(getattr(grads["float64"], name))
+        assert g32.dtype == np.float32, name
+        assert np.all(g64 != 0.0), name
+        np.testing.assert_allclose(g32, g64, rtol=1e-3, atol=0, err_msg=name)
+
+
+def _check_against_central_differences(controller, fields, t_final=0.5):
+    """jax.grad of the tracking cost w.r.t. each entry of ``fields`` of the controller's
+    default gains equals a central difference (float64, step 1e-6 relative: the hysteresis
+    map has kinks where a command increment changes sign, so the cost is only piecewise
+    smooth; a small step keeps the difference on one piece)."""
+    cfg = hj.SimConfig(t_final=t_final, controller=controller)
+    gains0 = _as(hj.default_gains(controller), jnp.float64)
+    grads = jax.grad(lambda g: _cost(g, cfg))(gains0)
+    cost = jax.jit(lambda g: _cost(g, cfg))
+    checked = 0
+    for field in fields:
+        value = np.array(getattr(gains0, field), float)
+        for j in range(value.size):
+            h = 1e-6 * max(abs(value.flat[j]), 1e-2)
+
+            def at(delta, field=field, value=value, j=j):
+                v = value.copy()
+                v.flat[j] += delta
+                return float(cost(gains0._replace(**{field: jnp.asarray(v)})))
+
+            fd = (at(h) - at(-h)) / (2.0 * h)
+            ad = float(np.asarray(getattr(grads, field)).flat[j])
+            assert fd != 0.0, (field, j)
+            assert ad == pytest.approx(fd, rel=1e-5), (field, j)
+            checked += 1
+    return checked
+
+
+def test_lqr_gradient_matches_central_differences():
+    """Every entry of the LQR's feedback matrix K (2 x 6) and operating-point command u0."""
+    assert _check_against_central_differences("lqr", ("K", "u0")) == 14
+
+
+def test_smc_gradient_matches_central_differences():
+    """The sliding-surface slope lam and the reaching gain k_s, both axes."""
+    assert _check_against_central_differences("smc", ("lam", "k_s")) == 4

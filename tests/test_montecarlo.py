@@ -13,6 +13,8 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from test_batch import _numpy_summary
+from test_cli import check_summary_csv
 
 import heli_jax as hj
 import heli_jax.montecarlo as mc
@@ -119,6 +121,42 @@ def test_study_equals_simulate_batch_on_the_sampled_scenarios(study):
     assert result.z1_record.shape == (N_RECORD, n_rec, 2)  # spans chunks 0 and 1
     np.testing.assert_allclose(result.z1_record, np.asarray(z1)[:N_RECORD], rtol=1e-12, atol=0)
     np.testing.assert_allclose(result.t_record, np.arange(n_rec) * mc.RECORD_EVERY * CFG.dt)
+
+
+def test_saved_runs_equal_numpy_statistics_of_single_simulations(study):
+    """Per-run numbers read from results.npz (no library loader) equal NumPy statistics of
+    hj.simulate on the scenario stored beside them (plant, hysteresis, x0), for an ok and a
+    failed run of each chunk (1e-12 relative; status and t_fail exactly); the recorded z1
+    is that simulation's z1 every RECORD_EVERY periods; summary.csv holds the same values."""
+    _, out = study
+    arrays = check_summary_csv(out)
+    status = arrays["summary.status"]
+    picks = set()
+    for first in range(0, N_RUNS, CHUNK):
+        chunk = np.arange(first, min(first + CHUNK, N_RUNS))
+        picks |= {int(chunk[status[chunk] == 0][0])} if np.any(status[chunk] == 0) else set()
+        picks |= {int(chunk[status[chunk] != 0][0])} if np.any(status[chunk] != 0) else set()
+    assert len(picks) >= 4 and {int(status[i] != 0) for i in picks} == {0, 1}
+    for i in sorted(picks):
+        plant = hj.PlantParams(*(arrays[f"plant.{f}"][i] for f in hj.PlantParams._fields))
+        hyst = hj.HysteresisParams(
+            *(arrays[f"hysteresis.{f}"][i] for f in hj.HysteresisParams._fields)
+        )
+        traj = hj.simulate(hj.Gains(), CFG, plant=plant, hysteresis=hyst, x0=arrays["x0"][i])
+        assert int(arrays["summary.status"][i]) == int(traj.status), i
+        assert float(arrays["summary.t_fail"][i]) == float(traj.t_fail), i
+        for name, value in _numpy_summary(traj.z1, traj.u, CFG.dt, None).items():
+            np.testing.assert_allclose(
+                arrays[f"summary.{name}"][i], value, rtol=1e-12, atol=0, err_msg=f"{name}[{i}]"
+            )
+        if i < N_RECORD:
+            np.testing.assert_allclose(
+                arrays["z1_record"][i],
+                np.asarray(traj.z1)[:: mc.RECORD_EVERY],
+                rtol=1e-12,
+                atol=1e-15,
+                err_msg=str(i),
+            )
 
 
 def test_chunk_size_does_not_change_the_results(study):
@@ -290,7 +328,8 @@ def test_resume_recomputes_only_the_missing_chunk(study, tmp_path, monkeypatch):
 
     monkeypatch.setattr(mc, "_batch_rollout", counting)
     resumed = _run(copy, resume=True)
-    assert len(calls) == 1 and calls[0] == (padded_size(CHUNK),)
+    # one chunk of 4 runs, padded to whole SIMD groups on each of the local devices
+    assert len(calls) == 1 and calls[0] == (padded_size(CHUNK, jax.local_device_count()),)
     for c, before in kept.items():
         after = os.stat(copy / "chunks" / f"chunk_{c:05d}.npz")
         assert (after.st_ino, after.st_mtime_ns, after.st_size) == (

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 from scipy.stats import binomtest
+from test_cli import check_statistics, numpy_study_statistics
 
 import heli_jax as hj
 from heli_jax.batch import Summary
@@ -210,8 +211,15 @@ def test_robustness_study_end_to_end(tmp_path):
     assert on_disk == json.loads(json.dumps(result))
     main = load_study(out / "study")
     assert len(main.summary.status) == 16
-    want = study_statistics(main.summary, hj.Gains().q, 24.0, 0.3, main.scenarios.in_assumptions)
-    assert on_disk["main"] == json.loads(json.dumps(want))
+
+    def numpy_stats(sub):
+        with np.load(out / sub / "results.npz") as d:
+            return numpy_study_statistics({k: d[k] for k in d.files}, hj.Gains().q, 0.3)
+
+    check_statistics(on_disk["main"], numpy_stats("study"))
+    assert on_disk["main"]["u_max"] == 24.0
+    assert on_disk["main"]["quantile_levels"] == [0.05, 0.5, 0.95]
+    assert on_disk["main"]["n_failed"] > 0  # x0_rate 0.5 at 24 V: a mixed study
 
     assert [row["level"] for row in on_disk["sweep"]] == [0.0, 0.3]
     nominal = hj.PlantParams()
@@ -224,15 +232,19 @@ def test_robustness_study_end_to_end(tmp_path):
         [getattr(plant3, f) / getattr(nominal, f) - 1 for f in UNCERTAIN_PLANT_FIELDS]
     )
     assert np.all(np.abs(rel) <= 0.3 * (1 + 1e-12)) and np.abs(rel).max() > 0.2
-    for row, study in zip(on_disk["sweep"], (level0, level3), strict=True):
+    for row, sub in zip(on_disk["sweep"], ("level_0000", "level_0300"), strict=True):
         assert row["n_runs"] == 16
-        assert row["n_failed"] == int(np.count_nonzero(study.summary.status))
+        check_statistics(row, numpy_stats(f"sweep/{sub}"))
 
     assert set(on_disk["controllers"]) == set(PAPER_CONTROLLERS)
     assert on_disk["controllers"]["proposed"] == on_disk["main"]
-    for name in hj.CONTROLLERS:
-        if name == cfg.controller:
+    assert sorted(p.name for p in (out / "controllers").iterdir() if p.is_dir()) == sorted(
+        set(PAPER_CONTROLLERS) - {"proposed"}
+    )
+    for name in PAPER_CONTROLLERS:
+        if name == "proposed":
             continue
+        check_statistics(on_disk["controllers"][name], numpy_stats(f"controllers/{name}"))
         other = load_study(out / "controllers" / name)
         np.testing.assert_array_equal(other.scenarios.x0, main.scenarios.x0)
         np.testing.assert_array_equal(other.scenarios.plant.Jp, main.scenarios.plant.Jp)
@@ -243,8 +255,10 @@ def test_robustness_study_end_to_end(tmp_path):
     assert "runs: 16" in report
     assert "## Failure probability against the uncertainty level" in report
     assert "## The paper's controllers on the same scenarios" in report
-    for name in hj.CONTROLLERS:
-        assert f"| {name} |" in report
+    for name in PAPER_CONTROLLERS:
+        row = on_disk["controllers"][name]
+        median = ", ".join(f"{v:.3f}" for v in row["rms_z1_over_q"][1])
+        assert f"| {name} | {row['n_failed']} | {median} |" in report
     assert "nan" not in report.lower()
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["seed"] == 2 and meta["config"]["sweep_levels"] == [0.0, 0.3]

@@ -393,7 +393,8 @@ def test_smoothing_directions_depend_on_seed_and_step_and_count_two_runs():
     assert not np.allclose(directions(0, 1), directions(0, 2))
     assert not np.allclose(directions(0, 1), directions(1, 1))
     assert objective.gradient_run_steps(3) == 2 * objective.run_steps(3)
-    assert Objective(_small_config()).gradient_run_steps(3) == objective.run_steps(3)
+    exact = Objective(_small_config(grad_mode="reverse"))
+    assert exact.gradient_run_steps(3) == objective.run_steps(3)
 
 
 def test_combine_run_gradients_clips_and_drops():
@@ -424,11 +425,56 @@ def test_cvar_gradient_weights_only_the_tail():
 # ---------------------------------------------------------------- tuning loop, files
 
 
+def _theta_of_row(row, param):
+    """theta (flat, in label order) of a history row's gains: log(gain - lower) for the
+    "log" positivity, lower = 1/2 for K2 (theorem (51)) and 0 for the other gains here."""
+    lower = np.array([0.5 if label.startswith("K2") else 0.0 for label in param.labels()])
+    return np.log(np.array([row[label] for label in param.labels()]) - lower)
+
+
+def test_tuning_descends_the_objective_along_its_finite_difference_gradient():
+    """A small smooth problem (no voltage limit, 3 fixed scenarios (fresh = False), reverse
+    mode, mean cost, SGD): the first step taken is -learning_rate times a central finite
+    difference of the objective (every parameter, rtol 1e-4), the recorded gradient norm is
+    the finite difference's, and after 5 steps the objective on the same scenarios is at
+    least 5% below the initial one."""
+    lr = 2.0
+    config = _small_config(
+        steps=5, learning_rate=lr, grad_mode="reverse", fresh=False, optimiser="sgd"
+    )
+    param = config.parametrisation
+    result = tune(config, None, progress=False)
+    objective = Objective(config)
+    indices = np.arange(config.n_train)
+    theta0 = param.flatten(param.init(config.initial))
+
+    def value(flat):
+        return float(objective.value(param.unflatten(flat), config.seed, indices)[0])
+
+    initial = value(theta0)
+    assert result.history[0]["objective"] == pytest.approx(initial, rel=1e-12)
+    fd = np.zeros_like(theta0)
+    for j in range(len(theta0)):
+        e = np.zeros_like(theta0)
+        e[j] = 1e-5
+        fd[j] = (value(theta0 + e) - value(theta0 - e)) / 2e-5
+    assert np.all(fd != 0.0)
+    assert result.history[0]["grad_norm"] == pytest.approx(np.linalg.norm(fd), rel=2e-5)
+    np.testing.assert_allclose(_theta_of_row(result.history[0], param), theta0, rtol=1e-12)
+    step = _theta_of_row(result.history[1], param) - theta0
+    np.testing.assert_allclose(step, -lr * fd, rtol=1e-4, atol=1e-6 * lr * np.abs(fd).max())
+    final = value(param.flatten(param.init(result.final_gains)))
+    assert final < 0.95 * initial, (initial, final)
+    training = [r["objective"] for r in result.history if "objective" in r]
+    assert len(training) == 5 and training[-1] < training[0]
+
+
 @pytest.mark.parametrize("mode", ["reverse", "smoothing"])
-def test_tune_improves_and_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch, mode):
+def test_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch, mode):
     """An interrupted run resumed from its folder ends with the same history numbers and
     gains as one uninterrupted run (in smoothing mode: the same directions per step);
-    gains.json loads with load_gains."""
+    gains.json loads with load_gains and holds the gains of the history row with the
+    lowest validation objective."""
     config = _small_config(steps=4, learning_rate=0.1, grad_mode=mode)
     full = tune(config, tmp_path / "full", progress=False)
     assert len(full.history) == 5
@@ -468,8 +514,18 @@ def test_tune_improves_and_resume_reproduces_an_uninterrupted_run(tmp_path, monk
             np.asarray(getattr(loaded, name), float),
             np.asarray(getattr(resumed.gains, name), float),
         )
-    vals = [r["validation"] for r in full.history if "validation" in r]
-    assert min(vals) <= vals[0]
+    validated = [r for r in full.history if "validation" in r]
+    assert [r["step"] for r in validated] == [0, 2, 4]
+    best = min(validated, key=lambda r: r["validation"])
+    saved = json.loads((tmp_path / "full" / "gains.json").read_text())
+    assert saved["info"]["validation_objective"] == best["validation"]
+    assert saved["info"]["step"] == best["step"]
+    loaded = load_gains(tmp_path / "full" / "gains.json")
+    natural = np.concatenate(
+        [np.ravel(np.asarray(getattr(loaded, n), float)) for n in config.parametrisation.names]
+    )
+    want = [best[label] for label in config.parametrisation.labels()]
+    np.testing.assert_allclose(natural, want, rtol=1e-15)
     with pytest.raises(ValueError, match="another tuning run"):
         tune(dataclasses.replace(config, seed=5), tmp_path / "cut", progress=False)
 

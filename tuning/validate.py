@@ -27,7 +27,7 @@ import numpy as np
 
 import heli_jax as hj
 from heli_jax.objective import aggregate, run_cost
-from heli_jax.outputs import atomic_write_text, write_metadata
+from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
 from heli_jax.tuning import load_tune_config
 
 ROOT = Path(__file__).resolve().parent
@@ -73,6 +73,12 @@ def main(argv=None) -> int:
         cfg = (
             config.sim if args.dtype is None else dataclasses.replace(config.sim, dtype=args.dtype)
         )
+        claim_output(
+            args.out,
+            "validate",
+            {"tune": config, "gains": tuned, "runs": args.runs, "seed": args.seed, "sim": cfg},
+            resume=True,
+        )
         results = {}
         for name, gains in (("paper", config.initial), ("tuned", tuned)):
             result = hj.monte_carlo(
@@ -86,9 +92,12 @@ def main(argv=None) -> int:
                 progress=not args.quiet,
             )
             results[name] = _statistics(result, config)
-    except ValueError as err:
+    except (ValueError, OverflowError, OSError) as err:
         print(f"validate: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("validate: interrupted; run again to resume", file=sys.stderr)
+        return 130
     paper, mine = results["paper"], results["tuned"]
     u_max = cfg.u_max if cfg.u_max is not None else np.inf
     checks = {
@@ -99,7 +108,7 @@ def main(argv=None) -> int:
         ),
         "peak |u| within the limit": mine["peak_u"] <= u_max,
     }
-    lines = _report(results, checks, args, config)
+    lines = _report(results, checks, args, config, cfg)
     atomic_write_text(args.out / "validation.md", "\n".join(lines) + "\n")
     atomic_write_text(
         args.out / "validation.json",
@@ -115,7 +124,7 @@ def main(argv=None) -> int:
     return 0 if all(checks.values()) else 1
 
 
-def _report(results, checks, args, config) -> list[str]:
+def _report(results, checks, args, config, cfg) -> list[str]:
     paper, mine = results["paper"], results["tuned"]
 
     def mrad(v):
@@ -155,8 +164,8 @@ def _report(results, checks, args, config) -> list[str]:
     lines = [
         f"# Validation of {args.gains}",
         "",
-        f"{args.runs} fresh scenarios (seed {args.seed}), {config.sim.t_final:g} s, "
-        f"u_max = {config.sim.u_max} V, {config.sim.dtype}.",
+        f"{args.runs} fresh scenarios (seed {args.seed}), {cfg.t_final:g} s, "
+        f"u_max = {cfg.u_max} V, {cfg.dtype}.",
         "",
         "| | paper's gains | tuned gains |",
         "|---|---|---|",
