@@ -19,7 +19,7 @@ back with ``read_checked``. Besides its arrays, such a file holds one more entry
 file that cannot be read (empty, truncated, not an ``.npz``, a zip CRC error), that has
 no record, that belongs to another job or another index, or whose arrays do not match
 their checksum. Files are written atomically, with an ``fsync``
-(``outputs.durable_write_bytes``).
+(``outputs.atomic_write_bytes``).
 """
 
 from __future__ import annotations
@@ -92,8 +92,8 @@ def save_checked(
 ) -> None:
     """Write ``arrays`` and their record (``study``, ``index``, ``kind``, checksum) to the
     ``.npz`` ``path`` (compressed), atomically and durably
-    (``outputs.durable_write_bytes``)."""
-    from heli_jax.outputs import durable_write_bytes
+    (``outputs.atomic_write_bytes``)."""
+    from heli_jax.outputs import atomic_write_bytes
 
     if RECORD in arrays:
         raise ValueError(f"{RECORD!r} is reserved for the record of a checked file")
@@ -109,7 +109,7 @@ def save_checked(
     blob = np.frombuffer(json.dumps(record, sort_keys=True).encode("utf-8"), dtype=np.uint8)
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **arrays, **{RECORD: blob})
-    durable_write_bytes(path, buffer.getvalue())
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def _parse(path: Path, raw: bytes, study: str, index: int | None, kind: str, owner: str):
@@ -191,7 +191,7 @@ def copy_checked(src: str | os.PathLike, dst: str | os.PathLike, *, study: str, 
     Returns:
       Whether it was copied (False: ``src`` missing or bad, ``dst`` left as it was).
     """
-    from heli_jax.outputs import durable_write_bytes
+    from heli_jax.outputs import atomic_write_bytes
 
     src = Path(src)
     try:
@@ -199,5 +199,5 @@ def copy_checked(src: str | os.PathLike, dst: str | os.PathLike, *, study: str, 
         _parse(src, raw, study, None, kind, "job")
     except (OSError, IntegrityError):
         return False
-    durable_write_bytes(dst, raw)
+    atomic_write_bytes(dst, raw)
     return True

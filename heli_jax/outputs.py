@@ -38,36 +38,10 @@ _PACKAGES = ("heli-jax", "jax", "jaxlib", "numpy", "optax", "matplotlib", "scipy
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Atomic text write (UTF-8)."""
-    atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def save_npz(path: str | os.PathLike, **arrays) -> None:
-    """Atomically and durably write a compressed ``.npz`` of NumPy-convertible arrays
-    (``durable_write_bytes``: after a crash, ``path`` is either its old or its new file)."""
-    buffer = io.BytesIO()
-    np.savez_compressed(buffer, **{k: np.asarray(v) for k, v in arrays.items()})
-    durable_write_bytes(path, buffer.getvalue())
-
-
-def durable_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """``atomic_write_bytes`` that also flushes to the disk: the temporary file is
-    ``fsync``-ed before the rename, and the folder (where the system allows) after it."""
+    """Write ``data`` to ``path`` atomically and durably: a temporary file in the same folder,
+    ``fsync``-ed, renamed over ``path``, then the folder ``fsync``-ed where the system allows.
+    After a crash (even ``kill -9`` or a power loss), ``path`` is either its old or its new
+    file, never a mix."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -91,6 +65,19 @@ def durable_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         pass
     finally:
         os.close(folder)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Atomic text write (UTF-8)."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def save_npz(path: str | os.PathLike, **arrays) -> None:
+    """Atomically and durably write a compressed ``.npz`` of NumPy-convertible arrays
+    (``atomic_write_bytes``: after a crash, ``path`` is either its old or its new file)."""
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **{k: np.asarray(v) for k, v in arrays.items()})
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def _git_revision() -> str:
