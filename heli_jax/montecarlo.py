@@ -176,7 +176,9 @@ def monte_carlo(
       reference: desired trajectory shared by all runs, ``SineReference()`` by default.
       out_dir: if given, write ``study.json``, one ``chunks/chunk_NNNNN.npz`` per finished
         chunk and, at the end, ``summary.csv``, ``results.npz``, ``metadata.json``.
-      resume: continue a study in ``out_dir``, skipping its finished chunks.
+      resume: continue a study in ``out_dir``, skipping its finished chunks; each chunk
+        file is verified first (``heli_jax.integrity``: its study, index and checksum), and
+        a bad one is named on stderr and recomputed.
       n_record: keep the decimated z1 trajectories of the first ``n_record`` runs
         (for quantile bands).
       progress: print one progress line per chunk on stderr.

@@ -814,9 +814,10 @@ def tune(
     per iteration: objective (in ``"smoothing"`` mode, of the antithetic pairs' means),
     validation objective, gradient norm, clipped / dropped runs, cumulative simulated
     run-steps and wall time of the training iterations (validation excluded), gains),
-    ``state.npz`` (theta,
-    optimiser state, best-so-far: what ``resume`` continues from) after every
-    iteration, and at the end ``gains.json`` (best by validation, loadable with
+    ``state.npz`` (theta, optimiser state, best-so-far: what ``resume`` continues from,
+    with an integrity record, ``heli_jax.integrity``) after every iteration, the previous
+    verified one kept as ``state.prev.npz`` (``resume`` falls back to it, naming the bad
+    file), and at the end ``gains.json`` (best by validation, loadable with
     ``hj.load_gains``), ``final_gains.json`` and ``metadata.json``.
 
     Raises:
