@@ -92,6 +92,11 @@ class Controller:
                 raise ValueError(f"Controller {self.name!r}: {field} must be callable or None")
 
     @functools.cached_property
+    def per_axis(self) -> tuple[str, ...]:
+        """The per-axis gains fields (``shapes`` ``((), (2,))``), broadcast to (2,)."""
+        return tuple(f for f, allowed in (self.shapes or {}).items() if allowed == ((), (2,)))
+
+    @functools.cached_property
     def gains_type(self) -> type:
         """The type of this controller's gains (that of ``default_gains()``)."""
         return type(self.default_gains())

@@ -196,8 +196,9 @@ def prepare_inputs(
     gains, plant, model, hysteresis, reference = (
         _cast_fields(p, dtype) for p in (gains, plant, model, hysteresis, reference)
     )
-    per_axis = [f for f, shapes in (controller.shapes or {}).items() if shapes == vec]
-    gains = gains._replace(**{f: jnp.broadcast_to(getattr(gains, f), (2,)) for f in per_axis})
+    gains = gains._replace(
+        **{f: jnp.broadcast_to(getattr(gains, f), (2,)) for f in controller.per_axis}
+    )
     x0 = jnp.asarray(x0, dtype)
     n_states = plant_model.n_states
     if x0.shape == batch_shape + (4,) and n_states > 4:  # the plant's extra states start at 0

@@ -171,13 +171,13 @@ class Parametrisation:
             raise ValueError(f"tunable={list(names)} names a gain twice")
         if self.positivity not in POSITIVITY:
             raise ValueError(f"positivity={self.positivity!r} must be one of {POSITIVITY}")
+        defaults = obj.default_gains()  # once: the LQR's default is a Riccati solve
+        shapes = {n: (2,) if n in obj.per_axis else np.shape(getattr(defaults, n)) for n in names}
+        object.__setattr__(self, "_shapes", shapes)  # derived, not a field (eq, hash, repr)
 
     def shape(self, name: str) -> tuple[int, ...]:
-        """Shape of the parameter of field ``name``: (2,) per axis, else the default's."""
-        shapes = self.controller.shapes or {}
-        if shapes.get(name) == ((), (2,)):
-            return (2,)
-        return np.shape(getattr(self.controller.default_gains(), name))
+        """Shape of the parameter of tuned field ``name``: (2,) per axis, else the default's."""
+        return self._shapes[name]
 
     def _forward(self, name, theta):
         if name in self.controller.free:
@@ -235,7 +235,7 @@ class Parametrisation:
         out = []
         for name in self.names:
             shape = self.shape(name)
-            if (self.controller.shapes or {}).get(name) == ((), (2,)):
+            if name in self.controller.per_axis:
                 out += [f"{name}_pitch", f"{name}_yaw"]
             elif shape == ():
                 out.append(name)
