@@ -10,14 +10,13 @@ checks always run.
 from __future__ import annotations
 
 import dataclasses
-import math
-import numbers
 from collections.abc import Callable, Mapping
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from heli_jax.checks import _is_real, check_bool, check_int, check_real, show_value
 from heli_jax.hardware import AERO_ENCODER_COUNTS, Hardware
 from heli_jax.plant import AERO, resolve_plant
 from heli_jax.protocols import Controller, Plant
@@ -216,85 +215,6 @@ def preset(name: str, **overrides) -> SimConfig:
 def _require(ok: bool, field: str, value, message: str) -> None:
     if not ok:
         raise ValueError(f"{field}={show_value(value)} {message}")
-
-
-def show_value(value) -> str:
-    """``repr(value)`` for a message: a huge integer as its digit count, a long text cut."""
-    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
-        value = int(value)
-        if abs(value) >= 10**20:
-            try:
-                digits = len(str(abs(value)))
-            except ValueError:  # beyond int's string-conversion limit
-                digits = math.floor(value.bit_length() * math.log10(2)) + 1
-            return f"{'-' if value < 0 else ''}<{digits}-digit integer>"
-    try:
-        text = repr(value)
-    except ValueError:  # e.g. an integer inside a container beyond int's string limit
-        return f"<{type(value).__name__}>"
-    return text if len(text) <= 120 else f"{text[:100]}... ({len(text)} characters)"
-
-
-def _is_real(value) -> bool:
-    """A real number: a Python or NumPy int or float, not a bool (nor a str, None, ...)."""
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
-
-def check_real(
-    field: str,
-    value,
-    requirement: str = "must be a finite number",
-    ok: Callable[[float], bool] | None = None,
-) -> float:
-    """``value`` as a float if it is a finite real number satisfying ``ok``.
-
-    A real number is a Python or NumPy int or float (a ``numbers.Real``); a bool, a string,
-    None, a container or an integer too large for a float is not. This is the one check of
-    every scalar setting (``SimConfig``, ``Uncertainty``, ``TuneConfig``, gains files, ...).
-
-    Raises:
-      ValueError: ``"{field}={value!r} {requirement}"``.
-    """
-    if _is_real(value):
-        try:
-            number = float(value)
-        except (OverflowError, ValueError, TypeError):
-            number = math.nan
-        if math.isfinite(number) and (ok is None or ok(number)):
-            return number
-    raise ValueError(f"{field}={show_value(value)} {requirement}")
-
-
-def check_int(
-    field: str,
-    value,
-    requirement: str = "must be an integer",
-    low: int | None = None,
-    high: int | None = None,
-) -> int:
-    """``value`` as an int if it is a Python or NumPy integer (not a bool, not a float) in
-    ``[low, high]``.
-
-    Raises:
-      ValueError: ``"{field}={value!r} {requirement}"``.
-    """
-    if isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_)):
-        number = int(value)
-        if (low is None or number >= low) and (high is None or number <= high):
-            return number
-    raise ValueError(f"{field}={show_value(value)} {requirement}")
-
-
-def check_bool(field: str, value) -> bool:
-    """``value`` if it is a bool (a Python or NumPy bool; not a string such as ``"no"``, not
-    0 or 1).
-
-    Raises:
-      ValueError: ``"{field}={value!r} must be true or false"``.
-    """
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    raise ValueError(f"{field}={show_value(value)} must be true or false (a bool)")
 
 
 def _is_traced(leaf) -> bool:

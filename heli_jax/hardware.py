@@ -45,6 +45,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
+from heli_jax.checks import is_finite_real
+
 __all__ = [
     "Hardware",
     "SensorState",
@@ -61,14 +63,7 @@ AERO_ENCODER_COUNTS = 2048
 """Counts per revolution of the Quanser AERO's pitch and yaw encoders."""
 
 
-def _finite(value) -> bool:
-    """A finite real number (not a bool, a string or a huge integer)."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
-        return False
-    try:
-        return math.isfinite(value)
-    except OverflowError:
-        return False
+_finite = is_finite_real  # a finite real number: not a bool, a string or a huge integer
 
 
 def _pair(name: str, value) -> tuple[float, float]:

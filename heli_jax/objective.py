@@ -30,6 +30,7 @@ import math
 import jax.numpy as jnp
 
 from heli_jax.batch import Summary
+from heli_jax.checks import check_real
 
 __all__ = ["CostWeights", "run_cost", "aggregate", "describe", "AGGREGATES"]
 
@@ -70,12 +71,6 @@ class CostWeights:
     u_ref: float = 24.0
 
     def __post_init__(self):
-        def real(value) -> bool:
-            """A real number (not a bool) that converts to a float."""
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                return False
-            return isinstance(value, float) or abs(value) < 2**1000
-
         for name in (
             "tracking",
             "effort",
@@ -85,21 +80,27 @@ class CostWeights:
             "violation",
             "mean_weight",
         ):
-            value = getattr(self, name)
-            if not (real(value) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"weights.{name}={value!r} must be a non-negative number")
+            check_real(
+                f"weights.{name}",
+                getattr(self, name),
+                "must be a non-negative number",
+                lambda v: v >= 0,
+            )
         if not isinstance(self.aggregate, str) or self.aggregate not in AGGREGATES:
             raise ValueError(
                 f"weights.aggregate={self.aggregate!r} is unknown; choose one of {AGGREGATES}"
             )
         for name, lo, hi in (("bound_margin", 0.0, 1.0), ("beta", 0.0, 1.0)):
-            value = getattr(self, name)
-            if not (real(value) and lo < value < hi):
-                raise ValueError(f"weights.{name}={value!r} must lie in ({lo:g}, {hi:g})")
+            check_real(
+                f"weights.{name}",
+                getattr(self, name),
+                f"must lie in ({lo:g}, {hi:g})",
+                lambda v, lo=lo, hi=hi: lo < v < hi,
+            )
         for name in ("tau", "u_ref"):
-            value = getattr(self, name)
-            if not (real(value) and math.isfinite(value) and value > 0):
-                raise ValueError(f"weights.{name}={value!r} must be a positive number")
+            check_real(
+                f"weights.{name}", getattr(self, name), "must be a positive number", lambda v: v > 0
+            )
 
 
 def run_cost(summary: Summary, q, u_max: float | None, t_final: float, weights: CostWeights):
