@@ -54,11 +54,7 @@ def save_gains(
     if info is not None and not isinstance(info, dict):
         raise ValueError(f"info must be a dict or None, got {type(info).__name__}")
     obj = resolve_controller(controller)
-    if not isinstance(gains, obj.gains_type):
-        raise ValueError(
-            f"gains must be a {obj.gains_type.__name__} for controller {obj.name!r}, "
-            f"got {type(gains).__name__}"
-        )
+    obj.check_gains(gains)
     doc = {
         "controller": controller if isinstance(controller, str) else spec_of(obj),
         "type": type(gains).__name__,

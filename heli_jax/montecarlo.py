@@ -110,12 +110,7 @@ def _check_args(seed, n_runs, chunk_size, n_record, gains, cfg, devices=None):
         raise ValueError(f"devices={given!r} must be None or a non-empty list of JAX devices")
     if not isinstance(cfg, SimConfig):
         raise ValueError(f"cfg must be a SimConfig, got {type(cfg).__name__}")
-    kind = cfg.controller.gains_type
-    if not isinstance(gains, kind):
-        raise ValueError(
-            f"gains must be a {kind.__name__} for controller {cfg.controller.name!r}, "
-            f"got {type(gains).__name__}"
-        )
+    cfg.controller.check_gains(gains)
     return devices
 
 

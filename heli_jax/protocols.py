@@ -101,6 +101,14 @@ class Controller:
         """The type of this controller's gains (that of ``default_gains()``)."""
         return type(self.default_gains())
 
+    def check_gains(self, gains) -> None:
+        """Raise ``ValueError`` unless ``gains`` is of this controller's gains type."""
+        if not isinstance(gains, self.gains_type):
+            raise ValueError(
+                f"gains must be a {self.gains_type.__name__} for controller {self.name!r}, "
+                f"got {type(gains).__name__}"
+            )
+
     def __repr__(self) -> str:
         return f"Controller({self.name!r})"
 

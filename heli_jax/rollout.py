@@ -156,12 +156,7 @@ def prepare_inputs(
     hysteresis = HysteresisParams() if hysteresis is None else hysteresis
     reference = SineReference() if reference is None else reference
     x0 = np.zeros(batch_shape + (4,)) if x0 is None else x0
-    kind = controller.gains_type
-    if not isinstance(gains, kind):
-        raise ValueError(
-            f"gains must be a {kind.__name__} for controller {controller.name!r}, "
-            f"got {type(gains).__name__}"
-        )
+    controller.check_gains(gains)
     for name, value, kind in (
         ("plant", plant, type(plant_model.params)),
         ("model", model, PlantParams),
