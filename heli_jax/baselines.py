@@ -91,6 +91,8 @@ class LQRGains(NamedTuple):
     """(2,) command at the operating point (V)."""
     q: ArrayLike = _Q_BOUND
     """(2,) output bounds on |z1| for the violation flag (rad)."""
+    rate_cutoff: ArrayLike = 0.0
+    """(2,) cut-off (Hz) of the rate estimator, as ``Gains.rate_cutoff`` (0: the loop's)."""
 
 
 class PDGains(NamedTuple):
@@ -104,6 +106,8 @@ class PDGains(NamedTuple):
     """Nominal actuator slope c (V/V)."""
     q: ArrayLike = _Q_BOUND
     """(2,) output bounds on |z1| for the violation flag (rad)."""
+    rate_cutoff: ArrayLike = 0.0
+    """(2,) cut-off (Hz) of the rate estimator, as ``Gains.rate_cutoff`` (0: the loop's)."""
 
 
 class SMCGains(NamedTuple):
@@ -121,6 +125,8 @@ class SMCGains(NamedTuple):
     """Nominal actuator slope c (V/V)."""
     q: ArrayLike = _Q_BOUND
     """(2,) output bounds on |z1| for the violation flag (rad)."""
+    rate_cutoff: ArrayLike = 0.0
+    """(2,) cut-off (Hz) of the rate estimator, as ``Gains.rate_cutoff`` (0: the loop's)."""
 
 
 class LQRState(NamedTuple):
@@ -252,14 +258,15 @@ _VEC = ((), (2,))
 _POSITIVE = (lambda v: v > 0, "must be positive")
 _NON_NEGATIVE = (lambda v: v >= 0, "must be non-negative")
 _BOUND = (lambda v: v > 0, "must be positive (rad)")
+_CUTOFF = (lambda v: v >= 0, "must be non-negative (Hz; 0: the loop's cut-off)")
 
 LQR = Controller(
     name="lqr",
     init=lambda gains, dtype: LQRState(xi=jnp.zeros(2, dtype)),
     law=_baseline_law(lqr_law),
     default_gains=lqr_gains,
-    shapes={"K": ((2, 6),), "u0": ((2,),), "q": _VEC},
-    rules={"q": _BOUND},
+    shapes={"K": ((2, 6),), "u0": ((2,),), "q": _VEC, "rate_cutoff": _VEC},
+    rules={"q": _BOUND, "rate_cutoff": _CUTOFF},
     free=("K", "u0"),
 )
 """LQR with integral action (``LQRGains``; default ``lqr_gains()``)."""
@@ -269,8 +276,14 @@ PD = Controller(
     init=lambda gains, dtype: (),
     law=_baseline_law(pd_law),
     default_gains=PDGains,
-    shapes={"Kp": _VEC, "Kd": _VEC, "actuator_gain": ((),), "q": _VEC},
-    rules={"Kp": _POSITIVE, "Kd": _NON_NEGATIVE, "actuator_gain": _POSITIVE, "q": _BOUND},
+    shapes={"Kp": _VEC, "Kd": _VEC, "actuator_gain": ((),), "q": _VEC, "rate_cutoff": _VEC},
+    rules={
+        "Kp": _POSITIVE,
+        "Kd": _NON_NEGATIVE,
+        "actuator_gain": _POSITIVE,
+        "q": _BOUND,
+        "rate_cutoff": _CUTOFF,
+    },
 )
 """PD with gravity compensation (``PDGains``)."""
 
@@ -286,6 +299,7 @@ SMC = Controller(
         "boundary": _VEC,
         "actuator_gain": ((),),
         "q": _VEC,
+        "rate_cutoff": _VEC,
     },
     rules={
         "lam": _POSITIVE,
@@ -294,6 +308,7 @@ SMC = Controller(
         "boundary": _POSITIVE,
         "actuator_gain": _POSITIVE,
         "q": _BOUND,
+        "rate_cutoff": _CUTOFF,
     },
 )
 """Boundary-layer sliding-mode control (``SMCGains``)."""

@@ -106,9 +106,14 @@ class Gains(NamedTuple):
     """*gap* Initial value of omega_hat (estimate of 1/p_d)."""
     varpi_hat0: ArrayLike = 0.0
     """*gap* Initial value of varpi_hat."""
+    rate_cutoff: ArrayLike = 0.0
+    """Cut-off f_c (Hz), per axis, of the controller's filtered-derivative rate estimator where the
+    loop estimates the rates (``Hardware.velocity_cutoff`` set; ``heli_jax.hardware``);
+    0: the loop's ``Hardware.velocity_cutoff``. Unused with measured rates. Not in the
+    paper (its Section IV measures the rates); a design constant of a rig's controller."""
 
 
-VECTOR_GAINS = ("k", "K2", "q")
+VECTOR_GAINS = ("k", "K2", "q", "rate_cutoff")
 """Fields of ``Gains`` that are (2,) per axis; the others are scalars."""
 
 
@@ -274,6 +279,7 @@ GAIN_RULES = {
     "b1": _POSITIVE,
     "rbf_width": _POSITIVE,
     "gamma": _NON_NEGATIVE,
+    "rate_cutoff": (lambda v: v >= 0, "must be non-negative (Hz; 0: the loop's cut-off)"),
 }
 """Value rules of the ``Gains`` fields (checked before anything is traced)."""
 

@@ -18,7 +18,8 @@ rates              measured ``x2_k`` (+ ``N(0, rate_noise^2)``), or, with
                    measured angles (below)
 =================  ==============================================================
 
-Filtered derivative. The continuous filter ``s w_c / (s + w_c)``, ``w_c = 2 pi f_c``, is
+Filtered derivative (cut-off ``Hardware.velocity_cutoff``, or the controller's own
+``gains.rate_cutoff`` where positive). The continuous filter ``s w_c / (s + w_c)``, ``w_c = 2 pi f_c``, is
 discretised as a first-order low-pass with matched pole ``a = exp(-w_c dt)`` acting on the
 backward difference, ``v_k = a v_{k-1} + (1 - a) (y_k - y_{k-1}) / dt``. A ramp of slope
 ``r`` gives ``v_k -> r``; a one-count step gives ``(1 - a) delta / dt`` decaying by ``a``
@@ -87,7 +88,10 @@ class Hardware:
       encoder_counts: counts per revolution of the angle encoders (the AERO's 2048), or
         ``None`` for exact angles.
       velocity_cutoff: cut-off frequency ``f_c`` (Hz) of the filtered derivative that
-        estimates the rates from the measured angles, or ``None`` for measured rates.
+        estimates the rates from the measured angles, or ``None`` for measured rates. A
+        controller whose gains carry a positive ``rate_cutoff`` (every built-in's may)
+        runs its filter at that cut-off instead: on a rig the filter is part of the
+        controller, and its cut-off is then a traced, tunable gain.
       angle_noise: standard deviation of the additive angle noise (rad), >= 0.
       rate_noise: standard deviation of the additive noise on measured rates (rad/s), >= 0;
         only with ``velocity_cutoff=None`` (estimated rates carry the angle noise instead).
@@ -190,9 +194,15 @@ def quantise(angle, counts: int):
     return _round_to_grid(angle, jnp.asarray(2.0 * np.pi / counts, angle.dtype))
 
 
-def filter_coefficient(cutoff_hz: float, dt: float) -> float:
-    """Pole ``a = exp(-2 pi f_c dt)`` of the discretised ``s w_c / (s + w_c)``."""
-    return math.exp(-2.0 * math.pi * cutoff_hz * dt)
+def filter_coefficient(cutoff_hz, dt):
+    """Pole ``a = exp(-2 pi f_c dt)`` of the discretised ``s w_c / (s + w_c)``.
+
+    A Python float for float arguments (the static ``Hardware.velocity_cutoff``); an
+    array, traceable and differentiable, for array ones (a controller's ``rate_cutoff``).
+    """
+    if isinstance(cutoff_hz, (int, float)) and isinstance(dt, (int, float)):
+        return math.exp(-2.0 * math.pi * cutoff_hz * dt)
+    return jnp.exp(-2.0 * np.pi * cutoff_hz * dt)
 
 
 def filtered_derivative(y, state: SensorState, a, dt):

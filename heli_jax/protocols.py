@@ -65,7 +65,10 @@ class Controller:
       fixed: fields the tuner never changes (the output bound ``q`` is the specification).
 
     The output bound the rollout enforces, ``|z1_i| < q_i``, is ``gains.q`` when the gains
-    have a ``q`` field and ``DEFAULT_BOUND`` otherwise.
+    have a ``q`` field and ``DEFAULT_BOUND`` otherwise. Where the loop estimates the rates
+    (``Hardware.velocity_cutoff`` set), a gains field ``rate_cutoff`` (Hz, scalar or per
+    axis) that is positive sets the filter's cut-off instead (0: the loop's); it is traced
+    like any gain, so a tuner can tune it (``heli_jax.hardware``).
     """
 
     name: str

@@ -471,6 +471,9 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
     pole = None
     if hw.velocity_cutoff is not None:
         pole = jnp.asarray(filter_coefficient(hw.velocity_cutoff, cfg.dt), dtype)
+        own = getattr(gains, "rate_cutoff", None)  # the controller's own cut-off (traced)
+        if own is not None:
+            pole = jnp.where(own > 0, filter_coefficient(own, dt), pole)
 
     def init(x0) -> LoopState:
         zeros2 = jnp.zeros(2, dtype)

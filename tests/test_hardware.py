@@ -147,6 +147,45 @@ def test_rollout_rates_are_the_filtered_derivative_of_the_encoder_angles():
     np.testing.assert_allclose(traj.z1, np.asarray(traj.x)[:, :2] - x_d, rtol=0, atol=1e-15)  # true
 
 
+def test_the_controllers_own_rate_cutoff_sets_the_filter_per_axis():
+    """``PDGains.rate_cutoff`` (30 / 12 Hz) overrides the loop's 80 Hz: the rates the
+    controller used equal a NumPy filter with those poles; 0 keeps the loop's cut-off."""
+    hw = hj.Hardware(encoder_counts=2048, velocity_cutoff=80.0)
+    cfg = hj.SimConfig(t_final=1.0, dt=2e-3, controller="pd", u_max=24.0, hardware=hw)
+    for own, cutoff in ((np.array([30.0, 12.0]), np.array([30.0, 12.0])), (0.0, 80.0)):
+        traj = hj.simulate(hj.PDGains(rate_cutoff=own), cfg)
+        y = np.round(np.asarray(traj.x)[:, :2] / DELTA) * DELTA
+        a = np.exp(-2 * np.pi * cutoff * 2e-3)
+        v, prev, want = np.zeros(2), y[0], []
+        for yk in y:
+            v = a * v + (1 - a) * (yk - prev) / 2e-3
+            prev = yk
+            want.append(v)
+        xd_dot = np.array([ref.sine_reference()(t)[1] for t in np.asarray(traj.t)])
+        rates = np.asarray(traj.z2) + xd_dot
+        np.testing.assert_allclose(rates, np.array(want), rtol=1e-9, atol=1e-9)
+
+
+def test_gradient_with_respect_to_the_rate_cutoff_matches_finite_differences():
+    cfg = hj.preset("hardware", t_final=0.3, controller="proposed")
+    # no quantisation (its straight-through derivative is not that of the rounded loop)
+    hw = dataclasses.replace(cfg.hardware, angle_noise=0.0, encoder_counts=None)
+    cfg = dataclasses.replace(cfg, hardware=hw)
+
+    def cost(rc):
+        traj = hj.simulate(hj.Gains(rate_cutoff=rc), cfg)
+        return jnp.sum(traj.z1**2) + 1e-4 * jnp.sum(traj.u**2)
+
+    rc = jnp.array([40.0, 25.0])
+    grad = jax.grad(cost)(rc)
+    h = 1e-4
+    for i in range(2):
+        e = jnp.zeros(2).at[i].set(h)
+        fd = (cost(rc + e) - cost(rc - e)) / (2 * h)
+        assert float(grad[i]) == pytest.approx(float(fd), rel=1e-4, abs=1e-12)
+    assert np.all(np.asarray(grad) != 0)
+
+
 @pytest.mark.parametrize("controller", ["proposed", "lqr"])
 def test_hardware_preset_with_every_effect_off_is_the_ideal_loop(controller):
     gains = hj.default_gains(controller)
