@@ -19,6 +19,8 @@ from heli_jax.montecarlo import monte_carlo
 from heli_jax.objective import CostWeights
 from heli_jax.outputs import to_jsonable
 from heli_jax.tuning import Parametrisation, TuneConfig, tune
+from heli_jax.tuning.loop import _optimiser
+from heli_jax.tuning.state import _load_state
 
 SEED, N_RUNS, CHUNK = 3, 48, 16  # 3 chunks of 16 runs
 CFG = hj.SimConfig(t_final=0.05)
@@ -360,9 +362,9 @@ def test_bad_state_is_named_and_the_previous_state_used(tuned, tmp_path, capsys,
         assert "; resuming from state.prev.npz (before step 1)" in err[0]
         _assert_same_results(folder, full)
     else:
-        loaded = tuning._load_state(
+        loaded = _load_state(
             state,
-            tuning._optimiser(TUNE).init(TUNE.parametrisation.init(TUNE.initial)),
+            _optimiser(TUNE).init(TUNE.parametrisation.init(TUNE.initial)),
             TUNE.parametrisation,
             to_jsonable(TUNE),
         )

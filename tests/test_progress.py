@@ -8,8 +8,9 @@ import shutil
 
 import pytest
 
-from heli_jax import progress, tuning
+from heli_jax import progress
 from heli_jax.cli import main
+from heli_jax.tuning.loop import _print_progress
 
 
 class _Clock:
@@ -103,7 +104,7 @@ def test_tune_progress_lines(clock, capsys):
     for row, now in zip(rows, (4.0, 4.5, 5.0, 5.2), strict=True):
         clock.now = now
         history.append(row)
-        tuning._print_progress(row, steps, 0, history)
+        _print_progress(row, steps, 0, history)
     out, err = capsys.readouterr()
     assert out == ""
     assert err.splitlines() == [

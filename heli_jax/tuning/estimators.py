@@ -1,0 +1,218 @@
+"""The objective and its gradient estimators (described in the ``heli_jax.tuning``
+docstring): ``Objective``, the jitted aggregate cost of a batch of scenarios and its
+gradient (reverse or forward mode per run, or the smoothing estimator from antithetic
+pairs), with ``combine_run_gradients`` (per-run weighting, clipping and dropping),
+``smoothing_directions`` and ``smoothed_run_gradients``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from heli_jax.batch import summary_rollout
+from heli_jax.objective import CostWeights, aggregate, run_cost
+from heli_jax.plant import AERO
+from heli_jax.reference import SineReference
+from heli_jax.rollout import output_bound, prepare_inputs
+from heli_jax.tuning.config import TuneConfig
+from heli_jax.uncertainty import sample_scenarios, scenario_noise_keys
+
+
+def combine_run_gradients(costs, grads: dict, weights: CostWeights, per_run_clip):
+    """The aggregate's gradient from per-run costs (n,) and gradients (leaves (n, ...)).
+
+    ``sum_i w_i c_i g_i`` with ``w = d aggregate / d costs`` and ``c_i`` = 0 for a
+    non-finite g_i, ``min(1, L / |g_i|)`` with ``L = per_run_clip * median_j |g_j|``
+    (median over the finite ones), 1 without clipping.
+
+    Returns:
+      ``(gradient, info)``; ``info`` holds ``costs``, ``grad_norms`` (n,) before
+      clipping, ``n_clipped`` and ``n_dropped``.
+    """
+    w = jax.grad(aggregate)(costs, weights)
+    norms = jnp.sqrt(sum(jnp.sum(g.reshape(g.shape[0], -1) ** 2, axis=1) for g in grads.values()))
+    finite = jnp.isfinite(norms)
+    limit = jnp.inf
+    if per_run_clip is not None:
+        limit = per_run_clip * jnp.nanmedian(jnp.where(finite, norms, jnp.nan))
+    clipped = finite & (norms > limit)
+    scale = jnp.where(clipped, limit / jnp.where(clipped, norms, 1.0), jnp.where(finite, 1.0, 0.0))
+    coef = w * scale
+    total = {
+        name: jnp.tensordot(coef, jnp.where(_column(finite, g.ndim), g, 0.0), axes=1)
+        for name, g in grads.items()
+    }
+    info = {
+        "costs": costs,
+        "grad_norms": norms,
+        "n_clipped": jnp.sum(clipped),
+        "n_dropped": jnp.sum(~finite),
+    }
+    return total, info
+
+
+def _column(mask, ndim: int):
+    return mask.reshape((-1,) + (1,) * (ndim - 1))
+
+
+def smoothing_directions(key, theta: dict, n: int) -> dict:
+    """n standard normal directions in theta's space: leaves (n, ...) shaped as theta's."""
+    names = sorted(theta)
+    keys = jax.random.split(key, len(names))
+    return {
+        name: jax.random.normal(k, (n,) + jnp.shape(theta[name]), jnp.result_type(theta[name]))
+        for name, k in zip(names, keys, strict=True)
+    }
+
+
+def smoothed_run_gradients(costs_plus, costs_minus, directions: dict, sigma: float):
+    """Per-scenario gradient estimates of the Gaussian-smoothed cost, from antithetic pairs.
+
+    For scenario j with direction ``eps_j ~ N(0, I)``, ``J_j^+- = J_j(theta +- sigma eps_j)``
+    give ``g_j = (J_j^+ - J_j^-) / (2 sigma) eps_j``, an unbiased estimate of the gradient of
+    the smoothed cost ``E_eps J_j(theta + sigma eps)`` (Nesterov & Spokoiny, 2017), which
+    exists however rough J_j is; for a smooth J_j it is ``eps_j eps_j^T grad J_j + O(sigma^2)``.
+
+    Args:
+      costs_plus, costs_minus: (n,) costs at ``theta + sigma eps_j`` and ``theta - sigma eps_j``.
+      directions: leaves (n, ...), the ``eps_j`` (``smoothing_directions``).
+      sigma: perturbation size > 0 (theta units).
+
+    Returns:
+      ``(costs, grads)``: the pair means (n,), an O(sigma^2) estimate of the smoothed cost,
+      and the estimates ``g_j`` (leaves shaped as ``directions``).
+    """
+    slope = (costs_plus - costs_minus) / (2.0 * sigma)
+    grads = {name: _column(slope, e.ndim) * e for name, e in directions.items()}
+    return (costs_plus + costs_minus) / 2.0, grads
+
+
+class Objective:
+    """The tuning objective on scenarios, as jitted functions of theta.
+
+    ``value(theta, seed, indices)`` returns ``(aggregate, per-run costs, Summary)``;
+    ``value_and_grad(theta, seed, indices, step)`` returns ``(aggregate, gradient, info)``
+    with the estimator of the module docstring (``info``: per-run costs, per-run
+    gradient norms before clipping, the number of dropped non-finite gradients); in
+    ``"smoothing"`` mode the aggregate and costs are those of the antithetic pairs' means,
+    and ``info["directions"]`` holds the directions, drawn from ``(seed, step)``.
+    ``run_steps(n)`` counts the simulated run-steps of n runs (the compute unit of the
+    tuner comparison);
+    ``gradient_run_steps(n)`` those of one ``value_and_grad`` on n scenarios (2n runs
+    in ``"smoothing"`` mode).
+    """
+
+    def __init__(self, config: TuneConfig, reference=None, model=None):
+        self.config = config
+        self.reference = SineReference() if reference is None else reference
+        self.model = model
+        cfg = config.sim
+        self._x_d0 = np.asarray(self.reference(0.0)[0])
+        base, _, model_p, _, _, ref_p = prepare_inputs(
+            config.initial, cfg, None, model, None, None, self.reference, record=False
+        )
+        self._base, self._model, self._ref = base, model_p, ref_p
+        self._q = output_bound(base)
+        self._plant = model if cfg.plant_model is AERO else cfg.plant_model.params
+        self._uncertainty = config.uncertainty.for_plant(cfg.plant_model)
+        checkpoint_every, truncate_every = config.blocks()
+        param, weights = config.parametrisation, config.weights
+
+        def one_cost(theta, plant, hysteresis, x0, key, options):
+            gains = param.gains(theta, self._base)
+            gains = gains._replace(
+                **{f: jnp.asarray(getattr(gains, f), cfg.dtype) for f in param.names}
+            )
+            summary = summary_rollout(
+                cfg, gains, plant, self._model, hysteresis, x0, self._ref, key, **options
+            )
+            return run_cost(summary, self._q, cfg.u_max, cfg.t_final, weights), summary
+
+        grad_options = {"checkpoint_every": checkpoint_every, "truncate_every": truncate_every}
+
+        def value(theta, plant, hysteresis, x0, key):
+            costs, summary = jax.vmap(one_cost, (None, 0, 0, 0, 0, None))(
+                theta, plant, hysteresis, x0, key, {}
+            )
+            return aggregate(costs, weights), costs, summary
+
+        def per_run(theta, plant, hysteresis, x0, key):
+            def cost(th):
+                return one_cost(th, plant, hysteresis, x0, key, grad_options)[0]
+
+            if config.grad_mode == "reverse":
+                return jax.value_and_grad(cost)(theta)
+            jac, value = jax.jacfwd(lambda th: (cost(th),) * 2, has_aux=True)(theta)
+            return value, jac
+
+        def smoothed(theta, directions_key, plant, hysteresis, x0, key):
+            n, sigma = x0.shape[0], config.smoothing_sigma
+            eps = smoothing_directions(directions_key, theta, n)
+            pairs = {
+                k: jnp.concatenate([theta[k] + sigma * e, theta[k] - sigma * e])
+                for k, e in eps.items()
+            }
+            twice = jax.tree.map(lambda a: jnp.concatenate([a, a]), (plant, hysteresis, x0, key))
+            costs = jax.vmap(one_cost, (0, 0, 0, 0, 0, None))(pairs, *twice, {})[0]
+            costs, grads = smoothed_run_gradients(costs[:n], costs[n:], eps, sigma)
+            total, info = combine_run_gradients(costs, grads, weights, config.per_run_clip)
+            return aggregate(costs, weights), total, info | {"directions": eps}
+
+        def value_and_grad(theta, plant, hysteresis, x0, key):
+            costs, grads = jax.lax.map(
+                lambda run: per_run(theta, *run),
+                (plant, hysteresis, x0, key),
+                batch_size=min(config.grad_group, len(x0)),
+            )
+            total, info = combine_run_gradients(costs, grads, weights, config.per_run_clip)
+            return aggregate(costs, weights), total, info
+
+        self._value = jax.jit(value)
+        self._value_and_grad = jax.jit(value_and_grad)
+        self._smoothed = jax.jit(smoothed)
+
+    def scenarios(self, seed: int, indices):
+        """Prepared ``(plant, hysteresis, x0, noise keys)`` of scenarios ``indices`` of ``seed``
+        (the keys are None without sensor noise); as ``monte_carlo`` draws them."""
+        cfg = self.config
+        scen = sample_scenarios(
+            seed,
+            indices,
+            self._uncertainty,
+            plant=self._plant,
+            q=np.asarray(self._q),
+            x_d0=self._x_d0,
+            plant_model=cfg.sim.plant_model,
+        )
+        n = len(indices)
+        _, plant, _, hyst, x0, _ = prepare_inputs(
+            cfg.initial,
+            cfg.sim,
+            scen.plant,
+            self.model,
+            scen.hysteresis,
+            scen.x0,
+            self.reference,
+            batch_shape=(n,),
+        )
+        keys = scenario_noise_keys(seed, indices) if cfg.sim.hardware.noisy else None
+        return plant, hyst, x0, keys
+
+    def value(self, theta, seed: int, indices):
+        return self._value(theta, *self.scenarios(seed, indices))
+
+    def value_and_grad(self, theta, seed: int, indices, step: int = 0):
+        scenarios = self.scenarios(seed, indices)
+        if self.config.grad_mode == "smoothing":
+            key = jax.random.fold_in(jax.random.split(jax.random.key(seed))[1], step)
+            return self._smoothed(theta, key, *scenarios)
+        return self._value_and_grad(theta, *scenarios)
+
+    def run_steps(self, n_runs: int) -> int:
+        return n_runs * (self.config.sim.n_steps + 1)
+
+    def gradient_run_steps(self, n_scenarios: int) -> int:
+        pairs = 2 if self.config.grad_mode == "smoothing" else 1
+        return self.run_steps(pairs * n_scenarios)

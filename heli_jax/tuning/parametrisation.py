@@ -1,0 +1,167 @@
+"""The tuned parameters: ``Parametrisation``, the map between unconstrained parameters
+theta and a subset of a controller's gains (a positivity transform above each gain's
+lower bound, so that every iterate satisfies the theorem's condition (51)), with
+``tunable`` (the fields a tuner may change), ``DEFAULT_TUNABLE`` (the paper's design
+constants) and ``POSITIVITY`` (the transforms).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from heli_jax.controller import Gains
+from heli_jax.controllers import resolve_controller
+
+DEFAULT_TUNABLE = (
+    "k",
+    "K2",
+    "Gamma_w",
+    "Gamma_varpi",
+    "Gamma_omega",
+    "eta_w",
+    "eta_varpi",
+    "eta_omega",
+)
+"""The design constants of the paper's Section IV (k and K2 per axis): 10 parameters, the
+default of the paper's controllers; another controller's default is every field it does
+not fix (``tunable``)."""
+
+POSITIVITY = ("log", "softplus")
+
+
+def tunable(controller) -> tuple[str, ...]:
+    """Gains fields of ``controller`` a tuner may change: all but its ``fixed`` ones (the
+    output bound ``q`` by default: it is the specification)."""
+    obj = resolve_controller(controller)
+    return tuple(f for f in obj.gains_type._fields if f not in obj.fixed)
+
+
+@dataclasses.dataclass(frozen=True)
+class Parametrisation:
+    """Unconstrained parameters theta for a subset of a controller's gains.
+
+    ``gain = lower + exp(theta)`` (``"log"``) or ``lower + softplus(theta)``
+    (``"softplus"``), with ``lower`` the controller's ``Controller.lower`` bound (1/2 for
+    the paper's K2, theorem (51)) and 0 otherwise; a field in ``Controller.free`` (the
+    paper's ``varpi_hat0``, the LQR's gain matrix ``K`` and ``u0``) is unconstrained
+    (``gain = theta``). A per-axis field (k, K2) gets one parameter per axis, an array
+    field (the LQR's ``K``) one per entry.
+
+    Attributes:
+      names: the tuned fields, in order; ``None``: ``DEFAULT_TUNABLE`` for the paper's
+        controllers, every ``tunable`` field for another.
+      positivity: ``"log"`` or ``"softplus"``.
+      controller: whose gains (a ``Controller`` or its name; stored as the object).
+    """
+
+    names: tuple[str, ...] | None = None
+    positivity: str = "log"
+    controller: object = "proposed"
+
+    def __post_init__(self):
+        obj = resolve_controller(self.controller, "tunable.controller")
+        object.__setattr__(self, "controller", obj)
+        allowed = tunable(obj)
+        if self.names is None:
+            paper = obj.gains_type is Gains
+            names = DEFAULT_TUNABLE if paper else allowed
+        elif not isinstance(self.names, (list, tuple)) or not all(
+            isinstance(n, str) for n in self.names
+        ):
+            raise ValueError(f"tunable names={self.names!r} must be a list of gain names")
+        else:
+            names = tuple(self.names)
+        object.__setattr__(self, "names", names)
+        if not names:
+            raise ValueError("tunable is empty; name at least one gain")
+        for name in names:
+            if name in obj.fixed:
+                raise ValueError(
+                    f"tunable gain {name!r} is fixed for controller {obj.name!r} (the output "
+                    "bound q is the specification, not a design gain)"
+                )
+            if name not in allowed:
+                raise ValueError(
+                    f"tunable gain {name!r} is unknown for controller {obj.name!r}; "
+                    f"choose from {list(allowed)}"
+                )
+        if len(set(names)) != len(names):
+            raise ValueError(f"tunable={list(names)} names a gain twice")
+        if self.positivity not in POSITIVITY:
+            raise ValueError(f"positivity={self.positivity!r} must be one of {POSITIVITY}")
+        defaults = obj.default_gains()  # once: the LQR's default is a Riccati solve
+        shapes = {n: (2,) if n in obj.per_axis else np.shape(getattr(defaults, n)) for n in names}
+        object.__setattr__(self, "_shapes", shapes)  # derived, not a field (eq, hash, repr)
+
+    def shape(self, name: str) -> tuple[int, ...]:
+        """Shape of the parameter of tuned field ``name``: (2,) per axis, else the default's."""
+        return self._shapes[name]
+
+    def _forward(self, name, theta):
+        if name in self.controller.free:
+            return theta
+        pos = jnp.exp(theta) if self.positivity == "log" else jax.nn.softplus(theta)
+        return self.controller.lower.get(name, 0.0) + pos
+
+    def init(self, gains) -> dict:
+        """theta of ``gains`` (a dict name -> float64 array of ``shape(name)``).
+
+        Raises:
+          ValueError: a tuned gain at or below its lower bound (non-positive, or K2 <= 1/2).
+        """
+        theta = {}
+        for name in self.names:
+            value = np.broadcast_to(np.asarray(getattr(gains, name), float), self.shape(name))
+            value = value.copy()
+            if name in self.controller.free:
+                theta[name] = jnp.asarray(value)
+                continue
+            lower = self.controller.lower.get(name, 0.0)
+            excess = value - lower
+            if not np.all(np.isfinite(value)) or np.any(excess <= 0):
+                bound = "1/2 (theorem (51))" if name == "K2" and lower == 0.5 else f"{lower:g}"
+                raise ValueError(
+                    f"initial gain {name}={value.tolist()} must be finite and above {bound}"
+                )
+            inverse = (
+                np.log(excess) if self.positivity == "log" else excess + np.log(-np.expm1(-excess))
+            )
+            theta[name] = jnp.asarray(inverse)
+        return theta
+
+    def gains(self, theta: dict, base):
+        """``base`` with the tuned fields replaced by their values at ``theta``."""
+        return base._replace(**{n: self._forward(n, theta[n]) for n in self.names})
+
+    def flatten(self, theta: dict) -> np.ndarray:
+        """theta as one flat float64 vector, in the order of ``labels()``."""
+        return np.concatenate([np.ravel(np.asarray(theta[n], float)) for n in self.names])
+
+    def unflatten(self, vector) -> dict:
+        """The inverse of ``flatten``."""
+        theta, i = {}, 0
+        for name in self.names:
+            shape = self.shape(name)
+            size = math.prod(shape)
+            chunk = np.asarray(vector[i : i + size], float)
+            theta[name] = jnp.asarray(chunk.reshape(shape))
+            i += size
+        return theta
+
+    def labels(self) -> list[str]:
+        """One label per scalar parameter: ``k_pitch``, ``k_yaw``, ``Gamma_w``, ``K[0,3]``..."""
+        out = []
+        for name in self.names:
+            shape = self.shape(name)
+            if name in self.controller.per_axis:
+                out += [f"{name}_pitch", f"{name}_yaw"]
+            elif shape == ():
+                out.append(name)
+            else:
+                out += [f"{name}[{','.join(map(str, i))}]" for i in np.ndindex(*shape)]
+        return out
