@@ -20,11 +20,12 @@ rates              measured ``x2_k`` (+ ``N(0, rate_noise^2)``), or, with
 
 Filtered derivative (cut-off ``Hardware.velocity_cutoff``, or the controller's own
 ``gains.rate_cutoff`` where positive). The continuous filter ``s w_c / (s + w_c)``,
-``w_c = 2 pi f_c``, is discretised as a first-order low-pass with matched pole ``a =
-exp(-w_c dt)`` acting on the backward difference, ``v_k = a v_{k-1} + (1 - a) (y_k -
-y_{k-1}) / dt``. A ramp of slope ``r`` gives ``v_k -> r``; a one-count step gives ``(1 -
-a) delta / dt`` decaying by ``a`` per sample. It starts at ``v_0 = 0`` with ``y_{-1} =
-y_0`` (the rates are unknown at power-up).
+``w_c = 2 pi f_c``, is discretised as a first-order low-pass with matched pole
+``a = exp(-w_c dt)`` acting on the backward difference,
+``v_k = a v_{k-1} + (1 - a) (y_k - y_{k-1}) / dt``. A ramp of slope ``r`` gives
+``v_k -> r``; a one-count step gives ``(1 - a) delta / dt`` decaying by ``a`` per
+sample. It starts at ``v_0 = 0`` with ``y_{-1} = y_0`` (the rates are unknown at
+power-up).
 
 Computation delay. With ``delay=True`` the command computed from the samples of ``t_k``
 is applied over ``[t_{k+1}, t_{k+2})`` (one sample of latency); the command applied over
