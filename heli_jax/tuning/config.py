@@ -12,6 +12,8 @@ import os
 import tomllib
 from pathlib import Path
 
+import numpy as np
+
 from heli_jax.config import (
     MAX_STEPS,
     PRESETS,
@@ -31,7 +33,8 @@ from heli_jax.uncertainty import Uncertainty
 
 _OPTIMISERS = ("adam", "sgd")
 _SCHEDULES = ("constant", "cosine")
-_MODES = ("reverse", "forward", "smoothing")
+_MODES = ("reverse", "forward", "smoothing", "blend")
+_PATHWISE = ("reverse", "blend")  # modes that run reverse mode (checkpointed, truncatable)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,15 +62,23 @@ class TuneConfig:
         limit, where the paper's loop can fall into a period-2 oscillation between the
         limits and the exact gradient of a 20 s cost reaches 1e19 to 1e145 or inf
         (docs/tuning.md); ``"reverse"`` is the better estimator in the smooth loop without
-        a voltage limit (``u_max=None``, ``tuning/configs/ideal.toml``).
-      checkpoint_every: periods per checkpointed block in reverse mode; None picks
+        a voltage limit (``u_max=None``, ``tuning/configs/ideal.toml``). ``"blend"``: per
+        scenario, the reverse-mode gradient at ``theta + sigma eps_j`` and the antithetic
+        estimate of the same pair, mixed by their empirical variances (``blend_confidence``;
+        ``estimators.blend_run_gradients``): the exact gradient where it is informative,
+        the smoothing estimate where it is not.
+      checkpoint_every: periods per checkpointed block in reverse (and blend) mode; None picks
         ~sqrt(n_steps); 0 disables checkpointing.
-      truncate: truncated-backpropagation window (s), None for the full horizon.
+      truncate: truncated-backpropagation window (s), None for the full horizon (reverse
+        and blend modes).
       per_run_clip: largest norm of one run's gradient, as a multiple of the median over
         the batch (scale-free; None: no clipping); with ``"smoothing"``, of one
         scenario's estimate.
       smoothing_sigma: standard deviation of the perturbation of theta in
-        ``"smoothing"`` mode (for ``"log"`` positivity, 0.1 ~ 10% per gain).
+        ``"smoothing"`` and ``"blend"`` modes (for ``"log"`` positivity, 0.1 ~ 10% per gain).
+      blend_confidence: ``"blend"`` mode: the pathwise gradient's weight is shrunk when the
+        two estimates' means differ by more than this many standard errors (a sign that
+        the pathwise one is biased: Suh et al. 2022's robustness check), > 0.
       grad_group: runs differentiated together (vectorised); groups run one after the
         other, so the gradient's memory is that of ``grad_group`` runs whatever
         ``n_train``, and a small group keeps the backward pass in cache (measured:
@@ -93,6 +104,7 @@ class TuneConfig:
     truncate: float | None = None
     per_run_clip: float | None = 10.0
     smoothing_sigma: float = 0.1
+    blend_confidence: float = 2.0
     grad_group: int = 16
     n_train: int = 64
     fresh: bool = True
@@ -125,6 +137,7 @@ class TuneConfig:
                 f"parametrisation is for controller {self.parametrisation.controller.name!r}, "
                 f"the simulation runs {controller.name!r}"
             )
+        self._fill_rate_cutoff()
         for name in ("steps", "n_train", "n_validation", "validate_every", "grad_group"):
             _positive_int(name, getattr(self, name))
         for name in ("n_train", "n_validation"):  # scenario indices are uint32
@@ -148,6 +161,7 @@ class TuneConfig:
         _choice("grad_mode", self.grad_mode, _MODES)
         _positive_float("learning_rate", self.learning_rate)
         _positive_float("smoothing_sigma", self.smoothing_sigma)
+        _positive_float("blend_confidence", self.blend_confidence)
         for name in ("clip_norm", "per_run_clip", "truncate"):
             if getattr(self, name) is not None:
                 _positive_float(name, getattr(self, name))
@@ -164,18 +178,33 @@ class TuneConfig:
                 raise ValueError(
                     f"truncate={self.truncate!r} must be a positive multiple of dt={self.sim.dt}"
                 )
-        if self.grad_mode != "reverse" and self.truncate is not None:
+        if self.grad_mode not in _PATHWISE and self.truncate is not None:
             raise ValueError(
-                f"truncate applies to grad_mode='reverse' only, not {self.grad_mode!r}"
+                f"truncate applies to grad_mode 'reverse' and 'blend' only, not {self.grad_mode!r}"
             )
         prepare_inputs(self.initial, self.sim, None, None, None, None, None, record=False)
         self.parametrisation.init(self.initial)  # initial gains inside the constraints
+
+    def _fill_rate_cutoff(self) -> None:
+        """A tuned ``rate_cutoff`` of 0 ("the loop's") starts at the loop's cut-off."""
+        if "rate_cutoff" not in getattr(self.parametrisation, "names", ()):
+            return
+        cutoff = self.sim.hardware.velocity_cutoff
+        if cutoff is None:
+            raise ValueError(
+                "tunable gain 'rate_cutoff' has no effect: the loop measures its rates "
+                "(hardware.velocity_cutoff is None); use the hardware preset or set it"
+            )
+        value = np.asarray(getattr(self.initial, "rate_cutoff", 1.0), float)
+        if np.any(value == 0):
+            filled = np.where(value == 0, cutoff, value)
+            object.__setattr__(self, "initial", self.initial._replace(rate_cutoff=filled))
 
     def blocks(self) -> tuple[int | None, int | None]:
         """``(checkpoint_every, truncate_every)`` in periods for ``summary_rollout``; the
         automatic block is ~sqrt(n_steps) periods."""
         truncate = None if self.truncate is None else round(self.truncate / self.sim.dt)
-        if self.grad_mode != "reverse" or self.checkpoint_every == 0:
+        if self.grad_mode not in _PATHWISE or self.checkpoint_every == 0:
             return None, truncate
         return self.checkpoint_every or math.isqrt(self.sim.n_steps) + 1, truncate
 
@@ -204,7 +233,7 @@ _SECTIONS = {
     "hardware": {f.name for f in dataclasses.fields(Hardware)},
     "uncertainty": {f.name for f in dataclasses.fields(Uncertainty)},
     "initial": None,  # the fields of the controller's gains
-    "tunable": {"names", "positivity"},
+    "tunable": {"names", "positivity", "relative"},
     "cost": {f.name for f in dataclasses.fields(CostWeights)},
     "optimiser": {"steps", "name", "learning_rate", "schedule", "clip_norm"},
     "gradient": {
@@ -213,6 +242,7 @@ _SECTIONS = {
         "truncate",
         "per_run_clip",
         "smoothing_sigma",
+        "blend_confidence",
         "grad_group",
     },
     "scenarios": {"n_train", "fresh", "seed", "n_validation", "validation_seed", "validate_every"},
@@ -293,6 +323,7 @@ def _tune_config_from(doc: dict, where: str) -> TuneConfig:
             names=None if names is None else tuple(names),
             positivity=tunable.get("positivity", "log"),
             controller=controller,
+            relative=tunable.get("relative", ()),
         ),
         weights=CostWeights(**cost),
         steps=opt.get("steps", base.steps),
@@ -305,6 +336,7 @@ def _tune_config_from(doc: dict, where: str) -> TuneConfig:
         truncate=grad.get("truncate", base.truncate),
         per_run_clip=grad.get("per_run_clip", base.per_run_clip),
         smoothing_sigma=grad.get("smoothing_sigma", base.smoothing_sigma),
+        blend_confidence=grad.get("blend_confidence", base.blend_confidence),
         grad_group=grad.get("grad_group", base.grad_group),
         **{k: scen.get(k, getattr(base, k)) for k in _SECTIONS["scenarios"]},
     )

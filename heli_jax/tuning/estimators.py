@@ -89,6 +89,81 @@ def smoothed_run_gradients(costs_plus, costs_minus, directions: dict, sigma: flo
     return (costs_plus + costs_minus) / 2.0, grads
 
 
+def _spread(g, w):
+    """Mean (d,) and variance ``sum_j w_j |g_j - mean|^2`` of rows g (n, d), with weights
+    w >= 0 summing to 1."""
+    mean = w @ g
+    return mean, w @ jnp.sum((g - mean) ** 2, axis=1)
+
+
+def blend_run_gradients(path, zero, per_run_clip, confidence: float):
+    """Per-scenario blend of pathwise and zeroth-order gradient estimates (alpha-order).
+
+    For scenario j, ``path_j`` is the pathwise (reverse-mode, possibly truncated) gradient
+    of ``J_j`` at ``theta + sigma eps_j`` and ``zero_j`` the antithetic estimate of the
+    same pair (``smoothed_run_gradients``); both estimate the gradient of the smoothed
+    cost, the first with low variance where the loop is smooth and non-chaotic, the
+    second whatever the loop (Suh et al., ICML 2022, "Do differentiable simulators give
+    better policy gradients?"; Parmas et al., PIPPS, ICML 2018, "total propagation").
+    The blend is ``g_j = alpha path_j + (1 - alpha) zero_j`` with
+
+    * ``alpha* = s_0^2 / (s_path^2 + s_0^2)``, the variance-minimising weight for two
+      independent unbiased estimators, ``s^2`` the empirical variances (traces) over the
+      m scenarios whose pathwise gradient is usable (the estimators' noise, whatever
+      weights the aggregate then gives the scenarios);
+    * ``alpha = alpha* min(1, delta / e)``: ``e = |mean path - mean zero|`` over those
+      scenarios and ``delta = confidence * sqrt((s_path^2 + s_0^2) / m)`` the standard
+      error of that difference; a larger ``e`` means the pathwise estimate is biased (a
+      jump, a stiff or chaotic run), and its weight shrinks (Suh et al.'s
+      ``alpha_gamma``).
+
+    A pathwise gradient is unusable (dropped: the scenario gets ``zero_j``) when it is
+    not finite, or above ``per_run_clip`` times the median pathwise norm (the exploding
+    gradient of a chaotic run, ~1e19-1e145 in the saturated loop). With no usable one,
+    alpha = 0 (the smoothing estimator).
+
+    Args:
+      path, zero: dicts of leaves (n, ...), the two estimates per scenario.
+      per_run_clip: outlier limit (multiple of the median norm), or None.
+      confidence: ``blend_confidence`` (standard errors), > 0.
+
+    Returns:
+      ``(grads, info)``: the blended estimates (leaves (n, ...)) and ``alpha``,
+      ``alpha_star``, ``n_path_dropped``.
+    """
+    names = sorted(path)
+    flat_p = jnp.concatenate([path[k].reshape(path[k].shape[0], -1) for k in names], axis=1)
+    flat_0 = jnp.concatenate([zero[k].reshape(zero[k].shape[0], -1) for k in names], axis=1)
+    norms = jnp.sqrt(jnp.sum(flat_p**2, axis=1))
+    usable = jnp.isfinite(norms)
+    if per_run_clip is not None:
+        median = jnp.nanmedian(jnp.where(usable, norms, jnp.nan))
+        usable = usable & (norms <= per_run_clip * median)
+    usable = usable & jnp.all(jnp.isfinite(flat_0), axis=1)
+    m = jnp.sum(usable)
+    wn = usable / jnp.maximum(m, 1)
+    safe_p = jnp.where(usable[:, None], flat_p, 0.0)
+    safe_0 = jnp.where(usable[:, None], flat_0, 0.0)
+    mean_p, var_p = _spread(safe_p, wn)
+    mean_0, var_0 = _spread(safe_0, wn)
+    spread = var_p + var_0
+    alpha_star = jnp.where(spread > 0, var_0 / jnp.where(spread > 0, spread, 1.0), 1.0)
+    gap = jnp.sqrt(jnp.sum((mean_p - mean_0) ** 2))
+    delta = confidence * jnp.sqrt(spread / jnp.maximum(m, 1))
+    shrink = jnp.where(gap > delta, delta / jnp.where(gap > delta, gap, 1.0), 1.0)
+    alpha = jnp.where(m > 1, alpha_star * shrink, 0.0)
+    grads = {
+        k: jnp.where(
+            _column(usable, path[k].ndim),
+            alpha * jnp.where(_column(usable, path[k].ndim), path[k], 0.0) + (1 - alpha) * zero[k],
+            zero[k],
+        )
+        for k in names
+    }
+    info = {"alpha": alpha, "alpha_star": alpha_star, "n_path_dropped": jnp.sum(~usable)}
+    return grads, info
+
+
 class Objective:
     """The tuning objective on scenarios, as jitted functions of theta.
 
@@ -160,6 +235,27 @@ class Objective:
             total, info = combine_run_gradients(costs, grads, weights, config.per_run_clip)
             return aggregate(costs, weights), total, info | {"directions": eps}
 
+        def blended(theta, directions_key, plant, hysteresis, x0, key):
+            n, sigma = x0.shape[0], config.smoothing_sigma
+            eps = smoothing_directions(directions_key, theta, n)
+            plus = {k: theta[k] + sigma * e for k, e in eps.items()}
+            minus = {k: theta[k] - sigma * e for k, e in eps.items()}
+            scen = (plant, hysteresis, x0, key)
+            costs_plus, path = jax.lax.map(
+                lambda run: jax.value_and_grad(lambda th: one_cost(th, *run[1:], grad_options)[0])(
+                    run[0]
+                ),
+                (plus, *scen),
+                batch_size=min(config.grad_group, n),
+            )
+            costs_minus = jax.vmap(one_cost, (0, 0, 0, 0, 0, None))(minus, *scen, {})[0]
+            costs, zero = smoothed_run_gradients(costs_plus, costs_minus, eps, sigma)
+            grads, blend = blend_run_gradients(
+                path, zero, config.per_run_clip, config.blend_confidence
+            )
+            total, info = combine_run_gradients(costs, grads, weights, config.per_run_clip)
+            return aggregate(costs, weights), total, info | blend | {"directions": eps}
+
         def value_and_grad(theta, plant, hysteresis, x0, key):
             costs, grads = jax.lax.map(
                 lambda run: per_run(theta, *run),
@@ -172,6 +268,7 @@ class Objective:
         self._value = jax.jit(value)
         self._value_and_grad = jax.jit(value_and_grad)
         self._smoothed = jax.jit(smoothed)
+        self._blended = jax.jit(blended)
 
     def scenarios(self, seed: int, indices):
         """Prepared ``(plant, hysteresis, x0, noise keys)`` of scenarios ``indices`` of ``seed``
@@ -205,14 +302,32 @@ class Objective:
 
     def value_and_grad(self, theta, seed: int, indices, step: int = 0):
         scenarios = self.scenarios(seed, indices)
-        if self.config.grad_mode == "smoothing":
+        if self.config.grad_mode in ("smoothing", "blend"):
             key = jax.random.fold_in(jax.random.split(jax.random.key(seed))[1], step)
-            return self._smoothed(theta, key, *scenarios)
+            estimator = self._smoothed if self.config.grad_mode == "smoothing" else self._blended
+            return estimator(theta, key, *scenarios)
         return self._value_and_grad(theta, *scenarios)
 
     def run_steps(self, n_runs: int) -> int:
         return n_runs * (self.config.sim.n_steps + 1)
 
     def gradient_run_steps(self, n_scenarios: int) -> int:
-        pairs = 2 if self.config.grad_mode == "smoothing" else 1
+        pairs = 2 if self.config.grad_mode in ("smoothing", "blend") else 1
         return self.run_steps(pairs * n_scenarios)
+
+    def fixed(self, seed: int, indices):
+        """The aggregate on scenarios ``indices`` of ``seed`` as a pure function of theta.
+
+        The scenarios are drawn and prepared once, here (``scenarios``); the returned
+        ``theta -> aggregate`` (a scalar array) closes over them and computes what
+        ``value(theta, seed, indices)[0]`` does. It is traceable: it can be ``jax.vmap``-ed
+        over a population of theta (leaves with a leading axis) and ``jax.jit``-ed inside a
+        caller's own step (the JAX-native evolution strategies of
+        ``tuning/compare_tuners.py``, a whole generation in one compiled call).
+        """
+        scenarios = self.scenarios(seed, indices)
+
+        def aggregate_at(theta):
+            return self._value(theta, *scenarios)[0]
+
+        return aggregate_at

@@ -50,6 +50,7 @@ _HISTORY_FIELDS = (
     "grad_norm",
     "n_clipped",
     "n_dropped",
+    "alpha",
     "run_steps",
     "wall_s",
 )
@@ -76,8 +77,9 @@ def tune(
     """Tune the gains of ``config.sim``'s controller; see the module docstring.
 
     With ``out_dir``: writes ``tune.json`` (the configuration), ``history.csv`` (one row
-    per iteration: objective (in ``"smoothing"`` mode, of the antithetic pairs' means),
-    validation objective, gradient norm, clipped / dropped runs, cumulative simulated
+    per iteration: objective (in ``"smoothing"`` and ``"blend"`` modes, of the antithetic
+    pairs' means), validation objective, gradient norm, clipped / dropped runs, the
+    pathwise gradient's weight ``alpha`` (``"blend"``), cumulative simulated
     run-steps and wall time of the training iterations (validation excluded), gains),
     ``state.npz`` (theta, optimiser state, best-so-far: what ``resume`` continues from,
     with an integrity record, ``heli_jax.integrity``) after every iteration, the previous
@@ -131,6 +133,8 @@ def tune(
                 "n_clipped": int(info["n_clipped"]),
                 "n_dropped": int(info["n_dropped"]),
             }
+            if "alpha" in info:  # blend mode: the pathwise gradient's weight
+                row["alpha"] = float(info["alpha"])
         # a row's gains are those its objective and validation were evaluated at
         row |= {"run_steps": run_steps, "wall_s": time.perf_counter() - clock}
         row |= dict(zip(param.labels(), _natural(theta, param, config.initial), strict=True))
@@ -200,6 +204,8 @@ def _print_progress(row: dict, steps: int, start: int, history: list[dict]) -> N
         parts.append(f"{row['n_clipped']} runs clipped")
     if row.get("n_dropped"):
         parts.append(f"{row['n_dropped']} non-finite dropped")
+    if "alpha" in row:
+        parts.append(f"alpha {row['alpha']:.2f}")
     final = row["step"] >= steps  # the last row: the final validation, no iteration
     bar.update(0 if final else 1, not final, ", ".join(parts))
     if final:

@@ -29,7 +29,11 @@ DEFAULT_TUNABLE = (
 )
 """The design constants of the paper's Section IV (k and K2 per axis): 10 parameters, the
 default of the paper's controllers; another controller's default is every field it does
-not fix (``tunable``)."""
+not fix (``tunable``) but ``rate_cutoff`` (tuned only when named: it matters only where
+the loop estimates the rates)."""
+
+OPT_IN = ("rate_cutoff",)
+"""Fields left out of a default parametrisation; tuned when named."""
 
 POSITIVITY = ("log", "softplus")
 
@@ -49,19 +53,24 @@ class Parametrisation:
     (``"softplus"``), with ``lower`` the controller's ``Controller.lower`` bound (1/2 for
     the paper's K2, theorem (51)) and 0 otherwise; a field in ``Controller.free`` (the
     paper's ``varpi_hat0``, the LQR's gain matrix ``K`` and ``u0``) is unconstrained
-    (``gain = theta``). A per-axis field (k, K2) gets one parameter per axis, an array
-    field (the LQR's ``K``) one per entry.
+    (``gain = theta``), unless it is ``relative``: then ``gain = base * exp(theta)``
+    entry by entry, with ``base`` the starting gains (a scale-free step for entries of
+    very different sizes, such as the LQR's gain matrix; signs are kept, a zero entry
+    stays zero). A per-axis field (k, K2) gets one parameter per axis, an array field
+    (the LQR's ``K``) one per entry.
 
     Attributes:
       names: the tuned fields, in order; ``None``: ``DEFAULT_TUNABLE`` for the paper's
-        controllers, every ``tunable`` field for another.
+        controllers, every ``tunable`` field but ``OPT_IN`` for another.
       positivity: ``"log"`` or ``"softplus"``.
       controller: whose gains (a ``Controller`` or its name; stored as the object).
+      relative: free fields tuned as multiples of their starting value (above).
     """
 
     names: tuple[str, ...] | None = None
     positivity: str = "log"
     controller: object = "proposed"
+    relative: tuple[str, ...] = ()
 
     def __post_init__(self):
         obj = resolve_controller(self.controller, "tunable.controller")
@@ -69,7 +78,7 @@ class Parametrisation:
         allowed = tunable(obj)
         if self.names is None:
             paper = obj.gains_type is Gains
-            names = DEFAULT_TUNABLE if paper else allowed
+            names = DEFAULT_TUNABLE if paper else tuple(n for n in allowed if n not in OPT_IN)
         elif not isinstance(self.names, (list, tuple)) or not all(
             isinstance(n, str) for n in self.names
         ):
@@ -92,6 +101,17 @@ class Parametrisation:
                 )
         if len(set(names)) != len(names):
             raise ValueError(f"tunable={list(names)} names a gain twice")
+        if not isinstance(self.relative, (list, tuple)) or not all(
+            isinstance(n, str) for n in self.relative
+        ):
+            raise ValueError(f"tunable relative={self.relative!r} must be a list of gain names")
+        object.__setattr__(self, "relative", tuple(self.relative))
+        for name in self.relative:
+            if name not in names or name not in obj.free:
+                raise ValueError(
+                    f"tunable relative gain {name!r} must be a tuned free field of controller "
+                    f"{obj.name!r} (tuned free fields: {[n for n in names if n in obj.free]})"
+                )
         if self.positivity not in POSITIVITY:
             raise ValueError(f"positivity={self.positivity!r} must be one of {POSITIVITY}")
         defaults = obj.default_gains()  # once: the LQR's default is a Riccati solve
@@ -102,14 +122,17 @@ class Parametrisation:
         """Shape of the parameter of tuned field ``name``: (2,) per axis, else the default's."""
         return self._shapes[name]
 
-    def _forward(self, name, theta):
+    def _forward(self, name, theta, base):
+        if name in self.relative:
+            return getattr(base, name) * jnp.exp(theta)
         if name in self.controller.free:
             return theta
         pos = jnp.exp(theta) if self.positivity == "log" else jax.nn.softplus(theta)
         return self.controller.lower.get(name, 0.0) + pos
 
     def init(self, gains) -> dict:
-        """theta of ``gains`` (a dict name -> float64 array of ``shape(name)``).
+        """theta of ``gains`` (a dict name -> float64 array of ``shape(name)``); a
+        ``relative`` field's theta is 0 (``gains`` is then the ``base`` of ``gains``).
 
         Raises:
           ValueError: a tuned gain at or below its lower bound (non-positive, or K2 <= 1/2).
@@ -118,6 +141,9 @@ class Parametrisation:
         for name in self.names:
             value = np.broadcast_to(np.asarray(getattr(gains, name), float), self.shape(name))
             value = value.copy()
+            if name in self.relative:
+                theta[name] = jnp.zeros(self.shape(name))
+                continue
             if name in self.controller.free:
                 theta[name] = jnp.asarray(value)
                 continue
@@ -136,7 +162,7 @@ class Parametrisation:
 
     def gains(self, theta: dict, base):
         """``base`` with the tuned fields replaced by their values at ``theta``."""
-        return base._replace(**{n: self._forward(n, theta[n]) for n in self.names})
+        return base._replace(**{n: self._forward(n, theta[n], base) for n in self.names})
 
     def flatten(self, theta: dict) -> np.ndarray:
         """theta as one flat float64 vector, in the order of ``labels()``."""
