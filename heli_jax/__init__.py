@@ -26,6 +26,7 @@ from heli_jax.controllers import CONTROLLERS, default_gains, resolve_controller 
 from heli_jax.gains_io import load_gains, save_gains  # noqa: E402
 from heli_jax.hardware import Hardware, quantise  # noqa: E402
 from heli_jax.hysteresis import HysteresisParams, hysteresis_response, hysteresis_step  # noqa: E402
+from heli_jax.lyapunov import FTLE, Scales, lyapunov, lyapunov_batch  # noqa: E402
 from heli_jax.montecarlo import MonteCarloResult, load_study, monte_carlo  # noqa: E402
 from heli_jax.objective import CostWeights  # noqa: E402
 from heli_jax.plant import (  # noqa: E402
@@ -96,6 +97,10 @@ __all__ = [
     "hysteresis_step",
     "input_matrix",
     "load_study",
+    "lyapunov",
+    "lyapunov_batch",
+    "FTLE",
+    "Scales",
     "monte_carlo",
     "plant_rhs",
     "rbf_activation",
