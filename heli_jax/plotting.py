@@ -24,6 +24,7 @@ __all__ = [
     "plot_tuning_history",
     "plot_gain_trajectories",
     "plot_tuner_comparison",
+    "plot_lyapunov",
     "save_figure",
 ]
 
@@ -339,6 +340,45 @@ def plot_tuner_comparison(curves: dict, title: str):
         ax.set_ylabel("best objective so far")
         ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=8)
+    fig.suptitle(title)
+    return fig
+
+
+def plot_lyapunov(results: dict, growth_limit: float, n_curves: int, title: str):
+    """Empirical CDF of the exponents per gains set, and the log-growth of a few runs."""
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.4), constrained_layout=True)
+    decade = np.log(10.0)
+    for c, (name, r) in enumerate(results.items()):
+        ok = np.asarray(r.status) == 0
+        exponent = np.sort(np.asarray(r.exponent)[ok])
+        if exponent.size:
+            frac = np.arange(1, exponent.size + 1) / exponent.size
+            axes[0].step(exponent, frac, where="post", color=f"C{c}", label=name)
+        t = np.asarray(r.t)
+        for i in range(min(n_curves, len(ok))):
+            axes[1].plot(
+                t,
+                np.asarray(r.log_growth[i]) / decade,
+                color=f"C{c}",
+                lw=1,
+                alpha=0.8,
+                label=name if i == 0 else None,
+            )
+            horizon = float(r.horizon[i])
+            if np.isfinite(horizon):
+                k = min(np.searchsorted(t, horizon), t.size - 1)
+                axes[1].plot(horizon, r.log_growth[i, k] / decade, "o", color=f"C{c}", ms=4)
+    axes[0].axvline(0.0, color="k", lw=0.8)
+    axes[0].set_xlabel("largest FTLE (1/s)")
+    axes[0].set_ylabel("fraction of runs (status ok)")
+    axes[0].set_title("exponents")
+    axes[1].axhline(np.log10(growth_limit), color="k", ls="--", lw=0.8, label="growth limit")
+    axes[1].set_xlabel("t (s)")
+    axes[1].set_ylabel("cumulative log10 growth of the tangent")
+    axes[1].set_title(f"first {n_curves} scenarios (dots: horizon)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(title)
     return fig
