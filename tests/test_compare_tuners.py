@@ -1,13 +1,19 @@
-"""tuning/compare_tuners.py: CMA-ES and random search at a fixed budget, the reaching
-point, the script's files and its bad-argument handling (tiny horizons)."""
+"""tuning/compare_tuners.py: every tuner at a fixed budget (run-steps and wall time), the
+reaching point, Objective.fixed, the script's files and its bad-argument handling (tiny
+horizons)."""
 
 import csv
+import dataclasses
+import functools
 import importlib.util
 import json
 import math
 import sys
+import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -19,6 +25,7 @@ SCRIPT = Path(__file__).resolve().parents[1] / "tuning" / "compare_tuners.py"
 _spec = importlib.util.spec_from_file_location("compare_tuners", SCRIPT)
 ct = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(ct)
+ROBUST = str(ct.ROOT / "configs" / "robust.toml")
 
 TINY = TuneConfig(
     sim=hj.SimConfig(t_final=0.05, u_max=24.0),
@@ -28,7 +35,21 @@ TINY = TuneConfig(
     steps=2,
     n_validation=2,
 )
-TUNERS = {"cma": ct.cma_es, "random": ct.random_search}
+GUIDE = dataclasses.replace(TINY, grad_mode="reverse", truncate=0.02)
+POP = 7  # ct.default_population(3); Guided ES: 8
+
+
+def _guided(objective, *args, guide=None, **kwargs):
+    return ct.guided_es(objective, guide, *args, **kwargs)
+
+
+TUNERS = {
+    "cma": ct.cma_es,
+    "random": ct.random_search,
+    "evosax_cma": functools.partial(ct.evosax_es, strategy="CMA_ES"),
+    "evosax_sep": functools.partial(ct.evosax_es, strategy="Sep_CMA_ES"),
+    "guided": _guided,
+}
 
 
 @pytest.fixture(scope="module")
@@ -36,28 +57,59 @@ def tiny():
     objective = Objective(TINY)
     param = TINY.parametrisation
     theta0 = param.flatten(param.init(TINY.initial))
-    return objective, param, theta0, np.arange(TINY.n_train)
+    # the evosax tuners' jitted generations, kept between the calls on this objective
+    compiled = {}
+    return objective, param, theta0, np.arange(TINY.n_train), Objective(GUIDE), compiled
 
 
-def _run(tuner, tiny, budget, rng_seed=0):
-    objective, param, theta0, indices = tiny
+def _unit(tuner, tiny) -> tuple[int, list[int]]:
+    """A tuner's budget unit (an evaluation, or a generation) and its records' costs."""
+    cost = tiny[0].run_steps(TINY.n_train)
+    if tuner in ("cma", "random"):
+        return cost, [cost]
+    if tuner == "guided":
+        grad = tiny[4].gradient_run_steps(TINY.n_train)
+        return grad + 8 * cost, [grad] + [cost] * 8
+    return POP * cost, [cost] * POP
+
+
+def _run(tuner, tiny, budget, rng_seed=0, **kwargs):
+    objective, param, theta0, indices, guide, compiled = tiny
+    extra = {"guide": guide} if tuner == "guided" else {}
+    if tuner not in ("cma", "random"):
+        extra["compiled"] = compiled
     return TUNERS[tuner](
-        objective, theta0, param, TINY.seed, indices, budget, sigma=0.3, rng_seed=rng_seed
+        objective,
+        theta0,
+        param,
+        TINY.seed,
+        indices,
+        budget,
+        sigma=0.3,
+        rng_seed=rng_seed,
+        **extra,
+        **kwargs,
     )
 
 
 @pytest.mark.parametrize("tuner", sorted(TUNERS))
-def test_baseline_respects_budget_is_monotone_and_deterministic(tiny, tuner):
+def test_tuner_respects_budget_is_monotone_and_deterministic(tiny, tuner):
     objective = tiny[0]
     cost = objective.run_steps(TINY.n_train)
-    budget = 16 * cost + cost // 2  # two full CMA-ES generations and a partial third
-    records = _run(tuner, tiny, budget)
-    assert records, "no evaluation within the budget"
+    unit, costs = _unit(tuner, tiny)
+    budget = 2 * unit + unit // 2  # two whole units and part of a third
+    seen = []
+    records, stop = _run(tuner, tiny, budget, on_record=seen.append)
+    assert stop == "run-step budget"
+    assert seen == records  # every record reported as it comes
     steps = [r["run_steps"] for r in records]
     assert steps[-1] <= budget
-    assert budget - steps[-1] < cost  # stops only when one more evaluation would not fit
-    assert np.all(np.diff(steps) == cost)  # every evaluation counts its n_train runs
-    assert steps[0] == cost
+    # stops only when one more evaluation (pycma, random) or generation would not fit
+    assert budget - steps[-1] < (cost if tuner in ("cma", "random") else unit)
+    if tuner != "cma":  # pycma may end on a partial generation
+        assert list(np.diff([0, *steps])) == costs * (len(steps) // len(costs))
+    else:
+        assert np.all(np.diff([0, *steps]) == cost)
     assert [r["evaluation"] for r in records] == list(range(1, len(records) + 1))
     walls = [r["wall_s"] for r in records]
     assert np.all(np.diff(walls) >= 0) and walls[0] >= 0
@@ -66,41 +118,102 @@ def test_baseline_respects_budget_is_monotone_and_deterministic(tiny, tuner):
     assert best == list(np.minimum.accumulate([r["objective"] for r in records]))
     assert all(r["finite"] and math.isfinite(r["objective"]) for r in records)
     # the recorded objective is the objective at the recorded theta
-    chosen = ct.best_record(records)
-    assert chosen["objective"] == best[-1]
-    again = ct._evaluate(objective, chosen["theta"], TINY.parametrisation, TINY.seed, tiny[3])
-    assert again == pytest.approx(chosen["objective"], rel=1e-12)
+    for chosen in (ct.best_record(records), records[-1]):
+        again = ct._evaluate(objective, chosen["theta"], TINY.parametrisation, TINY.seed, tiny[3])
+        assert again == pytest.approx(chosen["objective"], rel=1e-9)
     # same seed, same records; another seed, other candidates
-    repeat = _run(tuner, tiny, budget)
+    repeat, _ = _run(tuner, tiny, budget)
     assert [r["objective"] for r in repeat] == [r["objective"] for r in records]
     for a, b in zip(repeat, records, strict=True):
         np.testing.assert_array_equal(a["theta"], b["theta"])
-    other = _run(tuner, tiny, 2 * cost, rng_seed=1)
-    assert not np.array_equal(other[0]["theta"], records[0]["theta"])
+    other, _ = _run(tuner, tiny, unit, rng_seed=1)
+    first = 1 if tuner == "guided" else 0  # Guided ES's first record is its mean, theta0
+    assert not np.array_equal(other[first]["theta"], records[first]["theta"])
 
 
 @pytest.mark.parametrize("tuner", sorted(TUNERS))
-def test_budget_below_one_evaluation_gives_no_record(tiny, tuner):
-    cost = tiny[0].run_steps(TINY.n_train)
-    assert _run(tuner, tiny, cost - 1) == []
+def test_budget_below_one_unit_gives_no_record(tiny, tuner):
+    unit, _ = _unit(tuner, tiny)
+    assert _run(tuner, tiny, unit - 1) == ([], "run-step budget")
+
+
+@pytest.mark.parametrize("tuner", sorted(TUNERS))
+def test_spent_wall_time_stops_before_the_first_unit(tiny, tuner):
+    assert _run(tuner, tiny, 10**9, budget_wall_s=1e-9) == ([], "wall-time budget")
+
+
+def test_wall_time_budget_stops_the_run_once_reached(tiny):
+    """Evaluations start while the wall time is below the budget; the one under way ends."""
+    objective = tiny[0]
+    ct._evaluate(objective, tiny[2], TINY.parametrisation, TINY.seed, tiny[3])  # compiled
+    budget_wall = 0.35
+    records, stop = _run(
+        "random", tiny, 10**9, budget_wall_s=budget_wall, on_record=lambda r: time.sleep(0.1)
+    )
+    assert stop == "wall-time budget"
+    assert 1 <= len(records) < 10
+    assert all(r["wall_s"] < budget_wall for r in records[:-1])
+
+
+def test_recorder_budgets():
+    rec = ct._Recorder(budget_run_steps=100, budget_wall_s=5.0)
+    assert rec.fits(100) and rec.stop is None
+    rec.add(60, math.nan, [0.0])
+    assert rec.records[0]["objective"] == ct.PENALTY and not rec.records[0]["finite"]
+    assert not rec.fits(41) and rec.stop == "run-step budget"
+    assert rec.fits(40)
+    rec.start -= 10.0  # 10 s later
+    assert not rec.fits(1) and rec.stop == "wall-time budget"
+
+
+def test_within_wall_keeps_the_evaluations_started_before_the_budget():
+    records = [{"wall_s": w} for w in (1.0, 2.0, 3.0, 4.0)]
+    assert ct.within_wall(records, 2.5) == records[:3]
+    assert ct.within_wall(records, 2.0) == records[:2]
+    assert ct.within_wall(records, 10.0) == records
+    assert ct.within_wall(records, 0.5) == records[:1]
 
 
 class _NaNObjective:
     """A stand-in objective: NaN on half the parameter space, a quadratic elsewhere."""
 
+    config = TINY
+
     def run_steps(self, n):
         return 10 * n
 
+    def gradient_run_steps(self, n):
+        return 10 * n
+
+    @staticmethod
+    def _f(x):
+        return jnp.where(x[0] > 0, jnp.nan, jnp.sum((x + 1) ** 2))
+
     def value(self, theta, seed, indices):
-        x = np.concatenate([np.atleast_1d(np.asarray(v)) for v in theta.values()])
-        return (np.nan if x[0] > 0 else float(np.sum((x + 1) ** 2)), None, None)
+        return (float(self._f(jnp.asarray(theta["k"]))), None, None)
+
+    def fixed(self, seed, indices):
+        return lambda theta: self._f(theta["k"])
+
+    def value_and_grad(self, theta, seed, indices, step=0):
+        x = jnp.asarray(theta["k"])
+        return self._f(x), {"k": 2 * (x + 1)}, {}
 
 
 @pytest.mark.parametrize("tuner", sorted(TUNERS))
 def test_non_finite_objective_is_a_finite_penalty(tuner):
     param = Parametrisation(names=("k",))
-    records = TUNERS[tuner](
-        _NaNObjective(), np.zeros(2), param, 0, np.arange(3), 30 * 40, sigma=0.5, rng_seed=3
+    extra = {"guide": _NaNObjective()} if tuner == "guided" else {}
+    records, _ = TUNERS[tuner](
+        _NaNObjective(),
+        np.zeros(2),
+        param,
+        0,
+        np.arange(3),
+        30 * 60,
+        sigma=0.5,
+        rng_seed=3,
+        **extra,
     )
     bad = [r for r in records if not r["finite"]]
     good = [r for r in records if r["finite"]]
@@ -110,32 +223,60 @@ def test_non_finite_objective_is_a_finite_penalty(tuner):
     assert records[-1]["best"] == min(r["objective"] for r in good)
 
 
-def test_missing_cma_names_the_extra(tiny, monkeypatch):
+def test_missing_packages_name_the_extra(tiny, monkeypatch):
     monkeypatch.setitem(sys.modules, "cma", None)
     with pytest.raises(ValueError, match=r"heli-jax\[tune\]"):
         _run("cma", tiny, 10**6)
+    monkeypatch.setitem(sys.modules, "evosax", None)
+    for tuner in ("evosax_cma", "guided"):
+        with pytest.raises(ValueError, match=r"heli-jax\[tune\]"):
+            _run(tuner, tiny, 10**6)
 
 
-@pytest.mark.parametrize("budget, sigma", [(0, 0.3), (10, 0.0), (10, -1.0), (10, math.nan)])
-def test_baselines_refuse_bad_budget_or_sigma(tiny, budget, sigma):
-    objective, param, theta0, indices = tiny
-    for tuner in TUNERS.values():
-        with pytest.raises(ValueError, match="budget_run_steps|sigma"):
-            tuner(objective, theta0, param, 0, indices, budget, sigma=sigma)
+@pytest.mark.parametrize(
+    "budget, wall, sigma", [(0, 1.0, 0.3), (10, 0.0, 0.3), (10, 1.0, 0.0), (10, 1.0, math.nan)]
+)
+def test_tuners_refuse_bad_budget_or_sigma(tiny, budget, wall, sigma):
+    objective, param, theta0, indices, guide, _ = tiny
+    for name, tuner in TUNERS.items():
+        extra = {"guide": guide} if name == "guided" else {}
+        with pytest.raises(ValueError, match="budget_run_steps|budget_wall_s|sigma"):
+            tuner(objective, theta0, param, 0, indices, budget, wall, sigma=sigma, **extra)
+
+
+def test_objective_fixed_is_the_value_as_a_pure_function(tiny):
+    objective, param, theta0, indices, _, _ = tiny
+    aggregate = objective.fixed(TINY.seed, indices)
+    theta = param.unflatten(theta0)
+    assert float(aggregate(theta)) == pytest.approx(
+        float(objective.value(theta, TINY.seed, indices)[0]), rel=1e-12
+    )
+    thetas = np.stack([theta0, theta0 + 0.2, theta0 - 0.1])
+    batched = jax.jit(ct.population_objective(objective, param, TINY.seed, indices))(thetas)
+    loop = [ct._evaluate(objective, x, param, TINY.seed, indices) for x in thetas]
+    np.testing.assert_allclose(np.asarray(batched), loop, rtol=1e-9)
+
+
+def test_default_population_and_upper_median():
+    assert [ct.default_population(n) for n in (1, 2, 3, 10, 12)] == [4, 6, 7, 10, 11]
+    assert ct.upper_median([3.0, 1.0, 2.0]) == 2.0
+    assert ct.upper_median([4.0, 1.0]) == 4.0
+    assert ct.upper_median([5.0]) == 5.0
 
 
 def test_first_reaching():
     records = [
-        {"run_steps": 10, "best": 5.0},
-        {"run_steps": 20, "best": 3.0},
-        {"run_steps": 30, "best": 3.0},
-        {"run_steps": 40, "best": 1.0},
+        {"run_steps": 10, "wall_s": 0.5, "best": 5.0},
+        {"run_steps": 20, "wall_s": 0.7, "best": 3.0},
+        {"run_steps": 30, "wall_s": 0.9, "best": 3.0},
+        {"run_steps": 40, "wall_s": 1.5, "best": 1.0},
     ]
     assert ct.first_reaching(records, 5.0) == 10
     assert ct.first_reaching(records, 6.0) == 10
     assert ct.first_reaching(records, 4.0) == 20
     assert ct.first_reaching(records, 3.0) == 20
     assert ct.first_reaching(records, 1.0) == 40
+    assert ct.first_reaching(records, 1.0, "wall_s") == 1.5
     assert ct.first_reaching(records, 0.5) is None
     assert ct.first_reaching([], 1.0) is None
 
@@ -156,56 +297,133 @@ def test_gradient_records_recover_theta_from_the_history():
     assert [r["best"] for r in records] == [2.0, 2.0]
 
 
-@pytest.mark.parametrize(
-    ("config", "runs_per_step"), [("robust.toml", 3), ("robust_truncated.toml", 1)]
-)
-def test_main_writes_the_comparison(tmp_path, config, runs_per_step):
-    """Both estimators of the committed configs; a smoothing step counts its two perturbed
-    batches and the scoring batch (3 n_train runs), a reverse-mode step one batch."""
+@pytest.mark.parametrize(("name", "runs_per_step"), [("smoothing", 3), ("reverse", 1)])
+def test_gradient_tuner_counts_its_steps_and_scores_its_iterates(tiny, name, runs_per_step):
+    """A smoothing step counts its two perturbed batches and the scoring batch (3 n_train
+    runs), a reverse-mode step its one batch; every record's objective is the objective
+    at its iterate."""
+    objective, param, theta0, indices, _, _ = tiny
+    tuner = ct.gradient_tuners(0.02)[name]
+    config = tuner.config(TINY, 3)
+    assert (config.fresh, config.steps, config.grad_mode) == (False, 3, name)
+    assert tuner.step_run_steps(config) == runs_per_step * objective.run_steps(TINY.n_train)
+    records = ct.run_gradient_tuner(tuner, config)
+    assert [r["run_steps"] for r in records] == [
+        (i + 1) * tuner.step_run_steps(config) for i in range(3)
+    ]
+    np.testing.assert_allclose(records[0]["theta"], theta0, rtol=1e-12)
+    best = [r["best"] for r in records]
+    assert best == list(np.minimum.accumulate([r["objective"] for r in records]))
+    assert np.all(np.diff([r["wall_s"] for r in records]) >= 0)
+    for record in (records[0], records[-1]):
+        again = ct._evaluate(objective, record["theta"], param, TINY.seed, indices)
+        assert again == pytest.approx(record["objective"], rel=1e-9)
+
+
+def test_gradient_tuner_with_an_unknown_mode_names_itself():
+    tuner = ct.GradientTuner("blend", {"grad_mode": "no-such-mode"})
+    with pytest.raises(ValueError, match=r"tuner 'blend'.*grad_mode.*--tuners"):
+        tuner.config(TINY, 2)
+
+
+def test_defaults():
+    assert ct.DEFAULT_CONFIG.name == "hardware.toml"
+    assert ct.DEFAULT_TUNERS == (
+        "blend",
+        "smoothing",
+        "guided_es",
+        "evosax_cmaes",
+        "evosax_sepcmaes",
+        "pycma_cmaes",
+        "random_search",
+    )
+
+
+def test_curves_are_written_as_they_come(tmp_path):
+    curves = ct._Curves(tmp_path / "curves.csv")
+    record = {"evaluation": 1, "run_steps": 5, "wall_s": 0.1, "objective": 2.0, "best": 2.0}
+    curves.add("x", 0, record | {"finite": True, "theta": np.zeros(2)})
+    with open(tmp_path / "curves.csv") as f:  # the first record is on disk at once
+        assert [r["tuner"] for r in csv.DictReader(f)] == ["x"]
+
+
+def test_main_writes_the_comparison(tmp_path):
     out = tmp_path / "cmp"
-    argv = ["--out", str(out), "--grad-steps", "2", "--n-train", "2", "--n-validation", "2"]
-    argv += ["--config", str(ct.ROOT / "configs" / config)]
-    assert ct.main([*argv, "--t-final", "0.05", "--quiet"]) == 0
+    tuners = ["smoothing", "evosax_cmaes", "pycma_cmaes"]
+    argv = ["--out", str(out), "--config", ROBUST, "--n-train", "2", "--n-validation", "2"]
+    argv += ["--t-final", "0.05", "--budget-run-steps", "2244", "--seeds", "0", "1"]
+    assert ct.main([*argv, "--tuners", *tuners, "--quiet"]) == 0
     names = {p.name for p in out.iterdir()}
     expected = {"curves.csv", "comparison.md", "comparison.png", "metadata.json"}
-    expected |= {f"best_gains_{s}.json" for s in ("gradient", "cmaes", "random_search")}
+    expected |= {f"best_gains_{t}_seed{s}.json" for t in tuners for s in (0, 1)}
     assert expected <= names
     with open(out / "curves.csv") as f:
         rows = list(csv.DictReader(f))
-    by = {t: [r for r in rows if r["tuner"] == t] for t in ct.TUNERS}
-    assert len(by["gradient"]) == 2
-    grad_total = int(by["gradient"][-1]["run_steps"])
-    assert grad_total == 2 * runs_per_step * 2 * 51  # 2 steps, 2 scenarios, 51 samples
-    for name in ("CMA-ES", "random search"):
-        assert by[name] and int(by[name][-1]["run_steps"]) <= 3 * grad_total
+    labels = {"smoothing": "smoothing", **ct.BASELINES}
+    by = {(t, s): [r for r in rows if r["tuner"] == labels[t] and r["seed"] == str(s)]
+          for t in tuners for s in (0, 1)}  # fmt: skip
+    # 12 parameters: population 11, one generation 11 x 2 runs x 51 samples = 1122
+    assert len(by["smoothing", 0]) == 2244 // (3 * 2 * 51)  # 7 steps of 306 run-steps
+    assert by["smoothing", 0] == [r | {"seed": "0"} for r in by["smoothing", 1]]  # run once
     meta = json.loads((out / "metadata.json").read_text())
-    results = {r["tuner"]: r for r in meta["results"]}
-    # the gradient tuner's first evaluation is the initial gains on the same training sample
-    initial = results["initial gains"]["training"]
-    assert float(by["gradient"][0]["objective"]) == pytest.approx(initial, rel=1e-9)
-    for name in ct.TUNERS:
-        best = min(float(r["objective"]) for r in by[name])
-        assert results[name]["training"] == pytest.approx(best, rel=1e-12)
-        gains = load_gains(out / f"best_gains_{ct._slug(name)}.json")
-        assert np.all(np.asarray(gains.k) > 0)
+    wall = meta["config"]["budget_wall_s"]  # default: the gradient tuner's wall time
+    assert wall == pytest.approx(float(by["smoothing", 0][-1]["wall_s"]))
+    for mine in by.values():
+        assert mine and int(mine[-1]["run_steps"]) <= 2244
+        assert all(float(r["wall_s"]) < wall for r in mine[:-1])  # started before the budget
+    assert len(by["evosax_cmaes", 0]) in (11, 22)  # whole generations only
+    results = meta["results"]
+    initial = meta["initial"]["training"]
+    assert float(by["smoothing", 0][0]["objective"]) == pytest.approx(initial, rel=1e-9)
+    for t in tuners:
+        for s in (0, 1):
+            row = results[labels[t]][s]
+            best = min(float(r["objective"]) for r in by[t, s])
+            assert row["best_at_run_steps"] == pytest.approx(best, rel=1e-12)
+            gains = load_gains(out / f"best_gains_{t}_seed{s}.json")
+            assert np.all(np.asarray(gains.k) > 0)
     table = (out / "comparison.md").read_text()
-    assert all(f"| {name} |" in table for name in ct.TUNERS)
-    assert ("ratio R_g / R_c = " in table) != ("gradient did not reach CMA-ES's best" in table)
+    assert all(f"| {labels[t]} |" in table for t in tuners)
+    assert "| CMA-ES (reference) |" in table
+    target = meta["cma_target"]
+    cma_best = [
+        min(results[labels[t]][s]["best_at_wall"] for t in ("pycma_cmaes", "evosax_cmaes"))
+        for s in (0, 1)
+    ]
+    assert target == max(cma_best)  # the upper median of two seeds
+    assert ("reached CMA-ES's best" in table) != ("did not reach CMA-ES's best" in table)
 
 
 @pytest.mark.parametrize(
     "bad",
     [
         ["--grad-steps", "0"],
-        ["--budget-factor", "0"],
-        ["--budget-factor", "-2"],
+        ["--budget-run-steps", "0"],
+        ["--budget-wall-s", "-2"],
         ["--sigma", "-0.1"],
         ["--n-train", "0"],
-        ["--grad-steps", "3", "--budget-factor", "0.1"],
+        ["--seeds", "-1"],
+        ["--seeds", "0", "0"],
+        ["--tuners", "nope"],
+        ["--guide-truncate", "0.0015"],
+        ["--tuners", "smoothing", "--budget-run-steps", "100"],
+        ["--tuners", "evosax_cmaes", "--budget-run-steps", "1000", "--t-final", "0.05"],
+        ["--config", "no/such.toml"],
     ],
 )
 def test_bad_argument_exits_2_with_one_line(tmp_path, capsys, bad):
-    assert ct.main(["--out", str(tmp_path / "x"), *bad]) == 2
+    assert ct.main(["--out", str(tmp_path / "x"), "--config", ROBUST, *bad]) == 2
     err = capsys.readouterr().err
     assert err.startswith("compare_tuners: error: ") and err.count("\n") == 1
+    assert not (tmp_path / "x").exists()
+
+
+def test_unknown_gradient_mode_fails_before_any_run(tmp_path, capsys, monkeypatch):
+    def without_blend(guide_truncate):
+        return {"blend": ct.GradientTuner("blend", {"grad_mode": "no-such-mode"})}
+
+    monkeypatch.setattr(ct, "gradient_tuners", without_blend)
+    assert ct.main(["--out", str(tmp_path / "x"), "--config", ROBUST, "--tuners", "blend"]) == 2
+    err = capsys.readouterr().err
+    assert "tuner 'blend'" in err and "--tuners" in err and err.count("\n") == 1
     assert not (tmp_path / "x").exists()
