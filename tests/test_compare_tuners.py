@@ -364,7 +364,10 @@ def test_main_writes_the_comparison(tmp_path):
           for t in tuners for s in (0, 1)}  # fmt: skip
     # 12 parameters: population 11, one generation 11 x 2 runs x 51 samples = 1122
     assert len(by["smoothing", 0]) == 2244 // (3 * 2 * 51)  # 7 steps of 306 run-steps
-    assert by["smoothing", 0] == [r | {"seed": "0"} for r in by["smoothing", 1]]  # run once
+    # a seed is the directions' seed: the first iterate (theta0) scores the same, the
+    # later ones differ
+    first = [[r["objective"] for r in by["smoothing", k]] for k in (0, 1)]
+    assert first[0][0] == first[1][0] and first[0][1:] != first[1][1:]
     meta = json.loads((out / "metadata.json").read_text())
     wall = meta["config"]["budget_wall_s"]  # default: the gradient tuner's wall time
     assert wall == pytest.approx(float(by["smoothing", 0][-1]["wall_s"]))

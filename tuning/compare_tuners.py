@@ -11,10 +11,11 @@ every tuner and every seed; a seed (``--seeds``) is a tuner's own randomness:
   ``blend`` (``grad_mode = "blend"``: per scenario, the reverse-mode gradient at
   ``theta + sigma eps_j`` blended with the antithetic estimate of the same pair),
   ``smoothing`` (``grad_mode = "smoothing"``) and, on request, ``reverse`` (reverse mode
-  truncated to ``--guide-truncate``, Guided ES's surrogate followed alone). Their only
-  randomness, the smoothing directions, is drawn from the training seed, which the fixed
-  sample keeps: a gradient tuner is run once and its records stand for every seed (a
-  ``GradientTuner`` with a ``seed_field`` is run once per seed instead);
+  truncated to ``--guide-truncate``, Guided ES's surrogate followed alone). The
+  randomness of blend and smoothing, their perturbation directions, comes from
+  ``TuneConfig.direction_seed``, set to the comparison's seed (the scenarios stay the
+  fixed sample); the deterministic ``reverse`` is run once and its records stand for
+  every seed;
 * ``Guided ES`` (``evosax.algorithms.GuidedES``, Maheswaranathan et al. 2018): antithetic
   samples from ``N(0, sigma^2 (alpha/n I + (1-alpha)/k U U^T))`` with ``U`` the span of the
   last surrogate gradient (k = 1, alpha = 0.5, evosax's defaults), the surrogate being
@@ -641,8 +642,10 @@ def gradient_tuners(guide_truncate: float | None = 0.02) -> dict[str, GradientTu
     """The gradient tuners by name: ``blend``, ``smoothing`` and ``reverse`` (truncated to
     ``guide_truncate`` s, as Guided ES's surrogate)."""
     return {
-        "blend": GradientTuner("blend", {"grad_mode": "blend"}),
-        "smoothing": GradientTuner("smoothing", {"grad_mode": "smoothing", "truncate": None}),
+        "blend": GradientTuner("blend", {"grad_mode": "blend"}, seed_field="direction_seed"),
+        "smoothing": GradientTuner(
+            "smoothing", {"grad_mode": "smoothing", "truncate": None}, seed_field="direction_seed"
+        ),
         "reverse": GradientTuner("reverse", {"grad_mode": "reverse", "truncate": guide_truncate}),
     }
 

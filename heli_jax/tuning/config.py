@@ -86,6 +86,9 @@ class TuneConfig:
       n_train: scenarios per iteration.
       fresh: draw new training scenarios each iteration (else one fixed sample).
       seed: training seed; validation_seed: the held-out scenarios' seed (must differ).
+      direction_seed: seed of the perturbation directions of the ``"smoothing"`` and
+        ``"blend"`` estimators (None: ``seed``), to repeat a run with other directions on
+        the same scenarios.
       n_validation: held-out scenarios; validate_every: iterations between validations.
     """
 
@@ -109,6 +112,7 @@ class TuneConfig:
     n_train: int = 64
     fresh: bool = True
     seed: int = 0
+    direction_seed: int | None = None
     n_validation: int = 256
     validation_seed: int = 1
     validate_every: int = 10
@@ -151,6 +155,8 @@ class TuneConfig:
             )
         for name in ("seed", "validation_seed"):
             check_int(name, getattr(self, name), _SEED_RULE, 0, _MAX_SEED)
+        if self.direction_seed is not None:
+            check_int("direction_seed", self.direction_seed, _SEED_RULE, 0, _MAX_SEED)
         if self.seed == self.validation_seed:
             raise ValueError(
                 f"validation_seed={self.validation_seed} equals seed: validation scenarios "
@@ -245,7 +251,15 @@ _SECTIONS = {
         "blend_confidence",
         "grad_group",
     },
-    "scenarios": {"n_train", "fresh", "seed", "n_validation", "validation_seed", "validate_every"},
+    "scenarios": {
+        "n_train",
+        "fresh",
+        "seed",
+        "direction_seed",
+        "n_validation",
+        "validation_seed",
+        "validate_every",
+    },
 }
 
 

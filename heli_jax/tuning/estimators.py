@@ -172,7 +172,8 @@ class Objective:
     with the estimator of the module docstring (``info``: per-run costs, per-run
     gradient norms before clipping, the number of dropped non-finite gradients); in
     ``"smoothing"`` mode the aggregate and costs are those of the antithetic pairs' means,
-    and ``info["directions"]`` holds the directions, drawn from ``(seed, step)``.
+    and ``info["directions"]`` holds the directions, drawn from ``(seed, step)``
+    (``direction_seed`` in place of seed when set); in ``"blend"`` mode likewise.
     ``run_steps(n)`` counts the simulated run-steps of n runs (the compute unit of the
     tuner comparison);
     ``gradient_run_steps(n)`` those of one ``value_and_grad`` on n scenarios (2n runs
@@ -303,7 +304,9 @@ class Objective:
     def value_and_grad(self, theta, seed: int, indices, step: int = 0):
         scenarios = self.scenarios(seed, indices)
         if self.config.grad_mode in ("smoothing", "blend"):
-            key = jax.random.fold_in(jax.random.split(jax.random.key(seed))[1], step)
+            own = self.config.direction_seed
+            key = jax.random.key(seed if own is None else own)
+            key = jax.random.fold_in(jax.random.split(key)[1], step)
             estimator = self._smoothed if self.config.grad_mode == "smoothing" else self._blended
             return estimator(theta, key, *scenarios)
         return self._value_and_grad(theta, *scenarios)
