@@ -809,7 +809,7 @@ def _setup(args):
         try:
             guide = dataclasses.replace(config, grad_mode="reverse", truncate=args.guide_truncate)
         except ValueError as err:
-            raise ValueError(f"--guide-truncate={args.guide_truncate:g}: {err}") from None
+            raise ValueError(f"--guide-truncate={args.guide_truncate}: {err}") from None
     available = gradient_tuners(args.guide_truncate)
     chosen = {t: available[t] for t in names if t in available}
     costs = {t: g.step_run_steps(g.config(config, 1)) for t, g in chosen.items()}
@@ -848,6 +848,11 @@ def _setup(args):
     return config, names, chosen, grad_configs, budget, guide
 
 
+def _seconds_or_none(text: str):
+    """``--guide-truncate``'s value: a float, or ``none`` for no truncation."""
+    return None if text.strip().lower() == "none" else float(text)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
@@ -865,7 +870,10 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--sigma", type=float, default=0.3, help="initial step in theta")
     parser.add_argument(
-        "--guide-truncate", type=float, default=0.02, help="Guided ES's surrogate window (s)"
+        "--guide-truncate",
+        type=_seconds_or_none,
+        default=0.02,
+        help="Guided ES's (and reverse's) truncation window (s), or none: the whole horizon",
     )
     parser.add_argument("--n-train", type=int, default=None, help="default: the config's")
     parser.add_argument("--n-validation", type=int, default=None, help="default: the config's")
