@@ -4,7 +4,6 @@ the blend must follow the exact gradient, and the configuration's checks."""
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -347,6 +347,7 @@ def test_curves_are_written_as_they_come(tmp_path):
         assert [r["tuner"] for r in csv.DictReader(f)] == ["x"]
 
 
+@pytest.mark.slow
 def test_main_writes_the_comparison(tmp_path):
     out = tmp_path / "cmp"
     tuners = ["smoothing", "evosax_cmaes", "pycma_cmaes"]

@@ -18,6 +18,7 @@ sys.modules[_spec.name] = ly
 _spec.loader.exec_module(ly)
 
 
+@pytest.mark.slow
 def test_script_end_to_end(tmp_path):
     """Hardware preset, 4 scenarios of 1 s, the two default gains sets: one CSV row per set and
     scenario, matching lyapunov_batch on the same scenarios; the table, the figure and the
@@ -46,6 +47,7 @@ def test_script_end_to_end(tmp_path):
     assert meta["config"]["n"] == 4 and set(meta["statistics"]) == {"paper", "robust"}
 
 
+@pytest.mark.slow
 def test_a_gains_file_brings_its_controller(tmp_path):
     """``--gains name=path`` adds a set after the two defaults, run with the controller its
     file names."""
