@@ -176,7 +176,9 @@ def test_float32_gradient_agrees_with_float64():
         costs[dtype], grads[dtype] = jax.value_and_grad(lambda g, c=cfg: _cost(g, c))(gains)
     assert costs["float32"].dtype == jnp.float32 and costs["float64"].dtype == jnp.float64
     assert float(costs["float32"]) == pytest.approx(float(costs["float64"]), rel=1e-4)
-    for name in hj.Gains._fields:
+    # the rate filter's cut-off acts only where the loop estimates its rates: not here
+    np.testing.assert_array_equal(np.asarray(grads["float64"].rate_cutoff), 0.0)
+    for name in (f for f in hj.Gains._fields if f != "rate_cutoff"):
         g32 = np.asarray(getattr(grads["float32"], name))
         g64 = np.asarray(getattr(grads["float64"], name))
         assert g32.dtype == np.float32, name
