@@ -201,7 +201,7 @@ class TuneConfig:
                 "tunable gain 'rate_cutoff' has no effect: the loop measures its rates "
                 "(hardware.velocity_cutoff is None); use the hardware preset or set it"
             )
-        value = np.asarray(getattr(self.initial, "rate_cutoff", 1.0), float)
+        value = np.asarray(self.initial.rate_cutoff, float)  # a tuned field: it exists
         if np.any(value == 0):
             filled = np.where(value == 0, cutoff, value)
             object.__setattr__(self, "initial", self.initial._replace(rate_cutoff=filled))

@@ -154,9 +154,7 @@ def blend_run_gradients(path, zero, per_run_clip, confidence: float):
     alpha = jnp.where(m > 1, alpha_star * shrink, 0.0)
     grads = {
         k: jnp.where(
-            _column(usable, path[k].ndim),
-            alpha * jnp.where(_column(usable, path[k].ndim), path[k], 0.0) + (1 - alpha) * zero[k],
-            zero[k],
+            _column(usable, path[k].ndim), alpha * path[k] + (1 - alpha) * zero[k], zero[k]
         )
         for k in names
     }
@@ -218,7 +216,7 @@ class Objective:
             def cost(th):
                 return one_cost(th, plant, hysteresis, x0, key, grad_options)[0]
 
-            if config.grad_mode == "reverse":
+            if config.grad_mode != "forward":  # reverse, and blend's pathwise part
                 return jax.value_and_grad(cost)(theta)
             jac, value = jax.jacfwd(lambda th: (cost(th),) * 2, has_aux=True)(theta)
             return value, jac
@@ -243,11 +241,7 @@ class Objective:
             minus = {k: theta[k] - sigma * e for k, e in eps.items()}
             scen = (plant, hysteresis, x0, key)
             costs_plus, path = jax.lax.map(
-                lambda run: jax.value_and_grad(lambda th: one_cost(th, *run[1:], grad_options)[0])(
-                    run[0]
-                ),
-                (plus, *scen),
-                batch_size=min(config.grad_group, n),
+                lambda run: per_run(*run), (plus, *scen), batch_size=min(config.grad_group, n)
             )
             costs_minus = jax.vmap(one_cost, (0, 0, 0, 0, 0, None))(minus, *scen, {})[0]
             costs, zero = smoothed_run_gradients(costs_plus, costs_minus, eps, sigma)
