@@ -26,30 +26,11 @@ from pathlib import Path
 import numpy as np
 
 import heli_jax as hj
-from heli_jax.objective import aggregate, run_cost
 from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
 from heli_jax.tuning import load_tune_config
+from heli_jax.tuning.report import validation_statistics
 
 ROOT = Path(__file__).resolve().parent
-
-
-def _statistics(result, config) -> dict:
-    s = result.summary
-    cfg, weights = config.sim, config.weights
-    costs = np.asarray(run_cost(s, np.asarray(config.initial.q), cfg.u_max, cfg.t_final, weights))
-    cvar = dataclasses.replace(weights, aggregate="cvar", mean_weight=0.0)  # the tail alone
-    return {
-        "n_runs": int(len(costs)),
-        "violations": int(np.sum(np.asarray(s.status) != 0)),
-        "cvar": float(aggregate(costs, cvar)),
-        "mean_cost": float(np.mean(costs)),
-        "median_rms_z1": np.median(np.asarray(s.rms_z1), axis=0).tolist(),
-        "p95_rms_z1": np.quantile(np.asarray(s.rms_z1), 0.95, axis=0).tolist(),
-        "peak_u": float(np.max(np.asarray(s.max_abs_u))),
-        "median_rms_u": np.median(np.asarray(s.rms_u), axis=0).tolist(),
-        "median_sat_time": np.median(np.asarray(s.sat_time), axis=0).tolist(),
-        "median_mean_abs_du": np.median(np.asarray(s.mean_abs_du), axis=0).tolist(),
-    }
 
 
 def main(argv=None) -> int:
@@ -91,7 +72,9 @@ def main(argv=None) -> int:
                 resume=True,
                 progress=not args.quiet,
             )
-            results[name] = _statistics(result, config)
+            results[name] = validation_statistics(
+                result.summary, config.initial.q, cfg, config.weights
+            )
     except (ValueError, OverflowError, OSError) as err:
         print(f"validate: error: {err}", file=sys.stderr)
         return 2

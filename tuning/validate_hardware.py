@@ -41,10 +41,10 @@ import numpy as np
 
 import heli_jax as hj
 from heli_jax.lyapunov import GROWTH_LIMIT
-from heli_jax.objective import aggregate, run_cost
 from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
 from heli_jax.rollout import output_bound
-from heli_jax.tuning import Objective, Parametrisation, load_tune_config
+from heli_jax.tuning import Objective, load_tune_config
+from heli_jax.tuning.report import validation_statistics
 
 ROOT = Path(__file__).resolve().parent
 RESULTS = ROOT / "results"
@@ -52,59 +52,23 @@ GRADIENT_RATIO = 1e3
 """A per-run gradient above this multiple of the median norm counts as exploded."""
 
 
-def statistics(result, config, gains) -> dict:
-    """Per-set statistics of a Monte Carlo study under ``config``'s cost and loop."""
-    s = result.summary
-    cfg, weights = config.sim, config.weights
-    q = np.asarray(output_bound(gains))
-    costs = np.asarray(run_cost(s, q, cfg.u_max, cfg.t_final, weights))
-    cvar = dataclasses.replace(weights, aggregate="cvar", mean_weight=0.0)  # the tail alone
-    rms_u = np.sqrt(np.mean(np.asarray(s.rms_u) ** 2, axis=1))  # both axes together
-    return {
-        "n_runs": int(len(costs)),
-        "violations": int(np.sum(np.asarray(s.status) != 0)),
-        "cvar": float(aggregate(costs, cvar)),
-        "median_cost": float(np.median(costs)),
-        "median_rms_z1": np.median(np.asarray(s.rms_z1), axis=0).tolist(),
-        "p95_rms_z1": np.quantile(np.asarray(s.rms_z1), 0.95, axis=0).tolist(),
-        "median_sat_fraction": (np.median(np.asarray(s.sat_time), axis=0) / cfg.t_final).tolist(),
-        "median_rms_u": float(np.median(rms_u)),
-        "median_rms_u_axes": np.median(np.asarray(s.rms_u), axis=0).tolist(),
-        "median_mean_abs_du": np.median(np.asarray(s.mean_abs_du), axis=0).tolist(),
-        "peak_u": float(np.max(np.asarray(s.max_abs_u))),
-    }
-
-
-def chaos(config, gains, controller, seed: int, n: int, gradient: bool) -> dict:
-    """FTLE and horizon per scenario (the first n of ``seed``), and the exact per-run
-    gradient norms with respect to the config's tuned parameters (when ``gradient``)."""
-    sim = dataclasses.replace(config.sim, controller=controller)
-    param = config.parametrisation
-    if param.controller is not sim.controller:
-        param = Parametrisation(controller=sim.controller, names=None)
+def chaos(config, gains, seed: int, n: int, gradient: bool) -> dict:
+    """``{"ftle": FTLE}`` of the first n scenarios of ``seed`` under ``config``'s loop (its
+    controller's), and ``"grad_norm"``, the exact per-run gradient norms with respect to
+    the config's tuned parameters (when ``gradient``)."""
     local = dataclasses.replace(
-        config,
-        sim=sim,
-        initial=gains,
-        parametrisation=param,
-        grad_mode="reverse",
-        truncate=None,
-        per_run_clip=None,
+        config, initial=gains, grad_mode="reverse", truncate=None, per_run_clip=None
     )
     objective = Objective(local)
     indices = np.arange(n)
     plant, hyst, x0, keys = objective.scenarios(seed, indices)
-    ftle = hj.lyapunov_batch(gains, sim, plant=plant, hysteresis=hyst, x0=x0, noise_key=keys)
     out = {
-        "ftle": ftle,
-        "exponent": np.asarray(ftle.exponent),
-        "horizon": np.asarray(ftle.horizon),
-        "status": np.asarray(ftle.status),
-        "t": np.asarray(ftle.t),
-        "log_growth": np.asarray(ftle.log_growth),
+        "ftle": hj.lyapunov_batch(
+            gains, config.sim, plant=plant, hysteresis=hyst, x0=x0, noise_key=keys
+        )
     }
     if gradient:
-        theta = param.init(local.initial)  # a rate_cutoff of 0 filled in: the loop's
+        theta = local.parametrisation.init(local.initial)  # rate_cutoff 0 filled in
         norms = []
         for start in range(0, n, 32):  # bounded memory: 32 scenarios a call
             info = objective.value_and_grad(theta, seed, indices[start : start + 32])[2]
@@ -114,14 +78,16 @@ def chaos(config, gains, controller, seed: int, n: int, gradient: bool) -> dict:
 
 
 def _fractions(c: dict) -> dict:
-    ok = c["status"] == 0
+    ftle = c["ftle"]
+    ok = np.asarray(ftle.status) == 0
+    exponent = np.asarray(ftle.exponent)[ok]
     result = {
         "n": int(len(ok)),
         "n_failed": int(np.sum(~ok)),
-        "negative_exponent": float(np.mean(c["exponent"][ok] < 0)) if ok.any() else 0.0,
-        "median_exponent": float(np.median(c["exponent"][ok])) if ok.any() else np.nan,
-        "p90_exponent": float(np.quantile(c["exponent"][ok], 0.9)) if ok.any() else np.nan,
-        "median_horizon": float(np.median(c["horizon"])),
+        "negative_exponent": float(np.mean(exponent < 0)) if ok.any() else 0.0,
+        "median_exponent": float(np.median(exponent)) if ok.any() else np.nan,
+        "p90_exponent": float(np.quantile(exponent, 0.9)) if ok.any() else np.nan,
+        "median_horizon": float(np.median(np.asarray(ftle.horizon))),
     }
     if "grad_norm" in c:
         g = c["grad_norm"]
@@ -171,41 +137,40 @@ def main(argv=None) -> int:
                 "needs fresh scenarios"
             )
         sets = {
-            "paper": ("proposed", config.initial, config),
-            "robust": ("proposed", hj.load_gains(args.robust_gains, "proposed"), config),
-            "tuned": ("proposed", hj.load_gains(args.gains, "proposed"), config),
-            "lqr_default": ("lqr", lqr_config.initial, lqr_config),
-            "lqr_tuned": ("lqr", hj.load_gains(args.lqr_gains, "lqr"), lqr_config),
+            "paper": (config.initial, config),
+            "robust": (hj.load_gains(args.robust_gains, "proposed"), config),
+            "tuned": (hj.load_gains(args.gains, "proposed"), config),
+            "lqr_default": (lqr_config.initial, lqr_config),
+            "lqr_tuned": (hj.load_gains(args.lqr_gains, "lqr"), lqr_config),
         }
         spec = {
             "tune": config,
             "lqr_tune": lqr_config,
-            "gains": {k: v[1] for k, v in sets.items()},
+            "gains": {k: v[0] for k, v in sets.items()},
             "runs": args.runs,
             "chaos_runs": args.chaos_runs,
             "seed": args.seed,
         }
         claim_output(args.out, "validate_hardware", spec, resume=True)
         results, chaos_runs = {}, {}
-        for name, (controller, gains, own) in sets.items():
-            sim = dataclasses.replace(own.sim, controller=controller)
+        for name, (gains, own) in sets.items():  # each set in its own config's loop
             result = hj.monte_carlo(
                 args.seed,
                 args.runs,
                 gains,
-                sim,
+                own.sim,
                 own.uncertainty,
                 out_dir=args.out / name,
                 resume=True,
                 progress=not args.quiet,
             )
             # one cost for every set: hardware.toml's
-            results[name] = statistics(result, config, gains)
+            results[name] = validation_statistics(
+                result.summary, output_bound(gains), config.sim, config.weights
+            )
             if not args.quiet:
                 print(f"[validate] {name}: chaos diagnostic", file=sys.stderr)
-            chaos_runs[name] = chaos(
-                own, gains, controller, args.seed, args.chaos_runs, name.endswith("tuned")
-            )
+            chaos_runs[name] = chaos(own, gains, args.seed, args.chaos_runs, name.endswith("tuned"))
             results[name]["chaos"] = _fractions(chaos_runs[name])
     except (ValueError, OverflowError, OSError) as err:
         print(f"validate_hardware: error: {err}", file=sys.stderr)
@@ -223,7 +188,7 @@ def main(argv=None) -> int:
             a <= b for a, b in zip(mine["median_rms_z1"], lqr["median_rms_z1"], strict=True)
         ),
         f"CVaR_{config.weights.beta:g} <= the tuned LQR+I's": mine["cvar"] <= lqr["cvar"],
-        "median RMS u < the tuned LQR+I's": mine["median_rms_u"] < lqr["median_rms_u"],
+        "median RMS u < the tuned LQR+I's": mine["median_rms_u_both"] < lqr["median_rms_u_both"],
         "FTLE < 0 in >= 95% of the scenarios": mine["chaos"]["negative_exponent"] >= 0.95,
         "exact gradient finite and <= 1e3 x median in >= 95%": mine["chaos"]["gradient_usable"]
         >= 0.95,
@@ -257,9 +222,12 @@ def _write_chaos(out: Path, chaos_runs: dict) -> None:
     writer = csv.writer(buffer)
     writer.writerow(["set", "scenario", "exponent", "horizon", "status", "grad_norm"])
     for name, c in chaos_runs.items():
-        for i in range(len(c["exponent"])):
+        ftle = c["ftle"]
+        columns = (ftle.exponent, ftle.horizon, ftle.status)
+        rows = zip(*(np.asarray(a) for a in columns), strict=True)
+        for i, (exponent, horizon, status) in enumerate(rows):
             g = c["grad_norm"][i] if "grad_norm" in c else ""
-            writer.writerow([name, i, c["exponent"][i], c["horizon"][i], c["status"][i], g])
+            writer.writerow([name, i, exponent, horizon, status, g])
     atomic_write_text(out / "chaos.csv", buffer.getvalue())
     curves = {LABELS[k]: v["ftle"] for k, v in chaos_runs.items()}
     title = "Largest finite-time Lyapunov exponent, hardware preset"
@@ -280,7 +248,7 @@ def _report(results, checks, args, cfg) -> str:
         ("median RMS z1, pitch / yaw (mrad)", lambda r: mrad(r["median_rms_z1"])),
         ("95% RMS z1, pitch / yaw (mrad)", lambda r: mrad(r["p95_rms_z1"])),
         ("median time at the limit, pitch / yaw", lambda r: pct(r["median_sat_fraction"])),
-        ("median RMS u, both axes (V)", lambda r: f"{r['median_rms_u']:.2f}"),
+        ("median RMS u, both axes (V)", lambda r: f"{r['median_rms_u_both']:.2f}"),
         (
             "median mean abs du, pitch / yaw (V)",
             lambda r: " / ".join(f"{x:.3f}" for x in r["median_mean_abs_du"]),

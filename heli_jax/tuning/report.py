@@ -1,15 +1,17 @@
 """The report of a finished tuning run: ``tuning_report`` draws its figures (objective
 history, gain trajectories, validation bands with the initial and the tuned gains)
-and writes ``tuning.md``.
+and writes ``tuning.md``; ``validation_statistics`` summarises a held-out Monte Carlo
+validation of tuned gains (``tuning/validate.py``, ``tuning/validate_hardware.py``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 
-from heli_jax.objective import describe
+from heli_jax.objective import aggregate, describe, run_cost
 from heli_jax.outputs import atomic_write_text
 from heli_jax.rollout import output_bound
 from heli_jax.tuning.config import TuneConfig
@@ -83,3 +85,42 @@ def tuning_report(result: TuneResult, config: TuneConfig, out_dir, reference=Non
     ]
     atomic_write_text(out / "tuning.md", "\n".join(lines) + "\n")
     return {"initial": rows[0]["validation"], "best": best["validation"], "best_step": best["step"]}
+
+
+def validation_statistics(summary, q, sim, weights) -> dict:
+    """Statistics of a held-out validation study under a tuning configuration's cost.
+
+    Args:
+      summary: the study's per-run ``Summary`` (n runs).
+      q: (2,) output bound of the gains (rad).
+      sim: the loop (``SimConfig``: its ``u_max`` and ``t_final``).
+      weights: the per-run cost (``CostWeights``); CVaR is that of the tail alone (its
+        ``beta``, no ``mean_weight``).
+
+    Returns:
+      JSON-able numbers: ``n_runs``, ``violations``, ``cvar``, ``mean_cost``,
+      ``median_cost``, ``peak_u`` (V), and per axis [pitch, yaw] ``median_rms_z1``,
+      ``p95_rms_z1`` (rad), ``median_rms_u`` (V), ``median_sat_time`` (s),
+      ``median_sat_fraction`` (of ``t_final``), ``median_mean_abs_du`` (V); and
+      ``median_rms_u_both``, the median of the per-run RMS of u over both axes (V).
+    """
+    s = summary
+    costs = np.asarray(run_cost(s, np.asarray(q), sim.u_max, sim.t_final, weights))
+    cvar = dataclasses.replace(weights, aggregate="cvar", mean_weight=0.0)
+    rms_u = np.asarray(s.rms_u)
+    sat_time = np.median(np.asarray(s.sat_time), axis=0)
+    return {
+        "n_runs": int(len(costs)),
+        "violations": int(np.sum(np.asarray(s.status) != 0)),
+        "cvar": float(aggregate(costs, cvar)),
+        "mean_cost": float(np.mean(costs)),
+        "median_cost": float(np.median(costs)),
+        "median_rms_z1": np.median(np.asarray(s.rms_z1), axis=0).tolist(),
+        "p95_rms_z1": np.quantile(np.asarray(s.rms_z1), 0.95, axis=0).tolist(),
+        "peak_u": float(np.max(np.asarray(s.max_abs_u))),
+        "median_rms_u": np.median(rms_u, axis=0).tolist(),
+        "median_rms_u_both": float(np.median(np.sqrt(np.mean(rms_u**2, axis=1)))),
+        "median_sat_time": sat_time.tolist(),
+        "median_sat_fraction": (sat_time / sim.t_final).tolist(),
+        "median_mean_abs_du": np.median(np.asarray(s.mean_abs_du), axis=0).tolist(),
+    }
