@@ -152,12 +152,14 @@ def blend_run_gradients(path, zero, per_run_clip, confidence: float):
     delta = confidence * jnp.sqrt(spread / jnp.maximum(m, 1))
     shrink = jnp.where(gap > delta, delta / jnp.where(gap > delta, gap, 1.0), 1.0)
     alpha = jnp.where(m > 1, alpha_star * shrink, 0.0)
-    grads = {
-        k: jnp.where(
-            _column(usable, path[k].ndim), alpha * path[k] + (1 - alpha) * zero[k], zero[k]
-        )
-        for k in names
-    }
+    grads = {}
+    for k in names:
+        mask = _column(usable, path[k].ndim)
+        # The inner select is redundant in value, but without it XLA compiles the blend to
+        # other floating-point arithmetic: last-bit differences that a tuning run amplifies
+        # (measured: the committed hardware gains were then not reproduced bitwise).
+        blended = alpha * jnp.where(mask, path[k], 0.0) + (1 - alpha) * zero[k]
+        grads[k] = jnp.where(mask, blended, zero[k])
     info = {"alpha": alpha, "alpha_star": alpha_star, "n_path_dropped": jnp.sum(~usable)}
     return grads, info
 
