@@ -38,6 +38,21 @@ Variants (``heli_jax.CONTROLLERS``), reading the paper's Section IV; each is a
   compensation"): as ``"no_hysteresis_comp"``, and ``omega_hat`` (the estimate of the
   actuator's inverse slope) is frozen at ``omega_hat0``: law (36) is off.
 * ``"adaptive"`` (Case 3): no NN, ``W_hat`` held at 0; the rest is kept.
+
+Parameter groups beyond the paper's constants (ordinary ``Gains`` fields, saved and
+loaded like the others; their scalar defaults reproduce the paper's controller exactly):
+
+* ``centre_shift`` (n_nodes, 8): each RBF centre's offset from its Halton point;
+* ``rbf_width`` (n_nodes,): one width per node instead of the common one;
+* ``W_hat0`` (2, n_nodes): the NN weights at t = 0 instead of zero;
+* ``schedule`` (K, 12): a time schedule of the 12 ``SCHEDULE_COLUMNS``. Column ``i``'s gain
+  at time t since the start is ``lower_i + (g_i - lower_i) s_i(t)``, with ``g_i`` the
+  gain's value in ``Gains``, ``lower_i`` 1/2 for ``K2`` (theorem (51)) and 0 otherwise,
+  and ``s_i`` the piecewise-linear interpolant of ``schedule[:, i]`` at the controller's
+  knot times (``adaptive_nn(schedule_knots=...)``, default ``SCHEDULE_KNOTS``), constant
+  after the last knot. With a scheduled ``k``, alpha (26) is ``-k(t) z_1 + x_d_dot`` and its
+  derivative gains the term ``-k_dot(t) z_1``. The paper's stability argument assumes
+  constant gains; a schedule that ends in constants satisfies it after the last knot.
 """
 
 from __future__ import annotations
@@ -62,10 +77,15 @@ __all__ = [
     "VARIANTS",
     "GAIN_SHAPES",
     "GAIN_RULES",
+    "gain_shapes",
     "adaptive_nn",
     "init_controller_state",
     "control_law",
     "adaptive_update",
+    "SCHEDULE_COLUMNS",
+    "SCHEDULE_KNOTS",
+    "schedule_weights",
+    "scheduled_gains",
 ]
 
 
@@ -111,10 +131,57 @@ class Gains(NamedTuple):
     loop estimates the rates (``Hardware.velocity_cutoff`` set; ``heli_jax.hardware``);
     0: the loop's ``Hardware.velocity_cutoff``. Unused with measured rates. Not in the
     paper (its Section IV measures the rates); a design constant of a rig's controller."""
+    centre_shift: ArrayLike = 0.0
+    """(n_nodes, 8) offsets of the RBF centres c_j of eq. (17) from their Halton points
+    (``rbf.rbf_centres``; units of X: rad, rad/s). The scalar default 0: no offset (a
+    scalar must be 0)."""
+    W_hat0: ArrayLike = 0.0
+    """*gap* (2, n_nodes) NN weights at t = 0 (transposed as ``ControllerState.W_hat``), or
+    a scalar for every weight; Section IV starts from 0."""
+    schedule: ArrayLike = 1.0
+    """(K, 12) time schedule of the ``SCHEDULE_COLUMNS`` gains at the controller's K knot
+    times (module docstring): multipliers of each gain's excess over its lower bound,
+    positive. The scalar default 1: constant gains (a scalar must be 1)."""
 
 
 VECTOR_GAINS = ("k", "K2", "q", "rate_cutoff")
-"""Fields of ``Gains`` that are (2,) per axis; the others are scalars."""
+"""Fields of ``Gains`` that are (2,) per axis; the others are scalars (but the parameter
+groups ``centre_shift``, ``W_hat0``, ``schedule`` and a per-node ``rbf_width``)."""
+
+SCHEDULE_COLUMNS = (
+    "k_pitch",
+    "k_yaw",
+    "K2_pitch",
+    "K2_yaw",
+    "Gamma_w",
+    "Gamma_varpi",
+    "Gamma_omega",
+    "eta_w",
+    "eta_varpi",
+    "eta_omega",
+    "gamma",
+    "rbf_width",
+)
+"""The gains ``Gains.schedule``'s columns schedule, in order (the 12 constants of the
+default robust tuning problem)."""
+
+SCHEDULE_KNOTS = (0.0, 0.1, 0.3, 1.0)
+"""Default knot times (s since the start) of ``Gains.schedule``: dense over the first
+0.3 s, where a run's transient (and the tail of the robust cost) is; constant after 1 s."""
+
+_SCHEDULE_FIELDS = (
+    ("k", slice(0, 2)),
+    ("K2", slice(2, 4)),
+    ("Gamma_w", 4),
+    ("Gamma_varpi", 5),
+    ("Gamma_omega", 6),
+    ("eta_w", 7),
+    ("eta_varpi", 8),
+    ("eta_omega", 9),
+    ("gamma", 10),
+    ("rbf_width", 11),
+)
+_SCHEDULE_LOWER = {"K2": 0.5}
 
 
 class ControllerState(NamedTuple):
@@ -127,6 +194,9 @@ class ControllerState(NamedTuple):
     """() hysteresis-compensation estimate varpi_hat^*."""
     omega_hat: ArrayLike
     """() estimate of omega = 1 / c."""
+    n: ArrayLike | None = None
+    """() int32 control periods since the start, carried only when the gains are scheduled
+    (``Gains.schedule`` not a scalar); ``None`` otherwise."""
 
 
 class ControlAux(NamedTuple):
@@ -160,16 +230,73 @@ VARIANTS = {
 
 
 def init_controller_state(gains: Gains, n_nodes: int, variant: Variant, dtype) -> ControllerState:
-    """Initial adaptive states: ``W_hat = 0``, ``varpi_hat0``, ``omega_hat0``.
+    """Initial adaptive states: ``W_hat = W_hat0`` (0 in Section IV), ``varpi_hat0``,
+    ``omega_hat0``, and the period counter when the gains are scheduled.
 
-    ``varpi_hat`` starts (and stays) at 0 in a variant without hysteresis compensation.
+    ``varpi_hat`` starts (and stays) at 0 in a variant without hysteresis compensation,
+    ``W_hat`` at 0 in one without the NN.
     """
     varpi_hat0 = gains.varpi_hat0 if variant.use_hysteresis_comp else 0.0
+    W_hat0 = gains.W_hat0 if variant.use_nn else 0.0
     return ControllerState(
-        W_hat=jnp.zeros((2, n_nodes), dtype),
+        W_hat=jnp.broadcast_to(jnp.asarray(W_hat0, dtype), (2, n_nodes)),
         varpi_hat=jnp.asarray(varpi_hat0, dtype),
         omega_hat=jnp.asarray(gains.omega_hat0, dtype),
+        n=jnp.zeros((), jnp.int32) if jnp.ndim(gains.schedule) else None,
     )
+
+
+def schedule_weights(t, knots):
+    """Weights of the piecewise-linear interpolant at time ``t`` and their time derivatives.
+
+    Args:
+      t: () time since the start (s), >= 0.
+      knots: (K,) increasing knot times (s), a static sequence, K >= 2.
+
+    Returns:
+      ``(w, w_dot)``, each a tuple of K scalars: ``s(t) = sum_j w_j v_j`` interpolates the
+      values ``v_j`` at ``knots``, constant ``v_{K-1}`` from the last knot on, and
+      ``s_dot(t) = sum_j w_dot_j v_j`` (1/s) is its slope (of the segment [t_j, t_j+1) that
+      holds t; 0 from the last knot on).
+    """
+    zero = jnp.zeros_like(t)
+    w = [zero] * len(knots)
+    w_dot = [zero] * len(knots)
+    for j in range(len(knots) - 1):
+        a, b = float(knots[j]), float(knots[j + 1])
+        inside = (t >= a) & (t < b) if j else t < b
+        lam = (t - a) / (b - a)
+        w[j] = w[j] + jnp.where(inside, 1.0 - lam, 0.0)
+        w[j + 1] = w[j + 1] + jnp.where(inside, lam, 0.0)
+        w_dot[j] = w_dot[j] + jnp.where(inside, -1.0 / (b - a), 0.0)
+        w_dot[j + 1] = w_dot[j + 1] + jnp.where(inside, 1.0 / (b - a), 0.0)
+    w[-1] = w[-1] + jnp.where(t >= float(knots[-1]), 1.0, 0.0)
+    return tuple(w), tuple(w_dot)
+
+
+def scheduled_gains(gains: Gains, t, knots):
+    """The gains at time ``t`` of a schedule (module docstring), and ``k_dot``.
+
+    Args:
+      gains: with ``schedule`` (K, 12), K = len(knots).
+      t: () time since the start (s).
+      knots: (K,) static knot times (s).
+
+    Returns:
+      ``(gains_t, k_dot)``: ``gains`` with the ``SCHEDULE_COLUMNS`` fields at time t (and a
+      scalar ``schedule`` of 1), and (2,) the time derivative of k (1/s^2).
+    """
+    w, w_dot = schedule_weights(t, knots)
+    table = gains.schedule
+    s = sum(w[j] * table[j] for j in range(len(knots)))
+    s_dot = sum(w_dot[j] * table[j] for j in range(len(knots)))
+    changes = {}
+    for field, col in _SCHEDULE_FIELDS:
+        lower = _SCHEDULE_LOWER.get(field, 0.0)
+        value = jnp.asarray(getattr(gains, field))
+        changes[field] = lower + (value - lower) * s[col]
+    k_dot = jnp.asarray(gains.k) * s_dot[0:2]
+    return gains._replace(schedule=1.0, **changes), k_dot
 
 
 def control_law(
@@ -181,6 +308,7 @@ def control_law(
     centres,
     variant: Variant,
     rbf_ref=None,
+    k_dot=None,
 ):
     """Control input of eqs. (20)-(33) at one sampling instant.
 
@@ -195,6 +323,8 @@ def control_law(
       rbf_ref: (n_nodes,) the reference's part of the RBF distances,
         ``rbf_sq_distance([x_d, x_d_dot], centres[:, 4:])``, if precomputed (a batch of
         runs shares it); computed here when ``None``.
+      k_dot: (2,) time derivative of a scheduled k (1/s^2), adding ``-k_dot z_1`` to
+        alpha_dot; ``None``: constant k.
 
     Returns:
       ``(u, aux)``: u (2,) commanded voltage [V_p, V_y] before saturation, and
@@ -207,6 +337,8 @@ def control_law(
     alpha = -k * z1 + x_d_dot
     z2 = x2 - alpha
     alpha_dot = -k * (x2 - x_d_dot) + x_d_ddot
+    if k_dot is not None:
+        alpha_dot = alpha_dot - k_dot * z1
     if rbf_ref is None:
         rbf_ref = rbf_sq_distance(jnp.concatenate([x_d, x_d_dot]), centres[:, 4:])
     O = rbf_activation(x, centres, gains.rbf_width, rbf_ref)  # X = [x_1, x_2, x_d, x_d_dot]
@@ -245,7 +377,7 @@ def adaptive_update(
 ) -> ControllerState:
     """One explicit Euler step of the adaptive laws (34)-(36) over the period ``dt``."""
     z2, psi, O = aux.z2, aux.psi, aux.O
-    W_hat, varpi_hat, omega_hat = state
+    W_hat, varpi_hat, omega_hat = state.W_hat, state.varpi_hat, state.omega_hat
     if variant.use_nn:
         W_hat = W_hat + dt * gains.Gamma_w * (z2[:, None] * O[None, :] - gains.eta_w * W_hat)
     if variant.use_hysteresis_comp:
@@ -257,14 +389,28 @@ def adaptive_update(
         omega_hat = omega_hat - dt * gains.Gamma_omega * (
             _dot2(z2, psi) + gains.eta_omega * omega_hat
         )
-    return ControllerState(W_hat=W_hat, varpi_hat=varpi_hat, omega_hat=omega_hat)
+    n = None if state.n is None else state.n + 1
+    return ControllerState(W_hat=W_hat, varpi_hat=varpi_hat, omega_hat=omega_hat, n=n)
 
 
 _POSITIVE = (lambda v: v > 0, "must be positive")
 _NON_NEGATIVE = (lambda v: v >= 0, "must be non-negative")
 
-GAIN_SHAPES = {f: ((), (2,)) if f in VECTOR_GAINS else ((),) for f in Gains._fields}
-"""Allowed shapes of each ``Gains`` field: ``k``, ``K2``, ``q`` per axis, the rest scalars."""
+
+def gain_shapes(n_nodes: int = 64, n_knots: int = len(SCHEDULE_KNOTS)) -> dict:
+    """Allowed shapes of each ``Gains`` field for a controller of ``n_nodes`` RBF nodes and
+    ``n_knots`` schedule knots: ``k``, ``K2``, ``q``, ``rate_cutoff`` per axis, the
+    parameter groups scalar or full-size, the rest scalars."""
+    shapes = {f: ((), (2,)) if f in VECTOR_GAINS else ((),) for f in Gains._fields}
+    shapes["rbf_width"] = ((), (n_nodes,))
+    shapes["centre_shift"] = ((), (n_nodes, 8))
+    shapes["W_hat0"] = ((), (2, n_nodes))
+    shapes["schedule"] = ((), (n_knots, len(SCHEDULE_COLUMNS)))
+    return shapes
+
+
+GAIN_SHAPES = gain_shapes()
+"""Allowed shapes of each ``Gains`` field for the paper's 64 nodes (``gain_shapes``)."""
 
 GAIN_RULES = {
     "k": _POSITIVE,
@@ -280,25 +426,39 @@ GAIN_RULES = {
     "rbf_width": _POSITIVE,
     "gamma": _NON_NEGATIVE,
     "rate_cutoff": (lambda v: v >= 0, "must be non-negative (Hz; 0: the loop's cut-off)"),
+    "centre_shift": (lambda v: v.ndim > 0 or v == 0, "must be 0 as a scalar (no offset)"),
+    "schedule": (
+        lambda v: np.all(v > 0) and (v.ndim > 0 or v == 1),
+        "must be positive, and 1 as a scalar (constant gains)",
+    ),
 }
 """Value rules of the ``Gains`` fields (checked before anything is traced)."""
 
 
 @functools.cache
 def adaptive_nn(
-    variant: str = "proposed", *, n_nodes: int = 64, centre_range: float = 1.0
+    variant: str = "proposed",
+    *,
+    n_nodes: int = 64,
+    centre_range: float = 1.0,
+    schedule_knots: tuple = SCHEDULE_KNOTS,
 ) -> Controller:
     """The paper's controller (eqs. 20-36) as a ``heli_jax.Controller``.
 
     Args:
       variant: one of ``VARIANTS`` (module docstring); also the controller's name.
       n_nodes: number of RBF nodes (64 in the paper), on the first points of a Halton
-        set (``rbf.rbf_centres``).
+        set (``rbf.rbf_centres``), offset by ``Gains.centre_shift``.
       centre_range: half-width of the box [-r, r]^8 holding the RBF centres.
+      schedule_knots: knot times (s, increasing from 0, at least two) of a
+        ``Gains.schedule`` (module docstring).
 
     Returns:
-      A ``Controller`` taking ``Gains``. The same arguments give the same object (cached);
-      ``heli_jax.CONTROLLERS`` holds the four variants with the paper's 64 nodes.
+      A ``Controller`` taking ``Gains``, with the parameter groups (``Controller.groups``)
+      ``"centres"`` (``centre_shift``, (n_nodes, 8)), ``"widths"`` (``rbf_width``,
+      (n_nodes,)), ``"W_hat0"`` ((2, n_nodes)) and ``"schedule"`` ((K, 12)). The same
+      arguments give the same object (cached); ``heli_jax.CONTROLLERS`` holds the four
+      variants with the paper's 64 nodes and the default knots.
     """
     if variant not in VARIANTS:
         raise ValueError(f"variant={variant!r} is unknown; choose one of {list(VARIANTS)}")
@@ -306,20 +466,33 @@ def adaptive_nn(
         raise ValueError(f"n_nodes={n_nodes!r} must be a positive integer")
     if not (isinstance(centre_range, (int, float)) and 0 < centre_range < float("inf")):
         raise ValueError(f"centre_range={centre_range!r} must be a positive number")
+    knots = tuple(float(t) for t in np.ravel(np.asarray(schedule_knots, float)))
+    if len(knots) < 2 or knots[0] != 0.0 or not all(np.diff(knots) > 0):
+        raise ValueError(
+            f"schedule_knots={schedule_knots!r} must be at least two increasing times from 0 (s)"
+        )
     switches = VARIANTS[variant]
     centres_np = rbf_centres(n_nodes, 8, centre_range)
+
+    def centres_of(gains, dtype):
+        centres = jnp.asarray(centres_np, dtype)
+        shift = gains.centre_shift
+        return centres + jnp.asarray(shift, dtype) if jnp.ndim(shift) else centres
 
     def init(gains, dtype):
         return init_controller_state(gains, n_nodes, switches, dtype)
 
     def shared(ref, gains):
         """(n_nodes,) the reference's part of the RBF distances, shared by a batch."""
-        centres = jnp.asarray(centres_np, ref[0].dtype)
+        centres = centres_of(gains, ref[0].dtype)
         return rbf_sq_distance(jnp.concatenate(ref[:2]), centres[:, 4:])
 
     def law(x_meas, ref, state, gains, model, dt, rbf_ref=None):
-        centres = jnp.asarray(centres_np, x_meas.dtype)
-        u, aux = control_law(x_meas, ref, state, gains, model, centres, switches, rbf_ref)
+        centres = centres_of(gains, x_meas.dtype)
+        k_dot = None
+        if state.n is not None:
+            gains, k_dot = scheduled_gains(gains, state.n.astype(x_meas.dtype) * dt, knots)
+        u, aux = control_law(x_meas, ref, state, gains, model, centres, switches, rbf_ref, k_dot)
         state_next = adaptive_update(state, aux, gains, dt, switches)
         checked = (aux.z2, aux.psi, state_next.varpi_hat, state_next.omega_hat)
         return u, state_next, {"z2": aux.z2, "checked": checked}
@@ -327,17 +500,28 @@ def adaptive_nn(
     def records(state):
         return jnp.linalg.norm(state.W_hat), state.varpi_hat, state.omega_hat
 
-    suffix = "" if (n_nodes, centre_range) == (64, 1.0) else f"[{n_nodes}, {centre_range}]"
+    default = (n_nodes, centre_range, knots) == (64, 1.0, SCHEDULE_KNOTS)
+    suffix = ""
+    if not default:
+        suffix = f"[{n_nodes}, {centre_range}]"
+        if knots != SCHEDULE_KNOTS:
+            suffix = f"[{n_nodes}, {centre_range}, knots={list(knots)}]"
     return Controller(
         name=variant + suffix,
         init=init,
         law=law,
         default_gains=Gains,
-        shapes=GAIN_SHAPES,
+        shapes=gain_shapes(n_nodes, len(knots)),
         rules=GAIN_RULES,
         shared=shared if switches.use_nn else None,
         records=records,
         lower={"K2": 0.5},
-        free=("varpi_hat0",),
+        free=("varpi_hat0", "centre_shift", "W_hat0"),
         fixed=("q",),
+        groups={
+            "centres": ("centre_shift", (n_nodes, 8)),
+            "widths": ("rbf_width", (n_nodes,)),
+            "W_hat0": ("W_hat0", (2, n_nodes)),
+            "schedule": ("schedule", (len(knots), len(SCHEDULE_COLUMNS))),
+        },
     )

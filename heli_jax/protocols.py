@@ -63,6 +63,11 @@ class Controller:
       lower: tuner lower bounds other than 0, field -> bound (the paper's ``K2 > 1/2``).
       free: fields the tuner leaves without a sign constraint.
       fixed: fields the tuner never changes (the output bound ``q`` is the specification).
+      groups: named parameter groups a tuner can switch on (``Parametrisation.groups``):
+        group name -> ``(field, shape)``, the gains field tuned at that shape (the paper's
+        controller: per-node RBF centres and widths, ``W_hat(0)``, gain schedules). The
+        field's ``shapes`` must allow it; its constraint is the field's (``free`` or
+        positive above ``lower``).
 
     The output bound the rollout enforces, ``|z1_i| < q_i``, is ``gains.q`` when the gains
     have a ``q`` field and ``DEFAULT_BOUND`` otherwise. Where the loop estimates the rates
@@ -82,10 +87,18 @@ class Controller:
     lower: Mapping = dataclasses.field(default_factory=dict)
     free: tuple = ()
     fixed: tuple = ("q",)
+    groups: Mapping = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"Controller name={self.name!r} must be a non-empty string")
+        for group, spec in dict(self.groups).items():
+            ok = isinstance(spec, tuple) and len(spec) == 2 and isinstance(spec[0], str)
+            if not ok or not all(isinstance(n, int) and n >= 1 for n in tuple(spec[1])):
+                raise ValueError(
+                    f"Controller {self.name!r}: group {group!r}={spec!r} must be "
+                    "(field name, shape)"
+                )
         for field in ("init", "law", "default_gains"):
             if not callable(getattr(self, field)):
                 raise ValueError(f"Controller {self.name!r}: {field} must be callable")

@@ -276,6 +276,45 @@ def setpoint_reference(target=(0.2, 0.3), start=(0.0, 0.0), t_rise=2.0):
 # ---------------------------------------------------------------------- closed loop
 
 
+SCHEDULE_COLUMNS = (
+    ("k", 0),
+    ("k", 1),
+    ("K2", 0),
+    ("K2", 1),
+    ("Gamma_w", None),
+    ("Gamma_varpi", None),
+    ("Gamma_omega", None),
+    ("eta_w", None),
+    ("eta_varpi", None),
+    ("eta_omega", None),
+    ("gamma", None),
+    ("rbf_width", None),
+)
+
+
+def _scheduled(base, schedule, knots, t):
+    """The gains at time t of a (K, 12) schedule (``closed_loop``), and k, K2, k_dot."""
+    schedule = np.asarray(schedule, float)
+    knots = np.asarray(knots, float)
+    out = dict(base)
+    out["k"] = np.array(np.broadcast_to(np.asarray(base["k"], float), (2,)))
+    out["K2"] = np.array(np.broadcast_to(np.asarray(base["K2"], float), (2,)))
+    k_dot = np.zeros(2)
+    seg = np.searchsorted(knots, t, side="right") - 1
+    for i, (name, axis) in enumerate(SCHEDULE_COLUMNS):
+        s_i = np.interp(t, knots, schedule[:, i])
+        lower = 0.5 if name == "K2" else 0.0
+        if axis is None:
+            out[name] = lower + (np.asarray(base[name], float) - lower) * s_i
+        else:
+            g = out[name][axis]
+            out[name][axis] = lower + (g - lower) * s_i
+            if name == "k" and seg < len(knots) - 1:
+                slope = (schedule[seg + 1, i] - schedule[seg, i]) / (knots[seg + 1] - knots[seg])
+                k_dot[axis] = g * slope
+    return out, out["k"], out["K2"], k_dot
+
+
 def closed_loop(
     *,
     n_steps,
@@ -290,6 +329,9 @@ def closed_loop(
     hysteresis=HYST_SECTION_IV,
     x0=(0.0, 0.0, 0.0, 0.0),
     reference=None,
+    W_hat0=None,
+    schedule=None,
+    schedule_knots=None,
 ):
     """Slow per-step closed loop of the paper, one control period at a time.
 
@@ -302,6 +344,14 @@ def closed_loop(
     adaptive laws (34)-(36) by one explicit Euler step; ``n_substeps`` RK4 steps of
     the true plant with Phi_k held. If x_{k+1} is non-finite or leaves |z1| < q (checked against
     x_d(t_{k+1})), the run fails at t_{k+1} and the state is frozen at x_k.
+
+    Parameter groups: ``centres`` may be any (n_nodes, 8) array (shifted centres),
+    ``gains["rbf_width"]`` one width per node, ``W_hat0`` the (n_nodes, 2) initial NN
+    weights, and ``schedule`` (K, 12) with ``schedule_knots`` (K,) a time schedule: at t_k
+    the gain of column i (k_pitch, k_yaw, K2_pitch, K2_yaw, Gamma_w, Gamma_varpi,
+    Gamma_omega, eta_w, eta_varpi, eta_omega, gamma, rbf_width) is
+    ``lower + (g - lower) * np.interp(t_k, knots, schedule[:, i])`` (lower 1/2 for K2), and
+    alpha_dot gains ``-k_dot z1`` with k_dot the slope of the segment holding t_k.
 
     Returns a dict with ``t, x, x_d, z1, z2, u, u_act, W_hat_norm, varpi_hat,
     omega_hat`` ((T, ...) arrays, T = n_steps + 1, the quantities of period k at
@@ -345,20 +395,29 @@ def closed_loop(
     u_act_prev = np.zeros(2)
     status, t_fail, fail_index = 0, math.inf, None
 
+    if W_hat0 is not None:
+        W = np.array(W_hat0, float).reshape(n_nodes, 2) if use_nn else W
+    base = dict(gains)
     for k in range(T):
         t = k * dt
         rec["t"][k] = t
         rec["x"][k] = x
         if status != 0:
             continue
+        k_dot = np.zeros(2)
+        if schedule is not None:
+            gains, k_gain, K2, k_dot = _scheduled(base, schedule, schedule_knots, t)
         x_d, x_d_dot, x_d_ddot = reference(t)
         x1, x2 = x[:2], x[2:]
         z1 = x1 - x_d
         alpha = -k_gain * z1 + x_d_dot
         z2 = x2 - alpha
-        alpha_dot = -k_gain * (x2 - x_d_dot) + x_d_ddot
+        alpha_dot = -k_gain * (x2 - x_d_dot) + x_d_ddot - k_dot * z1
         X = np.concatenate([x1, x2, x_d, x_d_dot])
-        O = np.array([math.exp(-np.sum((X - c) ** 2) / gains["rbf_width"] ** 2) for c in centres])
+        width = np.broadcast_to(np.asarray(gains["rbf_width"], float), (n_nodes,))
+        O = np.array(
+            [math.exp(-np.sum((X - c) ** 2) / width[j] ** 2) for j, c in enumerate(centres)]
+        )
         barrier = np.array([z1[i] / (q[i] ** 2 - z1[i] ** 2) for i in range(2)])
         psi = -drift(x, model) - K2 * z2 - barrier + alpha_dot
         if use_nn:

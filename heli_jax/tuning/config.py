@@ -239,7 +239,7 @@ _SECTIONS = {
     "hardware": {f.name for f in dataclasses.fields(Hardware)},
     "uncertainty": {f.name for f in dataclasses.fields(Uncertainty)},
     "initial": None,  # the fields of the controller's gains
-    "tunable": {"names", "positivity", "relative"},
+    "tunable": {"names", "positivity", "relative", "groups"},
     "cost": {f.name for f in dataclasses.fields(CostWeights)},
     "optimiser": {"steps", "name", "learning_rate", "schedule", "clip_norm"},
     "gradient": {
@@ -274,7 +274,8 @@ def load_tune_config(path: str | os.PathLike) -> TuneConfig:
     (``heli_jax.hardware.Hardware`` fields, overriding those of the preset or of the
     default loop; a (pitch, yaw) pair as a list), ``[uncertainty]`` (``Uncertainty``
     fields, float levels), ``[initial]`` (overrides of the controller's default gains),
-    ``[tunable]`` (``names``, ``positivity``), ``[cost]`` (``CostWeights``),
+    ``[tunable]`` (``names``, ``positivity``, ``relative``, ``groups``), ``[cost]``
+    (``CostWeights``),
     ``[optimiser]`` (``steps``, ``name``, ``learning_rate``, ``schedule``, ``clip_norm``),
     ``[gradient]`` (``mode``, ``checkpoint_every``, ``truncate``, ``per_run_clip``,
     ``smoothing_sigma``, ``grad_group``),
@@ -338,6 +339,7 @@ def _tune_config_from(doc: dict, where: str) -> TuneConfig:
             positivity=tunable.get("positivity", "log"),
             controller=controller,
             relative=tunable.get("relative", ()),
+            groups=tunable.get("groups", ()),
         ),
         weights=CostWeights(**cost),
         steps=opt.get("steps", base.steps),

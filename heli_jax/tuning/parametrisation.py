@@ -65,12 +65,19 @@ class Parametrisation:
       positivity: ``"log"`` or ``"softplus"``.
       controller: whose gains (a ``Controller`` or its name; stored as the object).
       relative: free fields tuned as multiples of their starting value (above).
+      groups: parameter groups of the controller switched on by name
+        (``Controller.groups``; the paper's controller: ``"centres"``, ``"widths"``,
+        ``"W_hat0"``, ``"schedule"``). A group tunes its field at the group's shape (the
+        starting value broadcast to it: the common ``rbf_width`` becomes one width per
+        node), after ``names`` (a field named there too is tuned at the group's shape:
+        ``"widths"`` with ``rbf_width`` in ``names`` tunes one width per node).
     """
 
     names: tuple[str, ...] | None = None
     positivity: str = "log"
     controller: object = "proposed"
     relative: tuple[str, ...] = ()
+    groups: tuple[str, ...] = ()
 
     def __post_init__(self):
         obj = resolve_controller(self.controller, "tunable.controller")
@@ -101,6 +108,24 @@ class Parametrisation:
                 )
         if len(set(names)) != len(names):
             raise ValueError(f"tunable={list(names)} names a gain twice")
+        if not isinstance(self.groups, (list, tuple)) or not all(
+            isinstance(g, str) for g in self.groups
+        ):
+            raise ValueError(f"tunable groups={self.groups!r} must be a list of group names")
+        group_shapes = {}
+        for group in self.groups:
+            if group not in obj.groups:
+                raise ValueError(
+                    f"tunable group {group!r} is unknown for controller {obj.name!r}; "
+                    f"choose from {list(obj.groups)}"
+                )
+            field, shape = obj.groups[group]
+            if field in group_shapes:
+                raise ValueError(f"tunable groups={list(self.groups)} name group {group!r} twice")
+            group_shapes[field] = tuple(shape)
+        object.__setattr__(self, "groups", tuple(self.groups))
+        names = names + tuple(f for f in group_shapes if f not in names)
+        object.__setattr__(self, "names", names)
         if not isinstance(self.relative, (list, tuple)) or not all(
             isinstance(n, str) for n in self.relative
         ):
@@ -116,10 +141,12 @@ class Parametrisation:
             raise ValueError(f"positivity={self.positivity!r} must be one of {POSITIVITY}")
         defaults = obj.default_gains()  # once: the LQR's default is a Riccati solve
         shapes = {n: (2,) if n in obj.per_axis else np.shape(getattr(defaults, n)) for n in names}
+        shapes |= group_shapes
         object.__setattr__(self, "_shapes", shapes)  # derived, not a field (eq, hash, repr)
 
     def shape(self, name: str) -> tuple[int, ...]:
-        """Shape of the parameter of tuned field ``name``: (2,) per axis, else the default's."""
+        """Shape of the parameter of tuned field ``name``: its group's, (2,) per axis, else
+        the default's."""
         return self._shapes[name]
 
     def _forward(self, name, theta, base):
@@ -178,6 +205,11 @@ class Parametrisation:
             theta[name] = jnp.asarray(chunk.reshape(shape))
             i += size
         return theta
+
+    @property
+    def size(self) -> int:
+        """The number n of scalar parameters (the length of ``flatten``)."""
+        return sum(math.prod(self.shape(n)) for n in self.names)
 
     def labels(self) -> list[str]:
         """One label per scalar parameter: ``k_pitch``, ``k_yaw``, ``Gamma_w``, ``K[0,3]``..."""

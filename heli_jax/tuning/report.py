@@ -7,6 +7,7 @@ validation of tuned gains (``tuning/validate.py``, ``tuning/validate_hardware.py
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import numpy as np
@@ -42,9 +43,8 @@ def tuning_report(result: TuneResult, config: TuneConfig, out_dir, reference=Non
     rows = [r for r in result.history if r.get("validation") not in (None, "")]
     best = min(rows, key=lambda r: r["validation"])
     save_figure(plot_tuning_history(result.history, "Tuning objective"), out / "history.png")
-    save_figure(
-        plot_gain_trajectories(result.history, param.labels(), "Tuned gains"), out / "gains.png"
-    )
+    scalars, groups = _split_labels(param)
+    save_figure(plot_gain_trajectories(result.history, scalars, "Tuned gains"), out / "gains.png")
     objective = Objective(config, reference=reference)
     plant, hyst, x0, keys = objective.scenarios(
         config.validation_seed, np.arange(config.n_validation)
@@ -81,10 +81,31 @@ def tuning_report(result: TuneResult, config: TuneConfig, out_dir, reference=Non
     ]
     lines += [
         f"| {label} | {float(result.history[0][label]):.4g} | {float(best[label]):.4g} |"
-        for label in param.labels()
+        for label in scalars
     ]
+    for name, labels in groups.items():
+        first = np.array([float(result.history[0][label]) for label in labels])
+        tuned = np.array([float(best[label]) for label in labels])
+        change = np.abs(tuned - first).max()
+        lines.append(
+            f"| {name} ({len(labels)} entries, range) | {first.min():.4g} .. {first.max():.4g} "
+            f"| {tuned.min():.4g} .. {tuned.max():.4g} (largest change {change:.3g}) |"
+        )
     atomic_write_text(out / "tuning.md", "\n".join(lines) + "\n")
     return {"initial": rows[0]["validation"], "best": best["validation"], "best_step": best["step"]}
+
+
+def _split_labels(param) -> tuple[list[str], dict[str, list[str]]]:
+    """The labels of the scalar and per-axis fields (plotted, tabled one by one) and, by
+    field, those of the larger ones (parameter groups, gain matrices: summarised)."""
+    scalars, groups, labels = [], {}, iter(param.labels())
+    for name in param.names:
+        mine = [next(labels) for _ in range(math.prod(param.shape(name)))]
+        if len(mine) <= 2:
+            scalars += mine
+        else:
+            groups[name] = mine
+    return scalars, groups
 
 
 def validation_statistics(summary, q, sim, weights) -> dict:
