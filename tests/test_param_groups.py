@@ -85,25 +85,34 @@ def test_schedule_weights_interpolate_and_differentiate():
             assert s_dot == 0.0
 
 
-@pytest.mark.parametrize("field", ["centre_shift", "rbf_width", "W_hat0", "schedule"])
-def test_gradient_of_each_group_matches_finite_differences(field):
-    """d/d eps of a 0.2 s tracking cost along a random direction of one group."""
+GROUP_FIELDS = ("centre_shift", "rbf_width", "W_hat0", "schedule")
+
+
+def test_gradient_of_each_group_matches_finite_differences():
+    """d/d eps_g of a 0.2 s tracking cost at 24 V, the gains of group g moved along a random
+    direction by eps_g: reverse mode against central differences, each group apart."""
     ctrl = hj.adaptive_nn("proposed", n_nodes=8, schedule_knots=KNOTS)
     base = hj.Gains()._replace(**_groups(8, len(KNOTS), seed=1))
     cfg = hj.SimConfig(t_final=0.2, controller=ctrl, u_max=24.0)
     x0 = jnp.array([0.02, 0.01, 0.0, 0.0])
-    direction = np.random.default_rng(2).standard_normal(np.shape(getattr(base, field)))
+    rng = np.random.default_rng(2)
+    directions = {f: rng.standard_normal(np.shape(getattr(base, f))) for f in GROUP_FIELDS}
+    directions["schedule"] *= 0.1
 
+    @jax.jit
     def cost(eps):
-        value = getattr(base, field) + eps * direction * (0.1 if field == "schedule" else 1.0)
-        traj = hj.simulate(base._replace(**{field: value}), cfg, x0=x0)
+        moved = {f: getattr(base, f) + eps[i] * directions[f] for i, f in enumerate(GROUP_FIELDS)}
+        traj = hj.simulate(base._replace(**moved), cfg, x0=x0)
         return jnp.sum(traj.z1**2) * cfg.dt
 
-    exact = float(jax.grad(cost)(0.0))
+    zero = jnp.zeros(len(GROUP_FIELDS))
+    exact = np.asarray(jax.grad(cost)(zero))
     h = 1e-5
-    fd = (float(cost(h)) - float(cost(-h))) / (2 * h)
-    assert exact != 0.0
-    assert exact == pytest.approx(fd, rel=1e-5, abs=1e-12)
+    for i, field in enumerate(GROUP_FIELDS):
+        step = h * np.eye(len(GROUP_FIELDS))[i]
+        fd = (float(cost(zero + step)) - float(cost(zero - step))) / (2 * h)
+        assert exact[i] != 0.0, field
+        assert exact[i] == pytest.approx(fd, rel=1e-5, abs=1e-12), field
 
 
 @pytest.mark.parametrize(

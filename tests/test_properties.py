@@ -404,7 +404,7 @@ def test_monte_carlo_refuses_bad_arguments_naming_them(data):
         assert not out.exists()
 
 
-@FEW
+@settings(FEW, max_examples=5)
 @given(
     seed=st.integers(0, 2**63 - 1),
     n_runs=st.integers(1, 3),

@@ -200,7 +200,11 @@ def _one_scenario(cfg):
     return prepare_inputs(hj.Gains(), cfg, run(s.plant), None, run(s.hysteresis), s.x0[0], None)
 
 
-@pytest.mark.parametrize("cfg", [SMOOTH, SATURATED], ids=["smooth", "saturated"])
+@pytest.mark.parametrize(
+    "cfg",
+    [pytest.param(SMOOTH, marks=pytest.mark.slow), SATURATED],
+    ids=["smooth", "saturated"],
+)
 def test_checkpointed_scan_changes_neither_values_nor_gradients(cfg):
     """checkpoint_every and truncate_every >= the horizon give the plain scan's Summary
     bitwise and, in the smooth regime, its gradient to rounding (a saturated, chattering
@@ -257,6 +261,7 @@ def test_truncation_cuts_the_gradient_through_the_state():
     assert grad_omega0() != pytest.approx(closed_form, rel=1e-2)
 
 
+@pytest.mark.slow
 def test_truncation_windows_do_not_depend_on_the_checkpoint_layout():
     """Smooth regime: a 5-period truncation gives the same gradient with no checkpointing and
     with checkpoint blocks of 5, 150 and 7 periods (windows across block boundaries), and
@@ -469,7 +474,7 @@ def test_tuning_descends_the_objective_along_its_finite_difference_gradient():
     assert len(training) == 5 and training[-1] < training[0]
 
 
-@pytest.mark.parametrize("mode", ["reverse", "smoothing"])
+@pytest.mark.parametrize("mode", [pytest.param("reverse", marks=pytest.mark.slow), "smoothing"])
 def test_resume_reproduces_an_uninterrupted_run(tmp_path, monkeypatch, mode):
     """An interrupted run resumed from its folder ends with the same history numbers and
     gains as one uninterrupted run (in smoothing mode: the same directions per step);

@@ -297,10 +297,12 @@ class Objective:
     def value(self, theta, seed: int, indices):
         return self._value(theta, *self.scenarios(seed, indices))
 
-    def value_and_grad(self, theta, seed: int, indices, step: int = 0):
+    def value_and_grad(self, theta, seed: int, indices, step: int = 0, direction_seed=None):
+        """See the class docstring; ``direction_seed`` replaces the config's (one compiled
+        objective for several seeds of a smoothing or blend tuner)."""
         scenarios = self.scenarios(seed, indices)
         if self.config.grad_mode in ("smoothing", "blend"):
-            own = self.config.direction_seed
+            own = self.config.direction_seed if direction_seed is None else direction_seed
             key = jax.random.key(seed if own is None else own)
             key = jax.random.fold_in(jax.random.split(key)[1], step)
             estimator = self._smoothed if self.config.grad_mode == "smoothing" else self._blended
