@@ -23,7 +23,7 @@ validation_seed = 1
 """
 
 
-def _run(tmp_path, gains, config_text=TINY):
+def _run(tmp_path, gains, config_text=TINY, extra=()):
     """Validate ``gains`` on 8 scenarios of seed 7 with the tiny config: (status, json)."""
     tmp_path.mkdir(parents=True, exist_ok=True)
     config = tmp_path / "c.toml"
@@ -31,7 +31,7 @@ def _run(tmp_path, gains, config_text=TINY):
     hj.save_gains(tmp_path / "g.json", gains)
     out = tmp_path / "out"
     argv = ["--gains", str(tmp_path / "g.json"), "--config", str(config), "--runs", "8"]
-    status = validate.main([*argv, "--seed", "7", "--out", str(out), "--quiet"])
+    status = validate.main([*argv, "--seed", "7", "--out", str(out), "--quiet", *extra])
     return status, json.loads((out / "validation.json").read_text())
 
 
@@ -40,11 +40,11 @@ def test_paper_gains_against_themselves_fail_the_halving_target(tmp_path, capsys
     tracking (no worse: passes), every statistic equal for both; exit status 1."""
     status, doc = _run(tmp_path, hj.Gains())
     assert status == 1
-    paper, tuned = doc["statistics"]["paper"], doc["statistics"]["tuned"]
+    paper, tuned = doc["statistics"]["baseline"], doc["statistics"]["tuned"]
     assert paper == tuned
     checks = doc["checks"]
     assert checks["median tracking no worse (both axes)"] is True
-    assert checks["CVaR_0.9 <= half the paper's"] is False
+    assert checks["CVaR_0.9 <= 0.5x the baseline's"] is False
     assert checks["peak |u| within the limit"] is True
     assert "FAIL  CVaR_0.9" in capsys.readouterr().out
     assert (tmp_path / "out" / "validation.md").exists()
@@ -57,7 +57,7 @@ def test_cvar_is_the_tail_alone_whatever_the_tuners_mean_weight(tmp_path):
     gains = hj.Gains(k=np.array([30.0, 40.0]))
     _, plain = _run(tmp_path / "a", gains)
     _, weighted = _run(tmp_path / "b", gains, TINY + "[cost]\nmean_weight = 3.0\n")
-    for who in ("paper", "tuned"):
+    for who in ("baseline", "tuned"):
         assert weighted["statistics"][who]["cvar"] == plain["statistics"][who]["cvar"]
         assert weighted["statistics"][who]["mean_cost"] == plain["statistics"][who]["mean_cost"]
 
@@ -76,3 +76,20 @@ def test_training_seeds_and_missing_files_are_refused(tmp_path, capsys):
     assert validate.main(["--gains", str(tmp_path / "none.json"), "--seed", "7", *base]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "does not exist" in err[0]
+
+
+def test_a_baseline_file_and_ratio_targets(tmp_path):
+    """--baseline replaces the config's initial gains; --cvar-ratio and --median-ratio set
+    the targets (a set against itself meets ratio 1 and misses 0.99); the tracking target
+    can be left out."""
+    hj.save_gains(tmp_path / "base.json", hj.Gains(k=np.array([30.0, 40.0])))
+    same = hj.Gains(k=np.array([30.0, 40.0]))
+    extra = ["--baseline", str(tmp_path / "base.json"), "--cvar-ratio", "1", "--median-ratio"]
+    status, doc = _run(tmp_path / "a", same, extra=[*extra, "1", "--no-tracking-target"])
+    assert status == 0
+    assert doc["statistics"]["baseline"] == doc["statistics"]["tuned"]
+    assert "median tracking no worse (both axes)" not in doc["checks"]
+    status, doc = _run(tmp_path / "b", same, extra=[*extra, "0.99"])
+    assert status == 1
+    assert doc["checks"]["median per-run cost <= 0.99x the baseline's"] is False
+    assert validate.main(["--gains", "g.json", "--cvar-ratio", "0", "--out", "o", "--quiet"]) == 2

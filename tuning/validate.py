@@ -1,18 +1,25 @@
-"""Held-out validation of tuned gains against the paper's, on fresh Monte Carlo scenarios.
+"""Held-out validation of tuned gains against a baseline, on fresh Monte Carlo scenarios.
 
 Both gain sets run the same ``--runs`` scenarios of ``--seed`` (a seed neither the
 training nor the tuner's validation used) under the tuning configuration's loop,
-uncertainty and cost, and the targets of the robust study are checked:
+uncertainty and cost. The baseline is the configuration's initial gains (the paper's for
+robust.toml, the committed 12-gain robust gains for highdim.toml) unless ``--baseline``
+names a gains file. The targets checked:
 
 * zero output-constraint violations with the tuned gains;
-* CVaR_beta of the per-run cost at most half the paper's;
-* median RMS tracking error (each axis) no worse than the paper's;
+* CVaR_beta of the per-run cost at most ``--cvar-ratio`` (default 0.5) x the baseline's;
+* with ``--median-ratio R``: the median per-run cost at most R x the baseline's;
+* median RMS tracking error (each axis) no worse than the baseline's (unless
+  ``--no-tracking-target``);
 * peak |u| within the voltage limit.
 
 Writes ``validation.md`` and ``validation.json`` (and the two Monte Carlo studies) to
 ``--out``; prints one line per target; exits 1 if a target is missed.
 
     python tuning/validate.py --gains tuning/results/robust_gains.json --out out/validate
+    python tuning/validate.py --config tuning/configs/highdim.toml \
+        --gains tuning/results/highdim_gains.json --cvar-ratio 0.8 --median-ratio 1.0 \
+        --no-tracking-target --out out/validate_highdim
 """
 
 from __future__ import annotations
@@ -41,11 +48,24 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=2026)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--dtype", default=None, choices=["float64", "float32"])
+    parser.add_argument("--baseline", type=Path, default=None, help="baseline gains (JSON)")
+    parser.add_argument("--cvar-ratio", type=float, default=0.5)
+    parser.add_argument("--median-ratio", type=float, default=None)
+    parser.add_argument("--no-tracking-target", action="store_true")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     try:
+        for name in ("cvar_ratio", "median_ratio"):
+            value = getattr(args, name)
+            if value is not None and not (0 < value < float("inf")):
+                raise ValueError(f"--{name.replace('_', '-')}={value} must be a positive number")
         config = load_tune_config(args.config)
-        tuned = hj.load_gains(args.gains)
+        tuned = hj.load_gains(args.gains, controller=config.sim.controller)
+        baseline = (
+            config.initial
+            if args.baseline is None
+            else hj.load_gains(args.baseline, controller=config.sim.controller)
+        )
         if args.seed in (config.seed, config.validation_seed):
             raise ValueError(
                 f"--seed={args.seed} was used in tuning (seed {config.seed}, validation seed "
@@ -57,11 +77,18 @@ def main(argv=None) -> int:
         claim_output(
             args.out,
             "validate",
-            {"tune": config, "gains": tuned, "runs": args.runs, "seed": args.seed, "sim": cfg},
+            {
+                "tune": config,
+                "gains": tuned,
+                "baseline": baseline,
+                "runs": args.runs,
+                "seed": args.seed,
+                "sim": cfg,
+            },
             resume=True,
         )
         results = {}
-        for name, gains in (("paper", config.initial), ("tuned", tuned)):
+        for name, gains in (("baseline", baseline), ("tuned", tuned)):
             result = hj.monte_carlo(
                 args.seed,
                 args.runs,
@@ -81,16 +108,22 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("validate: interrupted; run again to resume", file=sys.stderr)
         return 130
-    paper, mine = results["paper"], results["tuned"]
+    base, mine = results["baseline"], results["tuned"]
     u_max = cfg.u_max if cfg.u_max is not None else np.inf
+    beta, ratio = config.weights.beta, args.cvar_ratio
     checks = {
         "zero violations (tuned)": mine["violations"] == 0,
-        f"CVaR_{config.weights.beta:g} <= half the paper's": mine["cvar"] <= 0.5 * paper["cvar"],
-        "median tracking no worse (both axes)": all(
-            a <= b for a, b in zip(mine["median_rms_z1"], paper["median_rms_z1"], strict=True)
-        ),
-        "peak |u| within the limit": mine["peak_u"] <= u_max,
+        f"CVaR_{beta:g} <= {ratio:g}x the baseline's": mine["cvar"] <= ratio * base["cvar"],
     }
+    if args.median_ratio is not None:
+        checks[f"median per-run cost <= {args.median_ratio:g}x the baseline's"] = (
+            mine["median_cost"] <= args.median_ratio * base["median_cost"]
+        )
+    if not args.no_tracking_target:
+        checks["median tracking no worse (both axes)"] = all(
+            a <= b for a, b in zip(mine["median_rms_z1"], base["median_rms_z1"], strict=True)
+        )
+    checks["peak |u| within the limit"] = mine["peak_u"] <= u_max
     lines = _report(results, checks, args, config, cfg)
     atomic_write_text(args.out / "validation.md", "\n".join(lines) + "\n")
     atomic_write_text(
@@ -99,7 +132,13 @@ def main(argv=None) -> int:
     )
     write_metadata(
         args.out,
-        {"tune": config, "gains_file": str(args.gains), "runs": args.runs, "sim": cfg},
+        {
+            "tune": config,
+            "gains_file": str(args.gains),
+            "baseline_file": None if args.baseline is None else str(args.baseline),
+            "runs": args.runs,
+            "sim": cfg,
+        },
         seed=args.seed,
     )
     for name, ok in checks.items():
@@ -108,7 +147,8 @@ def main(argv=None) -> int:
 
 
 def _report(results, checks, args, config, cfg) -> list[str]:
-    paper, mine = results["paper"], results["tuned"]
+    paper, mine = results["baseline"], results["tuned"]
+    baseline = "the config's initial gains" if args.baseline is None else str(args.baseline)
 
     def mrad(v):
         return " / ".join(f"{1e3 * x:.2f}" for x in v)
@@ -121,6 +161,11 @@ def _report(results, checks, args, config, cfg) -> list[str]:
             f"{mine['cvar']:.4f} ({mine['cvar'] / paper['cvar']:.2f}x)",
         ),
         ("mean per-run cost", f"{paper['mean_cost']:.4f}", f"{mine['mean_cost']:.4f}"),
+        (
+            "median per-run cost",
+            f"{paper['median_cost']:.4f}",
+            f"{mine['median_cost']:.4f} ({mine['median_cost'] / paper['median_cost']:.2f}x)",
+        ),
         (
             "median RMS z1, pitch / yaw (mrad)",
             mrad(paper["median_rms_z1"]),
@@ -150,7 +195,9 @@ def _report(results, checks, args, config, cfg) -> list[str]:
         f"{args.runs} fresh scenarios (seed {args.seed}), {cfg.t_final:g} s, "
         f"u_max = {cfg.u_max} V, {cfg.dtype}.",
         "",
-        "| | paper's gains | tuned gains |",
+        f"Baseline: {baseline}.",
+        "",
+        "| | baseline | tuned gains |",
         "|---|---|---|",
         *(f"| {a} | {b} | {c} |" for a, b, c in rows),
         "",
