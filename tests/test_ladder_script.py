@@ -45,6 +45,7 @@ def test_rung_analysis_target_times_and_ratio():
             2: _records([(1.0, 3.0)]),
         },
         "gradient": {s: _records([(0.5, 4.0), (1.0 + s, 1.5)]) for s in range(3)},
+        "lbfgs": {s: _records([(3.0, 1.9)]) for s in range(3)},
         "smoothing": {s: _records([(1.0, 9.0)]) for s in range(3)},
         "random": {s: _records([(1.0, 2.0 if s == 0 else 9.0)]) for s in range(3)},
     }
@@ -54,8 +55,10 @@ def test_rung_analysis_target_times_and_ratio():
     assert res["tuners"]["gradient"]["wall_to_target"] == 2.0  # at 1, 2, 3
     assert res["tuners"]["smoothing"]["wall_to_target"] == math.inf
     assert res["tuners"]["random"]["wall_to_target"] == math.inf  # one seed of three
+    assert res["tuners"]["lbfgs"]["wall_ratio"] == pytest.approx(3.0 / 6.0)
+    assert res["best_gradient_tuner"] == "gradient"  # the faster of the two to T
     assert res["wall_ratio"] == pytest.approx(2.0 / 6.0)
-    assert res["run_step_ratio"] == pytest.approx(20.0 / 20.0)
+    assert res["run_step_ratio"] == pytest.approx(10.0 / 20.0)  # L-BFGS's, at its 1st record
 
 
 def test_median_time_counts_half_the_seeds_unreached_as_unreached():
@@ -111,7 +114,7 @@ def test_small_ladder_end_to_end_and_resume(tmp_path):
         cma = res["tuners"]["cma"]
         assert math.isfinite(cma["wall_to_target"])  # CMA-ES reaches its own upper median
     runs = json.loads((out / "runs.json").read_text())["runs"]
-    assert len(runs) == 2 * (1 + 2 + 2 + 2)  # the exact gradient once, the others per seed
+    assert len(runs) == 2 * (1 + 1 + 2 + 2 + 2)  # the exact tuners once, the others per seed
     gains = ladder.hj.load_gains(out / "best_gains_smooth_n60.json")
     assert np.shape(gains.schedule) == (4, 12)
     csv_before = (out / "curves.csv").read_text()

@@ -31,7 +31,11 @@ sample of ``--n-train`` scenarios (robust.toml's seed) over ``--t-final`` s. Tun
   config's clip) on the estimator above; a blend iterate is scored by one more forward
   batch (its step value is the pairs' mean), counted; the exact tuner is deterministic
   and is run once for every seed;
-* ``smoothing``: the same loop on the antithetic Gaussian-smoothing estimator;
+* ``lbfgs``: L-BFGS (``optax.lbfgs``) on the exact reverse-mode gradient with a
+  backtracking line search on the objective's value (its forward batches counted), in
+  both problems (deterministic: run once for every seed);
+* ``smoothing``: the same loop as ``gradient`` on the antithetic Gaussian-smoothing
+  estimator;
 * ``cma``: evosax CMA-ES (full covariance) up to 100 parameters, Sep-CMA-ES above (full
   CMA-ES's covariance has n^2 entries: 582,000 at n = 763), a whole generation one
   ``jax.jit`` call, population ``4 + floor(3 ln n)``, step ``--sigma``;
@@ -48,7 +52,8 @@ samples), the scenarios stay the fixed sample.
 Analysis, per problem and n: the target ``T``, the upper median over seeds of CMA-ES's
 best (as in ``compare_tuners.py``); each tuner's median over seeds of the wall time and
 run-steps at which its best first is <= T (not reached: when at least half the seeds
-never do); the ratio gradient / CMA-ES of each. The crossover dimension, where the
+never do); the ratio of each to CMA-ES's, and the best gradient-using tuner's (``gradient``
+or ``lbfgs``, the lower wall-time ratio). The crossover dimension, where the
 wall-time ratio falls through 1 (log-log interpolation between rungs), with a bootstrap
 interval: seeds resampled with replacement per tuner and rung (``--bootstrap`` draws),
 T and the ratios recomputed.
@@ -111,7 +116,11 @@ RUNGS = {
 """Parameter count -> the groups switched on (module docstring)."""
 PROBLEMS = {"saturated": (24.0, "blend"), "smooth": (None, "reverse")}
 """Problem -> (voltage limit, the gradient tuner's estimator)."""
-TUNERS = ("gradient", "smoothing", "cma", "random")
+TUNERS = ("gradient", "lbfgs", "smoothing", "cma", "random")
+GRADIENT_USING = ("gradient", "lbfgs")
+"""The tuners that use the simulator's derivative (the others are zeroth-order)."""
+LBFGS_BACKTRACKING = 15
+"""Most backtracking steps of the L-BFGS tuner's line search."""
 FULL_CMA_MAX = 100
 """Largest n run with full-covariance CMA-ES; Sep-CMA-ES above."""
 CSV_FIELDS = ("problem", "n", "tuner", "seed", "evaluation", "run_steps", "wall_s", "objective")
@@ -124,6 +133,8 @@ def label(problem: str, n: int, tuner: str) -> str:
         return "blend" if PROBLEMS[problem][1] == "blend" else "exact reverse"
     if tuner == "cma":
         return "evosax CMA-ES" if n <= FULL_CMA_MAX else "evosax Sep-CMA-ES"
+    if tuner == "lbfgs":
+        return "exact reverse + L-BFGS"
     return {"smoothing": "smoothing", "random": "random search"}[tuner]
 
 
@@ -158,7 +169,14 @@ def tuner_config(config, tuner: str):
     others run the problem's (its forward objective serves the evolution strategies)."""
     if tuner == "smoothing":
         return dataclasses.replace(config, grad_mode="smoothing", truncate=None)
+    if tuner == "lbfgs":
+        return dataclasses.replace(config, grad_mode="reverse", truncate=None)
     return config
+
+
+def deterministic(tuner: str, config) -> bool:
+    """Whether a tuner has no randomness of its own (run once, standing for every seed)."""
+    return tuner == "lbfgs" or (tuner == "gradient" and config.grad_mode == "reverse")
 
 
 def gradient_descent(
@@ -211,10 +229,56 @@ def gradient_descent(
     return rec.records, rec.stop
 
 
+def lbfgs_descent(
+    objective, config, theta0, indices, budget_run_steps, budget_wall_s, *, compiled=None
+):
+    """L-BFGS (``optax.lbfgs``, memory 10) on the exact reverse-mode gradient, with a
+    backtracking (Armijo) line search on the objective's value (``Objective.fixed``, at most
+    ``LBFGS_BACKTRACKING`` forward batches a step, counted). One record per iterate, the
+    objective at it; the update and its line search are one jitted call, kept in
+    ``compiled``. Returns ``(records, stop)``."""
+    param, seed = config.parametrisation, config.seed
+    n = len(indices)
+    if compiled is None or "lbfgs" not in compiled:
+        fixed = objective.fixed(seed, indices)
+        search = optax.scale_by_backtracking_linesearch(LBFGS_BACKTRACKING, store_grad=False)
+        opt = optax.lbfgs(linesearch=search)
+
+        @jax.jit
+        def update(grad, state, theta, value):
+            updates, state = opt.update(grad, state, theta, value=value, grad=grad, value_fn=fixed)
+            return state, optax.apply_updates(theta, updates), state[-1].info.num_linesearch_steps
+
+        compiled = {} if compiled is None else compiled
+        compiled["lbfgs"] = (opt, update)
+    opt, update = compiled["lbfgs"]
+    theta = param.unflatten(theta0)
+    state = opt.init(theta)
+    rec = _Recorder(budget_run_steps, budget_wall_s)
+    gradient_cost = objective.gradient_run_steps(n)
+    searched = 0  # the previous step's line-search evaluations, counted with this one
+    for _ in range(config.steps):
+        cost = gradient_cost + searched * objective.run_steps(n)
+        if not rec.fits(cost):
+            break
+        value, grad, _ = objective.value_and_grad(theta, seed, indices)
+        rec.add(cost, float(value), param.flatten(theta))
+        if not np.all(np.isfinite(param.flatten(grad))):
+            rec.stop = "non-finite gradient"
+            break
+        state, theta, searched = update(grad, state, theta, value)
+        searched = int(searched)
+    else:
+        rec.stop = "steps"
+    return rec.records, rec.stop
+
+
 def run_tuner(tuner, objective, config, theta0, seed, budget, args, compiled):
     """One (tuner, seed) run: ``(records, stop)``."""
     indices = np.arange(config.n_train)
     common = (budget, args.budget_wall_s)
+    if tuner == "lbfgs":
+        return lbfgs_descent(objective, config, theta0, indices, *common, compiled=compiled)
     if tuner in ("gradient", "smoothing"):
         return gradient_descent(
             objective, config, theta0, indices, *common, direction_seed=seed, compiled=compiled
@@ -268,6 +332,10 @@ def warm_up(tuner, objective, config, theta0, args, compiled) -> float:
         if tuner == "random":
             theta = config.parametrisation.unflatten(theta0)
             jax.block_until_ready(objective.value(theta, config.seed, indices))
+        elif tuner == "lbfgs":
+            two = 2 * objective.gradient_run_steps(config.n_train)
+            two += LBFGS_BACKTRACKING * objective.run_steps(config.n_train)
+            lbfgs_descent(objective, config, theta0, indices, two, math.inf, compiled=compiled)
         else:  # two steps: the first iterate's and the updated one's types
             per_step = objective.gradient_run_steps(config.n_train)
             per_step += objective.run_steps(config.n_train)
@@ -318,9 +386,14 @@ def rung_analysis(runs: dict, seeds) -> dict:
             "best_min": float(np.min(best)),
         }
     cma = out["tuners"]["cma"]
-    grad = out["tuners"]["gradient"]
-    out["wall_ratio"] = _ratio(grad["wall_to_target"], cma["wall_to_target"])
-    out["run_step_ratio"] = _ratio(grad["run_steps_to_target"], cma["run_steps_to_target"])
+    for t in out["tuners"].values():
+        t["wall_ratio"] = _ratio(t["wall_to_target"], cma["wall_to_target"])
+        t["run_step_ratio"] = _ratio(t["run_steps_to_target"], cma["run_steps_to_target"])
+    using = [t for t in GRADIENT_USING if t in out["tuners"]]
+    best = min(using, key=lambda t: out["tuners"][t]["wall_ratio"])
+    out["best_gradient_tuner"] = best
+    out["wall_ratio"] = out["tuners"][best]["wall_ratio"]
+    out["run_step_ratio"] = min(out["tuners"][t]["run_step_ratio"] for t in using)
     return out
 
 
@@ -405,9 +478,17 @@ def report(out: Path, results: dict, compile_s: dict, args) -> str:
                     f"{_fmt(t['run_steps_to_target'])} | "
                     f"{compile_s.get(f'{problem}/{n}/{tuner}', math.nan):.1f} |"
                 )
-        lines += ["", "| n | gradient / CMA-ES wall time to T | run-steps to T |", "|---|---|---|"]
+        lines += [
+            "",
+            "| n | best gradient-using tuner | its wall time to T / CMA-ES's | run-steps to T "
+            "/ CMA-ES's (best gradient-using) |",
+            "|---|---|---|---|",
+        ]
         for n, res in per_n["rungs"].items():
-            lines.append(f"| {n} | {_fmt(res['wall_ratio'])} | {_fmt(res['run_step_ratio'])} |")
+            who = label(problem, int(n), res["best_gradient_tuner"])
+            lines.append(
+                f"| {n} | {who} | {_fmt(res['wall_ratio'])} | {_fmt(res['run_step_ratio'])} |"
+            )
         kind, value = per_n["crossover"]
         boot = per_n["bootstrap"]
         where = {"below": "below the first rung", "above": "above the last rung"}.get(
@@ -542,12 +623,8 @@ def main(argv=None) -> int:
             config_t = tuner_config(config, tuner)
             objective, compiled = Objective(config_t), {}
             seeds = args.seeds
-            deterministic = tuner == "gradient" and config.grad_mode == "reverse"
-            todo = [
-                s
-                for s in (seeds[:1] if deterministic else seeds)
-                if f"{key}/{s}" not in state["runs"]
-            ]
+            once = deterministic(tuner, config_t)
+            todo = [s for s in (seeds[:1] if once else seeds) if f"{key}/{s}" not in state["runs"]]
             if not todo:
                 continue
             compile_s = warm_up(tuner, objective, config_t, theta0, args, compiled)
@@ -598,9 +675,9 @@ def analyse(out: Path, state: dict, configs: dict, args) -> None:
             runs_by_n[n] = {}
             for tuner in TUNERS:
                 key = f"{problem}/{n}/{tuner}"
-                deterministic = tuner == "gradient" and configs[problem, n].grad_mode == "reverse"
+                once = deterministic(tuner, tuner_config(configs[problem, n], tuner))
                 runs_by_n[n][tuner] = {
-                    s: state["runs"][f"{key}/{args.seeds[0] if deterministic else s}"]["records"]
+                    s: state["runs"][f"{key}/{args.seeds[0] if once else s}"]["records"]
                     for s in args.seeds
                 }
         rungs = {str(n): rung_analysis(runs_by_n[n], args.seeds) for n in runs_by_n}
