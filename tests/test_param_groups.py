@@ -166,3 +166,23 @@ def test_parametrisation_groups_sizes_round_trip_and_errors(tmp_path):
         Parametrisation(groups=("nodes",))
     with pytest.raises(ValueError, match="twice"):
         Parametrisation(groups=("widths", "widths"))
+
+
+def test_highdim_config_and_committed_gains():
+    """tuning/configs/highdim.toml tunes 763 parameters from the committed robust gains;
+    tuning/results/highdim_gains.json loads as the paper's controller's Gains, every group
+    full-size and within its constraints."""
+    from pathlib import Path
+
+    from heli_jax.tuning import load_tune_config
+
+    root = Path(__file__).resolve().parents[1]
+    config = load_tune_config(root / "tuning" / "configs" / "highdim.toml")
+    assert config.parametrisation.size == 763
+    robust = hj.load_gains(root / "tuning" / "results" / "robust_gains.json")
+    for field in ("k", "K2", "Gamma_w", "gamma", "rbf_width"):
+        np.testing.assert_array_equal(getattr(config.initial, field), getattr(robust, field))
+    gains = hj.load_gains(root / "tuning" / "results" / "highdim_gains.json")
+    assert np.shape(gains.centre_shift) == (64, 8) and np.shape(gains.W_hat0) == (2, 64)
+    assert np.shape(gains.rbf_width) == (64,) and np.shape(gains.schedule) == (4, 12)
+    assert np.all(gains.schedule > 0) and np.all(gains.rbf_width > 0)

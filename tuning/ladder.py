@@ -64,7 +64,9 @@ Written to ``--out`` as the runs go: ``curves.csv`` (appended per run), ``runs.j
 log-log, one row per problem), the best gains of each problem's largest rung
 (``best_gains_<problem>_n<n>.json``) and ``metadata.json``.
 
-    python tuning/ladder.py --out out/ladder                       # the study (~45 min)
+    python tuning/ladder.py --out out/ladder                       # the study (~60 min)
+    python tuning/ladder.py --out out/ladder_long --problems smooth --rungs 251 763 \
+        --tuners lbfgs cma --budget-wall-s 45                      # longer budget (~12 min)
     python tuning/ladder.py --out out/ladder_small --rungs 12 60 --problems smooth \\
         --seeds 0 1 2 3 4 --budget-wall-s 2 --t-final 0.5 --n-train 2
 """
@@ -534,17 +536,19 @@ def plot(results: dict, path: Path) -> None:
                 * 3
             )
             for i, tuner in enumerate(TUNERS):
+                if tuner not in rungs[str(ns[0])]["tuners"]:
+                    continue
                 ys = [rungs[str(n)]["tuners"][tuner][key] for n in ns]
                 finite = [y if math.isfinite(y) else np.nan for y in ys]
                 names = sorted({label(problem, n, tuner) for n in ns})
                 ax.plot(ns, finite, "o-", color=f"C{i}", label=" / ".join(names))
                 miss = [n for n, y in zip(ns, ys, strict=True) if not math.isfinite(y)]
-                ax.plot(miss, [top] * len(miss), "v", color=f"C{i}", mfc="none")
+                ax.plot(miss, [top * 1.15**i] * len(miss), "v", color=f"C{i}", mfc="none")
             ax.set_xscale("log")
             ax.set_yscale("log")
             ax.set_xlabel("number of tuned parameters n")
             ax.set_ylabel(name)
-            ax.set_title(f"{problem}: {name} (open: not reached)")
+            ax.set_title(f"{problem}: {name} (open triangles: not reached)")
             ax.grid(alpha=0.3, which="both")
             ax.legend(fontsize=8)
     save_figure(fig, path)
@@ -569,6 +573,11 @@ def _check(args):
     bad = [p for p in args.problems if p not in PROBLEMS]
     if bad:
         raise ValueError(f"--problems {args.problems}: choose from {list(PROBLEMS)}")
+    bad = [t for t in args.tuners if t not in TUNERS]
+    if bad or "cma" not in args.tuners or not set(GRADIENT_USING) & set(args.tuners):
+        raise ValueError(
+            f"--tuners {args.tuners}: from {list(TUNERS)}, with cma and a gradient-using one"
+        )
 
 
 def main(argv=None) -> int:
@@ -577,6 +586,7 @@ def main(argv=None) -> int:
     parser.add_argument("--rungs", type=int, nargs="+", default=list(RUNGS))
     parser.add_argument("--problems", nargs="+", default=list(PROBLEMS))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    parser.add_argument("--tuners", nargs="+", default=list(TUNERS))
     parser.add_argument("--budget-wall-s", type=float, default=15.0)
     parser.add_argument("--budget-run-steps", type=int, default=10**9)
     parser.add_argument("--grad-steps", type=int, default=300)
@@ -618,7 +628,7 @@ def main(argv=None) -> int:
     enabled = not args.quiet
     for (problem, n), config in configs.items():
         theta0 = config.parametrisation.flatten(config.parametrisation.init(config.initial))
-        for tuner in TUNERS:
+        for tuner in [t for t in TUNERS if t in args.tuners]:
             key = f"{problem}/{n}/{tuner}"
             config_t = tuner_config(config, tuner)
             objective, compiled = Objective(config_t), {}
@@ -673,7 +683,7 @@ def analyse(out: Path, state: dict, configs: dict, args) -> None:
         runs_by_n = {}
         for n in sorted(args.rungs):
             runs_by_n[n] = {}
-            for tuner in TUNERS:
+            for tuner in [t for t in TUNERS if t in args.tuners]:
                 key = f"{problem}/{n}/{tuner}"
                 once = deterministic(tuner, tuner_config(configs[problem, n], tuner))
                 runs_by_n[n][tuner] = {
