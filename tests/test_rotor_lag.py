@@ -80,6 +80,7 @@ def _rows(path):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.slow
 def test_script_end_to_end_and_resume(tmp_path):
     out = tmp_path / "lag"
     argv = ["--out", str(out), "--runs", "16", "--t-final", "0.5", "--taus", "0,10"]
