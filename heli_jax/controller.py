@@ -40,7 +40,8 @@ Variants (``heli_jax.CONTROLLERS``), reading the paper's Section IV; each is a
 * ``"adaptive"`` (Case 3): no NN, ``W_hat`` held at 0; the rest is kept.
 
 Parameter groups beyond the paper's constants (ordinary ``Gains`` fields, saved and
-loaded like the others; their scalar defaults reproduce the paper's controller exactly):
+loaded like the others; a scalar is broadcast to the group's shape, and the defaults
+reproduce the paper's controller exactly):
 
 * ``centre_shift`` (n_nodes, 8): each RBF centre's offset from its Halton point;
 * ``rbf_width`` (n_nodes,): one width per node instead of the common one;
@@ -133,15 +134,16 @@ class Gains(NamedTuple):
     paper (its Section IV measures the rates); a design constant of a rig's controller."""
     centre_shift: ArrayLike = 0.0
     """(n_nodes, 8) offsets of the RBF centres c_j of eq. (17) from their Halton points
-    (``rbf.rbf_centres``; units of X: rad, rad/s). The scalar default 0: no offset (a
-    scalar must be 0)."""
+    (``rbf.rbf_centres``; units of X: rad, rad/s), or a scalar added to every coordinate;
+    the default 0: the Halton points."""
     W_hat0: ArrayLike = 0.0
     """*gap* (2, n_nodes) NN weights at t = 0 (transposed as ``ControllerState.W_hat``), or
     a scalar for every weight; Section IV starts from 0."""
     schedule: ArrayLike = 1.0
     """(K, 12) time schedule of the ``SCHEDULE_COLUMNS`` gains at the controller's K knot
     times (module docstring): multipliers of each gain's excess over its lower bound,
-    positive. The scalar default 1: constant gains (a scalar must be 1)."""
+    positive; a scalar is one constant multiplier for all of them. The default 1: the
+    gains as given."""
 
 
 VECTOR_GAINS = ("k", "K2", "q", "rate_cutoff")
@@ -274,6 +276,19 @@ def schedule_weights(t, knots):
     return tuple(w), tuple(w_dot)
 
 
+def _scaled_gains(gains: Gains, s):
+    """``gains`` with every ``SCHEDULE_COLUMNS`` field's excess over its lower bound scaled
+    by ``s``: a (12,) vector, or a scalar for all (exact at s = 1: ``(g - 1/2) + 1/2 = g``
+    in floating point for every g >= 1/2)."""
+    s = jnp.broadcast_to(jnp.asarray(s), (len(SCHEDULE_COLUMNS),))
+    changes = {}
+    for field, col in _SCHEDULE_FIELDS:
+        lower = _SCHEDULE_LOWER.get(field, 0.0)
+        value = jnp.asarray(getattr(gains, field))
+        changes[field] = lower + (value - lower) * s[col] if lower else value * s[col]
+    return gains._replace(schedule=1.0, **changes)
+
+
 def scheduled_gains(gains: Gains, t, knots):
     """The gains at time ``t`` of a schedule (module docstring), and ``k_dot``.
 
@@ -290,13 +305,8 @@ def scheduled_gains(gains: Gains, t, knots):
     table = gains.schedule
     s = sum(w[j] * table[j] for j in range(len(knots)))
     s_dot = sum(w_dot[j] * table[j] for j in range(len(knots)))
-    changes = {}
-    for field, col in _SCHEDULE_FIELDS:
-        lower = _SCHEDULE_LOWER.get(field, 0.0)
-        value = jnp.asarray(getattr(gains, field))
-        changes[field] = lower + (value - lower) * s[col]
     k_dot = jnp.asarray(gains.k) * s_dot[0:2]
-    return gains._replace(schedule=1.0, **changes), k_dot
+    return _scaled_gains(gains, s), k_dot
 
 
 def control_law(
@@ -366,6 +376,14 @@ def _solve_regularised(G, gamma, rhs):
     return jnp.stack([d * rhs[0] - b * rhs[1], a * rhs[1] - b * rhs[0]]) / det
 
 
+def _norm(W):
+    """Frobenius norm of ``W`` with a zero (not NaN) derivative at ``W = 0`` (where the NN
+    weights start: ``W_hat0`` is differentiable)."""
+    sq = jnp.sum(W * W)
+    positive = sq > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
+
+
 def _dot2(a, b):
     """``a . b`` of two (2,) vectors, written out: batched, ``a @ b`` would become a batched
     dot product, much slower on a CPU than two multiplies and an add."""
@@ -426,11 +444,7 @@ GAIN_RULES = {
     "rbf_width": _POSITIVE,
     "gamma": _NON_NEGATIVE,
     "rate_cutoff": (lambda v: v >= 0, "must be non-negative (Hz; 0: the loop's cut-off)"),
-    "centre_shift": (lambda v: v.ndim > 0 or v == 0, "must be 0 as a scalar (no offset)"),
-    "schedule": (
-        lambda v: np.all(v > 0) and (v.ndim > 0 or v == 1),
-        "must be positive, and 1 as a scalar (constant gains)",
-    ),
+    "schedule": _POSITIVE,
 }
 """Value rules of the ``Gains`` fields (checked before anything is traced)."""
 
@@ -475,9 +489,7 @@ def adaptive_nn(
     centres_np = rbf_centres(n_nodes, 8, centre_range)
 
     def centres_of(gains, dtype):
-        centres = jnp.asarray(centres_np, dtype)
-        shift = gains.centre_shift
-        return centres + jnp.asarray(shift, dtype) if jnp.ndim(shift) else centres
+        return jnp.asarray(centres_np, dtype) + jnp.asarray(gains.centre_shift, dtype)
 
     def init(gains, dtype):
         return init_controller_state(gains, n_nodes, switches, dtype)
@@ -492,13 +504,15 @@ def adaptive_nn(
         k_dot = None
         if state.n is not None:
             gains, k_dot = scheduled_gains(gains, state.n.astype(x_meas.dtype) * dt, knots)
+        else:  # a scalar schedule: one constant multiplier
+            gains = _scaled_gains(gains, gains.schedule)
         u, aux = control_law(x_meas, ref, state, gains, model, centres, switches, rbf_ref, k_dot)
         state_next = adaptive_update(state, aux, gains, dt, switches)
         checked = (aux.z2, aux.psi, state_next.varpi_hat, state_next.omega_hat)
         return u, state_next, {"z2": aux.z2, "checked": checked}
 
     def records(state):
-        return jnp.linalg.norm(state.W_hat), state.varpi_hat, state.omega_hat
+        return _norm(state.W_hat), state.varpi_hat, state.omega_hat
 
     default = (n_nodes, centre_range, knots) == (64, 1.0, SCHEDULE_KNOTS)
     suffix = ""

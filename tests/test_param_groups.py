@@ -67,6 +67,19 @@ def test_full_size_defaults_equal_the_scalar_defaults():
         np.testing.assert_allclose(getattr(b, f), getattr(a, f), rtol=1e-12, atol=1e-12)
 
 
+def test_scalar_groups_equal_their_full_size_broadcast():
+    """A scalar centre_shift shifts every coordinate, a scalar schedule scales every gain's
+    excess: the same runs as the full-size arrays holding that value (to rounding: the
+    schedule's interpolation weights sum to 1 within an ulp)."""
+    cfg = hj.SimConfig(t_final=0.1, u_max=24.0)
+    scalar = hj.Gains(centre_shift=0.1, schedule=1.3, W_hat0=0.05)
+    full = hj.Gains(centre_shift=np.full((64, 8), 0.1), schedule=np.full((4, 12), 1.3), W_hat0=0.05)
+    a, b = hj.simulate(scalar, cfg), hj.simulate(full, cfg)
+    for f in FIELDS:
+        np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-8, atol=1e-10)
+    assert not np.allclose(a.u, hj.simulate(hj.Gains(), cfg).u)
+
+
 def test_schedule_weights_interpolate_and_differentiate():
     """s(t) equals np.interp (constant after the last knot); s_dot is the segment slope,
     equal to a central difference inside a segment."""
@@ -118,8 +131,8 @@ def test_gradient_of_each_group_matches_finite_differences():
 @pytest.mark.parametrize(
     "changes, field",
     [
-        ({"centre_shift": 0.1}, "centre_shift"),
-        ({"schedule": 2.0}, "schedule"),
+        ({"centre_shift": np.full((64, 8), np.inf)}, "centre_shift"),
+        ({"schedule": 0.0}, "schedule"),
         ({"schedule": -np.ones((4, 12))}, "schedule"),
         ({"centre_shift": np.zeros((63, 8))}, "centre_shift"),
         ({"rbf_width": np.full(64, -1.0)}, "rbf_width"),
