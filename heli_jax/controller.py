@@ -150,11 +150,9 @@ VECTOR_GAINS = ("k", "K2", "q", "rate_cutoff")
 """Fields of ``Gains`` that are (2,) per axis; the others are scalars (but the parameter
 groups ``centre_shift``, ``W_hat0``, ``schedule`` and a per-node ``rbf_width``)."""
 
-SCHEDULE_COLUMNS = (
-    "k_pitch",
-    "k_yaw",
-    "K2_pitch",
-    "K2_yaw",
+_SCHEDULED = (
+    "k",
+    "K2",
     "Gamma_w",
     "Gamma_varpi",
     "Gamma_omega",
@@ -164,26 +162,34 @@ SCHEDULE_COLUMNS = (
     "gamma",
     "rbf_width",
 )
-"""The gains ``Gains.schedule``'s columns schedule, in order (the 12 constants of the
-default robust tuning problem)."""
+"""The gains a ``Gains.schedule`` schedules (the 12 constants of the default robust tuning
+problem, ``k`` and ``K2`` per axis)."""
+
+
+def _schedule_columns():
+    """``(labels, field -> column index or slice)`` of ``Gains.schedule``'s columns."""
+    labels, columns = [], {}
+    for field in _SCHEDULED:
+        if field in VECTOR_GAINS:
+            columns[field] = slice(len(labels), len(labels) + 2)
+            labels += [f"{field}_pitch", f"{field}_yaw"]
+        else:
+            columns[field] = len(labels)
+            labels.append(field)
+    return tuple(labels), columns
+
+
+SCHEDULE_COLUMNS, _SCHEDULE_FIELDS = _schedule_columns()
+"""``SCHEDULE_COLUMNS``: the labels of ``Gains.schedule``'s 12 columns, in order
+(``k_pitch``, ``k_yaw``, ``K2_pitch``, ``K2_yaw``, ``Gamma_w``, ...)."""
 
 SCHEDULE_KNOTS = (0.0, 0.1, 0.3, 1.0)
 """Default knot times (s since the start) of ``Gains.schedule``: dense over the first
 0.3 s, where a run's transient (and the tail of the robust cost) is; constant after 1 s."""
 
-_SCHEDULE_FIELDS = (
-    ("k", slice(0, 2)),
-    ("K2", slice(2, 4)),
-    ("Gamma_w", 4),
-    ("Gamma_varpi", 5),
-    ("Gamma_omega", 6),
-    ("eta_w", 7),
-    ("eta_varpi", 8),
-    ("eta_omega", 9),
-    ("gamma", 10),
-    ("rbf_width", 11),
-)
-_SCHEDULE_LOWER = {"K2": 0.5}
+_LOWER = {"K2": 0.5}
+"""Lower bounds of gains other than 0: theorem (51)'s ``K2 > 1/2`` (the tuner's
+``Controller.lower`` and the floor a schedule scales the excess over)."""
 
 
 class ControllerState(NamedTuple):
@@ -282,8 +288,8 @@ def _scaled_gains(gains: Gains, s):
     in floating point for every g >= 1/2)."""
     s = jnp.broadcast_to(jnp.asarray(s), (len(SCHEDULE_COLUMNS),))
     changes = {}
-    for field, col in _SCHEDULE_FIELDS:
-        lower = _SCHEDULE_LOWER.get(field, 0.0)
+    for field, col in _SCHEDULE_FIELDS.items():
+        lower = _LOWER.get(field, 0.0)
         value = jnp.asarray(getattr(gains, field))
         changes[field] = lower + (value - lower) * s[col] if lower else value * s[col]
     return gains._replace(schedule=1.0, **changes)
@@ -487,6 +493,7 @@ def adaptive_nn(
         )
     switches = VARIANTS[variant]
     centres_np = rbf_centres(n_nodes, 8, centre_range)
+    shapes = gain_shapes(n_nodes, len(knots))
 
     def centres_of(gains, dtype):
         return jnp.asarray(centres_np, dtype) + jnp.asarray(gains.centre_shift, dtype)
@@ -525,17 +532,20 @@ def adaptive_nn(
         init=init,
         law=law,
         default_gains=Gains,
-        shapes=gain_shapes(n_nodes, len(knots)),
+        shapes=shapes,
         rules=GAIN_RULES,
         shared=shared if switches.use_nn else None,
         records=records,
-        lower={"K2": 0.5},
+        lower=dict(_LOWER),
         free=("varpi_hat0", "centre_shift", "W_hat0"),
         fixed=("q",),
-        groups={
-            "centres": ("centre_shift", (n_nodes, 8)),
-            "widths": ("rbf_width", (n_nodes,)),
-            "W_hat0": ("W_hat0", (2, n_nodes)),
-            "schedule": ("schedule", (len(knots), len(SCHEDULE_COLUMNS))),
+        groups={  # each group tunes its field at the field's full-size shape
+            group: (field, shapes[field][1])
+            for group, field in (
+                ("centres", "centre_shift"),
+                ("widths", "rbf_width"),
+                ("W_hat0", "W_hat0"),
+                ("schedule", "schedule"),
+            )
         },
     )

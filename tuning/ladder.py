@@ -89,8 +89,10 @@ import optax
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from compare_tuners import (  # noqa: E402
+    BASELINES,
     PENALTY,
     _Recorder,
+    _slug_of_strategy,
     default_population,
     evosax_es,
     first_reaching,
@@ -125,6 +127,13 @@ LBFGS_BACKTRACKING = 15
 """Most backtracking steps of the L-BFGS tuner's line search."""
 FULL_CMA_MAX = 100
 """Largest n run with full-covariance CMA-ES; Sep-CMA-ES above."""
+
+
+def cma_strategy(n: int) -> str:
+    """The evosax strategy of the ``cma`` tuner at n parameters (``FULL_CMA_MAX``)."""
+    return "CMA_ES" if n <= FULL_CMA_MAX else "Sep_CMA_ES"
+
+
 CSV_FIELDS = ("problem", "n", "tuner", "seed", "evaluation", "run_steps", "wall_s", "objective")
 CSV_FIELDS += ("best",)
 
@@ -134,7 +143,7 @@ def label(problem: str, n: int, tuner: str) -> str:
     if tuner == "gradient":
         return "blend" if PROBLEMS[problem][1] == "blend" else "exact reverse"
     if tuner == "cma":
-        return "evosax CMA-ES" if n <= FULL_CMA_MAX else "evosax Sep-CMA-ES"
+        return BASELINES[_slug_of_strategy(cma_strategy(n))]
     if tuner == "lbfgs":
         return "exact reverse + L-BFGS"
     return {"smoothing": "smoothing", "random": "random search"}[tuner]
@@ -286,7 +295,7 @@ def run_tuner(tuner, objective, config, theta0, seed, budget, args, compiled):
             objective, config, theta0, indices, *common, direction_seed=seed, compiled=compiled
         )
     if tuner == "cma":
-        strategy = "CMA_ES" if theta0.size <= FULL_CMA_MAX else "Sep_CMA_ES"
+        strategy = cma_strategy(theta0.size)
         return evosax_es(
             objective,
             theta0,
@@ -318,7 +327,7 @@ def warm_up(tuner, objective, config, theta0, args, compiled) -> float:
     if tuner == "cma":
         pop = default_population(theta0.size)
         one = pop * objective.run_steps(config.n_train)
-        strategy = "CMA_ES" if theta0.size <= FULL_CMA_MAX else "Sep_CMA_ES"
+        strategy = cma_strategy(theta0.size)
         evosax_es(
             objective,
             theta0,
