@@ -195,6 +195,7 @@ def test_the_help_has_a_plain_description(capsys):
     assert {"paper", "simulate", "montecarlo", "tune"} <= set(text.replace(",", " ").split())
 
 
+@pytest.mark.slow
 def test_sigint_during_a_study_then_resume_gives_the_uninterrupted_summary(tmp_path):
     """SIGINT after the first of two chunks: exit 130 with one line naming --resume; then
     --resume finishes the study with a summary.csv equal, byte for byte, to that of a run

@@ -146,6 +146,7 @@ _STUDY = """
 """
 
 
+@pytest.mark.slow
 def test_a_study_started_on_one_device_resumes_on_two(tmp_path):
     """1100 runs with the default chunk size (1024 + 76) on one device; a copy without its
     last chunk and results resumes on two devices (the default chunk does not depend on the

@@ -203,6 +203,7 @@ _TWO_DEVICES = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_device_count_does_not_change_the_results(study, tmp_path):
     """The study sharded over 2 (forced host) devices, in a subprocess, with chunk_size 3,
     equals the 1-device study in this process bitwise (each device's share of a chunk is

@@ -185,6 +185,7 @@ def test_report_markdown_states_the_counts_and_the_interval():
     assert "No voltage limit" in no_limit
 
 
+@pytest.mark.slow
 def test_robustness_study_end_to_end(tmp_path):
     """16 runs of 0.3 s, a sweep over levels (0, 0.3) and the three controllers: every file is
     written; the numbers in robustness.json are the statistics of the studies on disk; the

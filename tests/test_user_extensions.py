@@ -330,6 +330,7 @@ def test_cli_simulate_user_controller_from_repo_root(tmp_path):
         _assert_close(traj["x"], want["x"], "x")  # the default plant: the AERO, no friction
 
 
+@pytest.mark.slow
 def test_run_user_models_script(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.run(
