@@ -348,7 +348,8 @@ def _report(r, args, config) -> str:
         + (
             "not excluded by the floor."
             if r["target_reachable"]
-            else f"out of reach of every controller: the floor is {r['floor_ratio']:.3f}x."
+            else "below the floor: a controller reaches it only by beating, over the tail, the "
+            f"best clairvoyant input found ({r['floor_ratio']:.3f}x)."
         ),
     ]
     return "\n".join(lines)
@@ -380,7 +381,7 @@ def _figure(path, costs, tail, floor, result, beta):
         ls="--",
         label=f"target: {ratio:g} x baseline",
     )
-    ax1.set(ylabel=f"CVaR_{beta:g}", title="no controller goes below the floor")
+    ax1.set(ylabel=f"CVaR_{beta:g}", title="CVaR: the floor is the best clairvoyant input found")
     ax1.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, path)
