@@ -51,7 +51,7 @@ import numpy as np
 import optax
 
 import heli_jax as hj
-from heli_jax.objective import run_cost
+from heli_jax.objective import run_cost, tail_size
 from heli_jax.outputs import atomic_write_text, claim_output, save_npz, write_metadata
 from heli_jax.plotting import save_figure
 from heli_jax.protocols import DEFAULT_BOUND
@@ -93,8 +93,7 @@ def partial_cost(z1, q, weights, n_samples_full: int):
 
 def tail_set(costs, beta: float) -> np.ndarray:
     """Indices of the ``ceil((1 - beta) n)`` largest costs (the CVaR_beta tail)."""
-    n_tail = max(1, math.ceil((1.0 - beta) * len(costs) - 1e-9))
-    return np.argsort(np.asarray(costs), kind="stable")[-n_tail:]
+    return np.argsort(np.asarray(costs), kind="stable")[-tail_size(len(costs), beta) :]
 
 
 def _parse_gains(specs, controller) -> dict:
@@ -107,6 +106,11 @@ def _parse_gains(specs, controller) -> dict:
             raise ValueError(f"--gains {spec!r}: the name {name!r} is already used")
         sets[name] = hj.load_gains(path, controller=controller)
     return sets
+
+
+def _args_json(args) -> dict:
+    """The command line's arguments, paths as strings."""
+    return {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
 
 
 def _check_args(args) -> None:
@@ -214,8 +218,9 @@ def main(argv=None) -> int:
         if args.horizon > cfg.t_final:
             raise ValueError(f"--horizon={args.horizon} exceeds the loop's t_final={cfg.t_final}")
         sets = {"baseline": config.initial} | _parse_gains(args.gains, cfg.controller)
-        spec = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
-        spec = {k: v for k, v in spec.items() if k not in ("out", "quiet", "cvar_ratio")}
+        spec = {
+            k: v for k, v in _args_json(args).items() if k not in ("out", "quiet", "cvar_ratio")
+        }
         claim_output(args.out, "cost_floor", {"args": spec, "gains": sets}, resume=True)
         return _run(args, config, sets)
     except (ValueError, OSError) as err:
@@ -253,9 +258,8 @@ def _run(args, config, sets) -> int:
     for c, lo in enumerate(range(0, len(tail), args.chunk)):
         idx = tail[lo : lo + args.chunk]
         path = args.out / "floor" / f"chunk_{c:04d}.npz"
-        if path.exists() and np.array_equal(np.load(path)["index"], idx):
-            part = dict(np.load(path))
-        else:
+        part = dict(np.load(path)) if path.exists() else {}
+        if not np.array_equal(part.get("index"), idx):
             one = (
                 jax.tree.map(lambda a, idx=idx: jnp.asarray(a)[idx], scen.plant),
                 jax.tree.map(lambda a, idx=idx: jnp.asarray(a)[idx], scen.hysteresis),
@@ -291,8 +295,7 @@ def _run(args, config, sets) -> int:
     atomic_write_text(args.out / "floor.json", json.dumps(result, indent=2) + "\n")
     atomic_write_text(args.out / "floor.md", _report(result, args, config) + "\n")
     _figure(args.out / "floor.png", costs, tail, floor, result, weights.beta)
-    args_json = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
-    write_metadata(args.out, {"args": args_json, "tune": config}, seed=args.seed)
+    write_metadata(args.out, {"args": _args_json(args), "tune": config}, seed=args.seed)
     if not args.quiet:
         print(
             f"CVaR_{weights.beta:g} floor {result['floor_bound']:.4f} = "

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 from heli_jax.batch import Summary
 from heli_jax.checks import check_real
 
-__all__ = ["CostWeights", "run_cost", "aggregate", "describe", "AGGREGATES"]
+__all__ = ["CostWeights", "run_cost", "aggregate", "describe", "tail_size", "AGGREGATES"]
 
 AGGREGATES = ("mean", "cvar", "smooth_max")
 
@@ -144,12 +144,16 @@ def describe(weights: CostWeights) -> str:
     return name + (f" + {weights.mean_weight:g} x mean" if weights.mean_weight else "")
 
 
+def tail_size(n: int, beta: float) -> int:
+    """Number of runs, ``ceil((1 - beta) n)`` (at least 1), whose mean is CVaR_beta."""
+    return max(1, math.ceil((1.0 - beta) * n - 1e-9))
+
+
 def _tail(costs, weights: CostWeights):
     if weights.aggregate == "mean":
         return jnp.mean(costs)
     if weights.aggregate == "cvar":
-        n_tail = max(1, math.ceil((1.0 - weights.beta) * costs.shape[0] - 1e-9))
-        return jnp.mean(jnp.sort(costs)[-n_tail:])
+        return jnp.mean(jnp.sort(costs)[-tail_size(costs.shape[0], weights.beta) :])
     tau = weights.tau
     top = jnp.max(costs)
     return top + tau * jnp.log(jnp.mean(jnp.exp((costs - top) / tau)))
