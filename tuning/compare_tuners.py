@@ -89,6 +89,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import functools
 import io
 import math
 import sys
@@ -99,9 +100,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 import heli_jax as hj
 from heli_jax.gains_io import save_gains
+from heli_jax.lyapunov import GROWTH_LIMIT
 from heli_jax.objective import describe
 from heli_jax.outputs import atomic_write_text, check_out_dir, write_metadata
 from heli_jax.plotting import save_figure
@@ -124,11 +127,16 @@ BASELINES = {
     "random_search": "random search",
 }
 GRADIENT = ("blend", "smoothing", "reverse")
-TUNERS = (*GRADIENT, *BASELINES)
+SWITCH = "switch"
+SWITCH_LABEL = "smoothing, then L-BFGS"
+"""The switching tuner (``switching_descent``): its name and label."""
+TUNERS = (*GRADIENT, SWITCH, *BASELINES)
 """Every tuner's name (``--tuners``), in the order of the outputs."""
 DEFAULT_TUNERS = tuple(t for t in TUNERS if t != "reverse")
 CMA_REFERENCE = ("pycma_cmaes", "evosax_cmaes")
 """The tuners whose best defines the target of the reaching analysis."""
+LBFGS_BACKTRACKING = 15
+"""Most backtracking steps of the L-BFGS tuner's line search."""
 _EVOSAX_STRATEGY = {"evosax_cmaes": "CMA_ES", "evosax_sepcmaes": "Sep_CMA_ES"}
 
 
@@ -496,8 +504,6 @@ def mean_optimiser(config, generations: int):
     """The gradient tuner's update for Guided ES's mean: ``config``'s optimiser (Adam, or
     SGD with momentum 0.9), learning rate, schedule (cosine over ``generations``) and
     global-norm clip."""
-    import optax
-
     lr = config.learning_rate
     if config.schedule == "cosine":
         lr = optax.cosine_decay_schedule(lr, max(1, generations), alpha=0.1)
@@ -535,8 +541,6 @@ def guided_es(
     """
     _check_budget(budget_run_steps, budget_wall_s, sigma)
     algorithms = _import_evosax()
-    import optax
-
     rec = _Recorder(budget_run_steps, budget_wall_s, on_record)
     indices = np.asarray(indices)
     theta0 = jnp.asarray(theta0_flat, float)
@@ -588,6 +592,199 @@ def guided_es(
 
 
 # ---------------------------------------------------------------- gradient tuners
+
+
+def _apply_update(opt, grad, state, theta):
+    """One step of the optax transformation ``opt``: ``(state, theta)`` updated."""
+    updates, state = opt.update(grad, state, theta)
+    return state, optax.apply_updates(theta, updates)
+
+
+def gradient_descent(
+    objective,
+    config,
+    theta0,
+    indices,
+    budget_run_steps,
+    budget_wall_s,
+    *,
+    direction_seed=None,
+    on_record=None,
+    compiled=None,
+):
+    """The config's optimiser on ``objective.value_and_grad`` from ``theta0`` (flat), at most
+    ``config.steps`` steps within both budgets; one record per iterate, the objective at
+    it (scored by one more forward batch when the estimator's value is not). A step whose
+    gradient is not finite is skipped. The optimiser's update is one jitted call, kept in
+    ``compiled`` between runs. Returns ``(records, stop)``."""
+    param, seed = config.parametrisation, config.seed
+    exact = config.grad_mode in ("reverse", "forward")
+    n = len(indices)
+    cost = objective.gradient_run_steps(n) + (0 if exact else objective.run_steps(n))
+    opt = mean_optimiser(config, config.steps)
+    if compiled is None or "update" not in compiled:
+        compiled = {} if compiled is None else compiled
+        compiled["update"] = jax.jit(functools.partial(_apply_update, opt))
+    update = compiled["update"]
+    theta = param.unflatten(theta0)
+    state = opt.init(theta)
+    rec = _Recorder(budget_run_steps, budget_wall_s, on_record)
+    for step in range(config.steps):
+        if not rec.fits(cost):
+            break
+        value, grad, _ = objective.value_and_grad(theta, seed, indices, step, direction_seed)
+        if not exact:
+            value = objective.value(theta, seed, indices)[0]
+        rec.add(cost, float(value), param.flatten(theta))
+        if np.all(np.isfinite(param.flatten(grad))):
+            state, theta = update(grad, state, theta)
+    else:
+        rec.stop = "steps"
+    return rec.records, rec.stop
+
+
+def lbfgs_descent(
+    objective,
+    config,
+    theta0,
+    indices,
+    budget_run_steps,
+    budget_wall_s,
+    *,
+    compiled=None,
+    recorder=None,
+    first=None,
+):
+    """L-BFGS (``optax.lbfgs``, memory 10) on the exact reverse-mode gradient, with a
+    backtracking (Armijo) line search on the objective's value (``Objective.fixed``, at most
+    ``LBFGS_BACKTRACKING`` forward batches a step, counted). One record per iterate, the
+    objective at it; the update and its line search are one jitted call, kept in
+    ``compiled``. ``recorder`` (a ``_Recorder``) continues another run's records, budgets
+    and clock; ``first``, ``(value, gradient)`` at theta0 already computed and recorded
+    there (the switching tuner's probe). Returns ``(records, stop)``."""
+    param, seed = config.parametrisation, config.seed
+    n = len(indices)
+    if compiled is None or "lbfgs" not in compiled:
+        fixed = objective.fixed(seed, indices)
+        search = optax.scale_by_backtracking_linesearch(LBFGS_BACKTRACKING, store_grad=False)
+        opt = optax.lbfgs(linesearch=search)
+
+        @jax.jit
+        def update(grad, state, theta, value):
+            updates, state = opt.update(grad, state, theta, value=value, grad=grad, value_fn=fixed)
+            return state, optax.apply_updates(theta, updates), state[-1].info.num_linesearch_steps
+
+        compiled = {} if compiled is None else compiled
+        compiled["lbfgs"] = (opt, update)
+    opt, update = compiled["lbfgs"]
+    theta = param.unflatten(theta0)
+    state = opt.init(theta)
+    rec = _Recorder(budget_run_steps, budget_wall_s) if recorder is None else recorder
+    gradient_cost = objective.gradient_run_steps(n)
+    searched = 0  # the previous step's line-search evaluations, counted with this one
+    for step in range(config.steps):
+        if step == 0 and first is not None:
+            value, grad = first
+        else:
+            cost = gradient_cost + searched * objective.run_steps(n)
+            if not rec.fits(cost):
+                break
+            value, grad, _ = objective.value_and_grad(theta, seed, indices)
+            rec.add(cost, float(value), param.flatten(theta))
+        if not np.all(np.isfinite(param.flatten(grad))):
+            rec.stop = "non-finite gradient"
+            break
+        state, theta, searched = update(grad, state, theta, value)
+        searched = int(searched)
+    else:
+        rec.stop = "steps"
+    return rec.records, rec.stop
+
+
+PROBE_EVERY = 4
+"""Smoothing steps between two probes of the switching tuner."""
+
+
+def informative(grad_norms, per_run_clip) -> bool:
+    """Whether a batch's exact per-run gradients are all informative: finite, and none
+    above ``per_run_clip`` (``heli_jax.lyapunov.GROWTH_LIMIT`` when None) times their
+    median norm, so that none is clipped or dropped and their sum is the objective's exact
+    gradient. A chaotic run's gradient (1e19-1e145 in the saturated hardware loop) fails
+    it."""
+    norms = np.asarray(grad_norms, float)
+    if norms.size == 0 or not np.all(np.isfinite(norms)):
+        return False
+    ratio = GROWTH_LIMIT if per_run_clip is None else per_run_clip
+    return bool(np.max(norms) <= ratio * np.median(norms))
+
+
+def switching_descent(
+    config,
+    theta0,
+    indices,
+    budget_run_steps,
+    budget_wall_s,
+    *,
+    direction_seed,
+    probe_every: int = PROBE_EVERY,
+    on_record=None,
+):
+    """Smoothing until the exact gradient is informative, then L-BFGS on it.
+
+    Phase 1 is the smoothing tuner (the config's optimiser and schedule over
+    ``config.steps`` steps, ``grad_mode = "smoothing"``, directions from
+    ``direction_seed``), which needs no derivative and leaves a chaotic loop. Every
+    ``probe_every``-th iterate is scored by the exact reverse-mode gradient of the whole
+    horizon instead of a forward batch (its value is the objective at the iterate; the
+    same ``n_train`` runs are counted, its backward pass in the wall time only); once its
+    per-run gradients are ``informative``, phase 2 starts from that iterate, with that
+    value and gradient: ``lbfgs_descent`` for the rest of the budgets. Each phase has a
+    fresh ``Objective`` (its compilation in the wall time). One record per iterate.
+
+    Returns:
+      ``(records, stop)``; ``stop`` names what ended the run and, once switched, the
+      evaluation at which phase 2 started (``"... (switched at evaluation k)"``).
+    """
+    smooth_config = dataclasses.replace(config, grad_mode="smoothing", truncate=None)
+    exact_config = dataclasses.replace(config, grad_mode="reverse", truncate=None)
+    smooth, exact = Objective(smooth_config), None
+    param, seed, n = config.parametrisation, config.seed, len(indices)
+    step_cost = smooth.gradient_run_steps(n) + smooth.run_steps(n)  # pairs + score or probe
+    opt = mean_optimiser(config, config.steps)
+    update = jax.jit(functools.partial(_apply_update, opt))
+    theta = param.unflatten(theta0)
+    state = opt.init(theta)
+    rec = _Recorder(budget_run_steps, budget_wall_s, on_record)
+    for step in range(config.steps):
+        if not rec.fits(step_cost):
+            break
+        if step % probe_every == probe_every - 1:
+            exact = Objective(exact_config) if exact is None else exact
+            value, grad, info = exact.value_and_grad(theta, seed, indices)
+            if informative(info["grad_norms"], config.per_run_clip) and np.isfinite(value):
+                rec.add(exact.run_steps(n), float(value), param.flatten(theta))
+                switched = len(rec.records)
+                records, stop = lbfgs_descent(
+                    exact,
+                    dataclasses.replace(exact_config, steps=10**9),
+                    param.flatten(theta),
+                    indices,
+                    budget_run_steps,
+                    budget_wall_s,
+                    recorder=rec,
+                    first=(value, grad),
+                )
+                return records, f"{stop} (switched at evaluation {switched})"
+            _, smooth_grad, _ = smooth.value_and_grad(theta, seed, indices, step, direction_seed)
+        else:
+            _, smooth_grad, _ = smooth.value_and_grad(theta, seed, indices, step, direction_seed)
+            value = smooth.value(theta, seed, indices)[0]
+        rec.add(step_cost, float(value), param.flatten(theta))
+        if np.all(np.isfinite(param.flatten(smooth_grad))):
+            state, theta = update(smooth_grad, state, theta)
+    else:
+        rec.stop = "steps"
+    return rec.records, rec.stop
 
 
 class GradientTuner(NamedTuple):
@@ -820,6 +1017,16 @@ def _setup(args):
     else:  # the config's own estimator, as a gradient tuner would run it
         own = GradientTuner("config", {})
         budget = grad_steps * own.step_run_steps(own.config(config, 1))
+    if SWITCH in names:
+        smoothing = available["smoothing"]
+        cost = smoothing.step_run_steps(smoothing.config(config, 1))
+        if budget < cost:
+            raise ValueError(
+                f"--budget-run-steps={budget} is less than one step of {SWITCH} ({cost})"
+            )
+        switch_steps = budget // cost
+    else:
+        switch_steps = None
     grad_configs = {}
     for t, cost in costs.items():
         if budget < cost:
@@ -845,7 +1052,7 @@ def _setup(args):
                 f"--budget-run-steps={budget} is less than one "
                 f"{'evaluation' if least[t] == evaluation else 'generation'} of {t} ({least[t]})"
             )
-    return config, names, chosen, grad_configs, budget, guide
+    return config, names, chosen, grad_configs, budget, guide, switch_steps
 
 
 def _seconds_or_none(text: str):
@@ -890,7 +1097,7 @@ def main(argv=None) -> int:
 
 
 def _run(args) -> None:
-    config, names, chosen, grad_configs, budget, guide = _setup(args)
+    config, names, chosen, grad_configs, budget, guide, switch_steps = _setup(args)
     param = config.parametrisation
     progress = not args.quiet
     indices = np.arange(config.n_train)
@@ -899,7 +1106,7 @@ def _run(args) -> None:
     out.mkdir(parents=True, exist_ok=True)
     curves = _Curves(out / "curves.csv")
     runs: dict[tuple[str, int], dict] = {}
-    label = {**{t: g.label for t, g in chosen.items()}, **BASELINES}
+    label = {**{t: g.label for t, g in chosen.items()}, SWITCH: SWITCH_LABEL, **BASELINES}
 
     for t, tuner in chosen.items():
         done = None
@@ -922,6 +1129,19 @@ def _run(args) -> None:
 
     for seed in args.seeds:
         for t in names:
+            if t == SWITCH:
+                note(f"[{t}] seed {seed}: at most {switch_steps} smoothing steps", progress)
+                records, stop = switching_descent(
+                    dataclasses.replace(config, steps=switch_steps),
+                    theta0,
+                    indices,
+                    budget,
+                    budget_wall,
+                    direction_seed=seed,
+                    on_record=lambda r, seed=seed: curves.add(label[SWITCH], seed, r),
+                )
+                curves.flush()
+                runs[t, seed] = {"records": records, "stop": stop, "steps": switch_steps}
             if t not in BASELINES:
                 continue
             common = {
@@ -1059,7 +1279,9 @@ def _report(args, config, names, label, runs, budget, budget_wall, theta0, chose
             for t in names
             if t in ("guided_es", *_EVOSAX_STRATEGY, "pycma_cmaes")
         },
-        "gradient_steps": {t: runs[t, args.seeds[0]]["steps"] for t in chosen},
+        "gradient_steps": {
+            t: runs[t, args.seeds[0]]["steps"] for t in names if t in chosen or t == SWITCH
+        },
     }
     text = _table(config, names, label, per, target, reach, setup, initial, chosen)
     atomic_write_text(out / "comparison.md", text)
@@ -1113,6 +1335,12 @@ def _table(config, names, label, per, target, reach, setup, initial, chosen) -> 
             f"{tuner.label}: grad_mode {cfg.grad_mode!r}, {setup['gradient_steps'][t]} steps"
             + (", each iterate scored by one more batch" if tuner.scored(cfg) else "")
             + ("" if tuner.seed_field else ", deterministic on the fixed sample: run once")
+        )
+    if SWITCH in names:
+        grad_notes.append(
+            f"{SWITCH_LABEL}: at most {setup['gradient_steps'][SWITCH]} steps of grad_mode "
+            f"'smoothing', every {PROBE_EVERY}th iterate scored by the exact gradient, then "
+            "L-BFGS on it once it is informative (`switching_descent`)"
         )
     populations = ", ".join(f"{k} {v}" for k, v in setup["population"].items())
     lines = [

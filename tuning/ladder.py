@@ -84,19 +84,19 @@ from pathlib import Path
 
 import jax
 import numpy as np
-import optax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from compare_tuners import (  # noqa: E402
     BASELINES,
+    LBFGS_BACKTRACKING,
     PENALTY,
-    _Recorder,
     _slug_of_strategy,
     default_population,
     evosax_es,
     first_reaching,
-    mean_optimiser,
+    gradient_descent,
+    lbfgs_descent,
     random_search,
     upper_median,
 )
@@ -123,8 +123,6 @@ PROBLEMS = {"saturated": (24.0, "blend"), "smooth": (None, "reverse")}
 TUNERS = ("gradient", "lbfgs", "smoothing", "cma", "random")
 GRADIENT_USING = ("gradient", "lbfgs")
 """The tuners that use the simulator's derivative (the others are zeroth-order)."""
-LBFGS_BACKTRACKING = 15
-"""Most backtracking steps of the L-BFGS tuner's line search."""
 FULL_CMA_MAX = 100
 """Largest n run with full-covariance CMA-ES; Sep-CMA-ES above."""
 
@@ -188,100 +186,6 @@ def tuner_config(config, tuner: str):
 def deterministic(tuner: str, config) -> bool:
     """Whether a tuner has no randomness of its own (run once, standing for every seed)."""
     return tuner == "lbfgs" or (tuner == "gradient" and config.grad_mode == "reverse")
-
-
-def gradient_descent(
-    objective,
-    config,
-    theta0,
-    indices,
-    budget_run_steps,
-    budget_wall_s,
-    *,
-    direction_seed=None,
-    on_record=None,
-    compiled=None,
-):
-    """The config's optimiser on ``objective.value_and_grad`` from ``theta0`` (flat), at most
-    ``config.steps`` steps within both budgets; one record per iterate, the objective at
-    it (scored by one more forward batch when the estimator's value is not). A step whose
-    gradient is not finite is skipped. The optimiser's update is one jitted call, kept in
-    ``compiled`` between runs. Returns ``(records, stop)``."""
-    param, seed = config.parametrisation, config.seed
-    exact = config.grad_mode in ("reverse", "forward")
-    n = len(indices)
-    cost = objective.gradient_run_steps(n) + (0 if exact else objective.run_steps(n))
-    opt = mean_optimiser(config, config.steps)
-    if compiled is None or "update" not in compiled:
-
-        @jax.jit
-        def update(grad, state, theta):
-            updates, state = opt.update(grad, state, theta)
-            return state, optax.apply_updates(theta, updates)
-
-        if compiled is None:
-            compiled = {}
-        compiled["update"] = update
-    update = compiled["update"]
-    theta = param.unflatten(theta0)
-    state = opt.init(theta)
-    rec = _Recorder(budget_run_steps, budget_wall_s, on_record)
-    for step in range(config.steps):
-        if not rec.fits(cost):
-            break
-        value, grad, _ = objective.value_and_grad(theta, seed, indices, step, direction_seed)
-        if not exact:
-            value = objective.value(theta, seed, indices)[0]
-        rec.add(cost, float(value), param.flatten(theta))
-        if np.all(np.isfinite(param.flatten(grad))):
-            state, theta = update(grad, state, theta)
-    else:
-        rec.stop = "steps"
-    return rec.records, rec.stop
-
-
-def lbfgs_descent(
-    objective, config, theta0, indices, budget_run_steps, budget_wall_s, *, compiled=None
-):
-    """L-BFGS (``optax.lbfgs``, memory 10) on the exact reverse-mode gradient, with a
-    backtracking (Armijo) line search on the objective's value (``Objective.fixed``, at most
-    ``LBFGS_BACKTRACKING`` forward batches a step, counted). One record per iterate, the
-    objective at it; the update and its line search are one jitted call, kept in
-    ``compiled``. Returns ``(records, stop)``."""
-    param, seed = config.parametrisation, config.seed
-    n = len(indices)
-    if compiled is None or "lbfgs" not in compiled:
-        fixed = objective.fixed(seed, indices)
-        search = optax.scale_by_backtracking_linesearch(LBFGS_BACKTRACKING, store_grad=False)
-        opt = optax.lbfgs(linesearch=search)
-
-        @jax.jit
-        def update(grad, state, theta, value):
-            updates, state = opt.update(grad, state, theta, value=value, grad=grad, value_fn=fixed)
-            return state, optax.apply_updates(theta, updates), state[-1].info.num_linesearch_steps
-
-        compiled = {} if compiled is None else compiled
-        compiled["lbfgs"] = (opt, update)
-    opt, update = compiled["lbfgs"]
-    theta = param.unflatten(theta0)
-    state = opt.init(theta)
-    rec = _Recorder(budget_run_steps, budget_wall_s)
-    gradient_cost = objective.gradient_run_steps(n)
-    searched = 0  # the previous step's line-search evaluations, counted with this one
-    for _ in range(config.steps):
-        cost = gradient_cost + searched * objective.run_steps(n)
-        if not rec.fits(cost):
-            break
-        value, grad, _ = objective.value_and_grad(theta, seed, indices)
-        rec.add(cost, float(value), param.flatten(theta))
-        if not np.all(np.isfinite(param.flatten(grad))):
-            rec.stop = "non-finite gradient"
-            break
-        state, theta, searched = update(grad, state, theta, value)
-        searched = int(searched)
-    else:
-        rec.stop = "steps"
-    return rec.records, rec.stop
 
 
 def run_tuner(tuner, objective, config, theta0, seed, budget, args, compiled):
