@@ -320,6 +320,78 @@ def test_gradient_tuner_counts_its_steps_and_scores_its_iterates(tiny, name, run
         assert again == pytest.approx(record["objective"], rel=1e-9)
 
 
+def test_informative_gradients():
+    assert ct.informative([1.0, 2.0, 3.0], 10.0)
+    assert not ct.informative([1.0, 2.0, np.inf], 10.0)
+    assert not ct.informative([1.0, 1.0, np.nan], None)
+    assert not ct.informative([1.0, 1.0, 10.5], 10.0)  # above 10 x the median, 1
+    assert ct.informative([1.0, 1.0, 10.5], None)  # GROWTH_LIMIT, 1e3 x the median
+    assert not ct.informative([1.0, 1.0, 1.5e3], None)
+    assert not ct.informative([], 10.0)
+
+
+def _switching(tiny, budget, probe_every):
+    config = dataclasses.replace(TINY, steps=20)
+    return ct.switching_descent(
+        config, tiny[2], tiny[3], budget, math.inf, direction_seed=0, probe_every=probe_every
+    )
+
+
+def _smoothing_reference(tiny, budget):
+    config = dataclasses.replace(TINY, steps=20, grad_mode="smoothing", truncate=None)
+    return ct.gradient_descent(
+        Objective(config), config, tiny[2], tiny[3], budget, math.inf, direction_seed=0
+    )[0]
+
+
+def test_switching_tuner_hands_over_to_lbfgs_at_its_first_informative_probe(tiny):
+    """On the tiny, non-chaotic loop the first probe (the 2nd iterate) is informative: one
+    smoothing step (its pairs and score), the probe (one batch), then L-BFGS from the
+    probe's iterate with the probe's value and gradient."""
+    objective, param, theta0, indices, _, _ = tiny
+    run = objective.run_steps(TINY.n_train)
+    budget = 12 * run
+    records, stop = _switching(tiny, budget, probe_every=2)
+    assert stop == "run-step budget (switched at evaluation 2)"
+    steps = np.diff([0, *(r["run_steps"] for r in records)])
+    assert list(steps[:2]) == [3 * run, run] and records[-1]["run_steps"] <= budget
+    # phase 1 is the smoothing tuner: the same iterates
+    reference = _smoothing_reference(tiny, 2 * 3 * run)
+    for mine, ref in zip(records[:2], reference, strict=True):
+        np.testing.assert_array_equal(mine["theta"], ref["theta"])
+    # phase 2 is L-BFGS started at the probe's iterate, as if run alone
+    exact = dataclasses.replace(TINY, grad_mode="reverse", truncate=None, steps=10**9)
+    alone, _ = ct.lbfgs_descent(
+        Objective(exact), exact, records[1]["theta"], indices, budget - 3 * run, math.inf
+    )
+    assert len(alone) == len(records) - 1
+    for mine, ref in zip(records[1:], alone, strict=True):
+        np.testing.assert_allclose(mine["theta"], ref["theta"], rtol=1e-12)
+        assert mine["run_steps"] == ref["run_steps"] + 3 * run
+    # every record is the objective at its iterate
+    best = [r["best"] for r in records]
+    assert best == list(np.minimum.accumulate([r["objective"] for r in records]))
+    for record in records:
+        again = ct._evaluate(objective, record["theta"], param, TINY.seed, indices)
+        assert again == pytest.approx(record["objective"], rel=1e-9)
+
+
+def test_switching_tuner_without_an_informative_probe_is_the_smoothing_tuner(tiny, monkeypatch):
+    """A probe that never passes leaves the smoothing tuner's iterates, with each probed
+    iterate scored by the probe (the exact value) in place of its forward batch."""
+    monkeypatch.setattr(ct, "informative", lambda norms, clip: False)
+    objective, param, theta0, indices, _, _ = tiny
+    run = objective.run_steps(TINY.n_train)
+    records, stop = _switching(tiny, 7 * 3 * run, probe_every=3)
+    assert stop == "run-step budget"
+    reference = _smoothing_reference(tiny, 7 * 3 * run)
+    assert len(records) == len(reference) == 7
+    for mine, ref in zip(records, reference, strict=True):
+        np.testing.assert_array_equal(mine["theta"], ref["theta"])
+        assert mine["run_steps"] == ref["run_steps"]
+        assert mine["objective"] == pytest.approx(ref["objective"], rel=1e-9)
+
+
 def test_gradient_tuner_with_an_unknown_mode_names_itself():
     tuner = ct.GradientTuner("blend", {"grad_mode": "no-such-mode"})
     with pytest.raises(ValueError, match=r"tuner 'blend'.*grad_mode.*--tuners"):
@@ -331,6 +403,7 @@ def test_defaults():
     assert ct.DEFAULT_TUNERS == (
         "blend",
         "smoothing",
+        "switch",
         "guided_es",
         "evosax_cmaes",
         "evosax_sepcmaes",
@@ -350,7 +423,7 @@ def test_curves_are_written_as_they_come(tmp_path):
 @pytest.mark.slow
 def test_main_writes_the_comparison(tmp_path):
     out = tmp_path / "cmp"
-    tuners = ["smoothing", "evosax_cmaes", "pycma_cmaes"]
+    tuners = ["smoothing", "switch", "evosax_cmaes", "pycma_cmaes"]
     argv = ["--out", str(out), "--config", ROBUST, "--n-train", "2", "--n-validation", "2"]
     argv += ["--t-final", "0.05", "--budget-run-steps", "2244", "--seeds", "0", "1"]
     assert ct.main([*argv, "--tuners", *tuners, "--quiet"]) == 0
@@ -360,7 +433,7 @@ def test_main_writes_the_comparison(tmp_path):
     assert expected <= names
     with open(out / "curves.csv") as f:
         rows = list(csv.DictReader(f))
-    labels = {"smoothing": "smoothing", **ct.BASELINES}
+    labels = {"smoothing": "smoothing", ct.SWITCH: ct.SWITCH_LABEL, **ct.BASELINES}
     by = {(t, s): [r for r in rows if r["tuner"] == labels[t] and r["seed"] == str(s)]
           for t in tuners for s in (0, 1)}  # fmt: skip
     # 12 parameters: population 11, one generation 11 x 2 runs x 51 samples = 1122
@@ -411,6 +484,7 @@ def test_main_writes_the_comparison(tmp_path):
         ["--tuners", "nope"],
         ["--guide-truncate", "0.0015"],
         ["--tuners", "smoothing", "--budget-run-steps", "100"],
+        ["--tuners", "switch", "--budget-run-steps", "100"],
         ["--tuners", "evosax_cmaes", "--budget-run-steps", "1000", "--t-final", "0.05"],
         ["--config", "no/such.toml"],
     ],
@@ -431,3 +505,22 @@ def test_unknown_gradient_mode_fails_before_any_run(tmp_path, capsys, monkeypatc
     err = capsys.readouterr().err
     assert "tuner 'blend'" in err and "--tuners" in err and err.count("\n") == 1
     assert not (tmp_path / "x").exists()
+
+
+def test_compilation_cache_folder_is_checked_and_used(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    argv = ["--out", str(tmp_path / "x"), "--config", ROBUST]
+    assert ct.main([*argv, "--compilation-cache", str(blocker / "cache")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("compare_tuners: error: ") and err.count("\n") == 1
+    assert not (tmp_path / "x").exists()
+    names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs")
+    before = [getattr(jax.config, n) for n in names]
+    try:
+        ct.use_compilation_cache(tmp_path / "cache")
+        assert (tmp_path / "cache").is_dir()
+        assert [getattr(jax.config, n) for n in names] == [str(tmp_path / "cache"), 0.0]
+    finally:
+        for name, value in zip(names, before, strict=True):
+            jax.config.update(name, value)

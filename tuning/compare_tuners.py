@@ -16,6 +16,11 @@ every tuner and every seed; a seed (``--seeds``) is a tuner's own randomness:
   ``TuneConfig.direction_seed``, set to the comparison's seed (the scenarios stay the
   fixed sample); the deterministic ``reverse`` is run once and its records stand for
   every seed;
+* ``switch`` ("smoothing, then L-BFGS", ``switching_descent``): the smoothing tuner's
+  steps until the exact reverse-mode per-run gradients, probed every ``PROBE_EVERY``-th
+  iterate, are all ``informative`` (the loop has left its chaotic regime on every
+  training scenario), then L-BFGS on the exact gradient (``lbfgs_descent``, a
+  backtracking line search on the objective) for the rest of the budgets;
 * ``Guided ES`` (``evosax.algorithms.GuidedES``, Maheswaranathan et al. 2018): antithetic
   samples from ``N(0, sigma^2 (alpha/n I + (1-alpha)/k U U^T))`` with ``U`` the span of the
   last surrogate gradient (k = 1, alpha = 0.5, evosax's defaults), the surrogate being
@@ -47,7 +52,10 @@ by one more forward batch, counted (``n_train`` runs per step, and the scoring t
 Guided ES counts its surrogate gradient (``n_train`` runs, the value at the mean being an
 evaluation) and its population. Wall time runs from each tuner's start, JIT compilation
 included for all (every tuner and every seed gets a fresh ``Objective``; a gradient
-tuner's is ``tune``'s training time, validation excluded). The run-step budget
+tuner's is ``tune``'s training time, validation excluded). With
+``--compilation-cache DIR`` every compiled program is kept in JAX's persistent cache: a
+second run with the same shapes loads them, and its wall times leave compilation out
+(what a user who tunes the same problem again sees). The run-step budget
 (``--budget-run-steps``, default: what ``--grad-steps`` steps of the costliest selected
 gradient tuner use; each gradient tuner then runs as many steps as fit) and the wall-time
 budget (``--budget-wall-s``, default: the slowest gradient tuner's wall time; none
@@ -1055,6 +1063,17 @@ def _setup(args):
     return config, names, chosen, grad_configs, budget, guide, switch_steps
 
 
+def use_compilation_cache(folder: Path) -> None:
+    """Keep every compiled program in JAX's persistent cache under ``folder`` (created),
+    whatever its compile time, so that a later run with the same shapes loads it instead
+    of compiling."""
+    check_out_dir(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
 def _seconds_or_none(text: str):
     """``--guide-truncate``'s value: a float, or ``none`` for no truncation."""
     return None if text.strip().lower() == "none" else float(text)
@@ -1085,10 +1104,19 @@ def main(argv=None) -> int:
     parser.add_argument("--n-train", type=int, default=None, help="default: the config's")
     parser.add_argument("--n-validation", type=int, default=None, help="default: the config's")
     parser.add_argument("--t-final", type=float, default=None, help="override the horizon (s)")
+    parser.add_argument(
+        "--compilation-cache",
+        type=Path,
+        default=None,
+        help="JAX's persistent compilation cache folder: a second run loads what the first "
+        "compiled (the wall times then leave compilation out)",
+    )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     try:
         check_out_dir(args.out)
+        if args.compilation_cache is not None:
+            use_compilation_cache(args.compilation_cache)
         _run(args)
     except ValueError as err:
         print(f"compare_tuners: error: {err}", file=sys.stderr)
