@@ -21,7 +21,7 @@ gap in the typical run closes as the noise goes, it is the noise path; if it sta
 the law and its gains. Writes ``ablation.md``, ``ablation.json``, one resumable Monte Carlo
 study per set and variant, and ``metadata.json`` to ``--out``.
 
-    python experiments/sensing_ablation.py --out out/sensing_ablation   # ~6 min, 2 cores
+    python experiments/sensing_ablation.py --out out/sensing_ablation   # ~10 min, 2 cores
 """
 
 from __future__ import annotations
