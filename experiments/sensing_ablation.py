@@ -78,8 +78,10 @@ def main(argv=None) -> int:
             raise ValueError(f"--runs={args.runs} must be in [1, 2**20]")
         if args.seed < 0:
             raise ValueError(f"--seed={args.seed} must be non-negative")
-        configs = {"proposed": load_tune_config(args.config)}
-        configs["lqr"] = load_tune_config(args.lqr_config)
+        configs = {
+            "proposed": load_tune_config(args.config),
+            "lqr": load_tune_config(args.lqr_config),
+        }
         if args.t_final is not None:
             configs = {
                 k: dataclasses.replace(c, sim=dataclasses.replace(c.sim, t_final=args.t_final))

@@ -766,7 +766,8 @@ def switching_descent(
     for step in range(config.steps):
         if not rec.fits(step_cost):
             break
-        if step % probe_every == probe_every - 1:
+        probe = step % probe_every == probe_every - 1
+        if probe:
             exact = Objective(exact_config) if exact is None else exact
             value, grad, info = exact.value_and_grad(theta, seed, indices)
             if informative(info["grad_norms"], config.per_run_clip) and np.isfinite(value):
@@ -783,9 +784,8 @@ def switching_descent(
                     first=(value, grad),
                 )
                 return records, f"{stop} (switched at evaluation {switched})"
-            _, smooth_grad, _ = smooth.value_and_grad(theta, seed, indices, step, direction_seed)
-        else:
-            _, smooth_grad, _ = smooth.value_and_grad(theta, seed, indices, step, direction_seed)
+        _, smooth_grad, _ = smooth.value_and_grad(theta, seed, indices, step, direction_seed)
+        if not probe:
             value = smooth.value(theta, seed, indices)[0]
         rec.add(step_cost, float(value), param.flatten(theta))
         if np.all(np.isfinite(param.flatten(smooth_grad))):
