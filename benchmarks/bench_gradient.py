@@ -39,6 +39,8 @@ import sys
 import time
 from pathlib import Path
 
+from heli_jax.scripting import ArgumentParser, script
+
 ROOT = Path(__file__).resolve().parents[1]
 MODES = {
     "forward-value": {},
@@ -112,8 +114,9 @@ def worker(
     }
 
 
+@script("bench_gradient")
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=256)
     parser.add_argument("--t-final", type=float, default=20.0)
     parser.add_argument("--repeats", type=int, default=3)
@@ -142,8 +145,7 @@ def main(argv=None) -> int:
     results = []
     for mode in args.modes.split(","):
         if mode not in MODES:
-            print(f"bench_gradient: error: unknown mode {mode!r}", file=sys.stderr)
-            return 2
+            raise ValueError(f"unknown mode {mode!r}")
         cmd = [
             sys.executable,
             __file__,

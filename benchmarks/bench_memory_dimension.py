@@ -30,6 +30,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from heli_jax.scripting import ArgumentParser, script
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tuning"))
 
@@ -79,8 +81,9 @@ def child(n: int, mode: str, t_final: float, n_train: int) -> dict:
     }
 
 
+@script("bench_memory_dimension")
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rungs", type=int, nargs="+", default=[12, 60, 251, 763])
     parser.add_argument("--modes", nargs="+", default=["reverse", "blend"])
     parser.add_argument("--t-final", type=float, default=20.0)

@@ -39,6 +39,8 @@ import sys
 import time
 from pathlib import Path
 
+from heli_jax.scripting import ArgumentParser, script
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -204,8 +206,9 @@ def _spawn(args: list[str], devices: int | None, heli_devices: int | None = None
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+@script("bench_montecarlo")
+def main(argv=None) -> int:
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--t-final", type=float, default=5.0)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--sizes", default="1,64,1024,4096")
@@ -225,7 +228,7 @@ def main() -> None:
     )
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--worker", nargs="*", help=argparse.SUPPRESS)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     if args.worker is not None:
         kind, *rest = args.worker
@@ -242,7 +245,7 @@ def main() -> None:
             n_runs, t_final, dtype = rest
             res = worker_mc(int(n_runs), float(t_final), dtype)
         print(json.dumps(res))
-        return
+        return 0
 
     import jax
 
@@ -261,6 +264,7 @@ def main() -> None:
     if args.out:
         results = {"batch": rows, "numpy": numpy_res, "monte_carlo": mc}
         args.out.write_text(json.dumps(results | {"default": default}, indent=2) + "\n")
+    return 0
 
 
 def _cores() -> int:
@@ -386,4 +390,4 @@ def _table(args):
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -6,7 +6,6 @@ Prints, per controller and dtype: compile+first-run time, the median and min of
 ``--repeats`` further runs, and run-steps per second (steps / median time).
 """
 
-import argparse
 import platform
 import statistics
 import time
@@ -15,6 +14,7 @@ import jax
 import numpy as np
 
 import heli_jax as hj
+from heli_jax.scripting import ArgumentParser, script
 
 
 def bench(cfg: hj.SimConfig, repeats: int) -> dict:
@@ -38,11 +38,12 @@ def bench(cfg: hj.SimConfig, repeats: int) -> dict:
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+@script("bench_simulate")
+def main(argv=None) -> int:
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--t-final", type=float, default=20.0)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     print(
         f"machine: {platform.processor() or platform.machine()}, {jax.device_count()} "
         f"{jax.default_backend()} device(s), jax {jax.__version__}"
@@ -59,7 +60,8 @@ def main() -> None:
                 f"| {controller} | {dtype} | {r['first']:.2f} | {r['median']:.3f} "
                 f"| {r['min']:.3f} | {r['steps_per_s']:.3g} |"
             )
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

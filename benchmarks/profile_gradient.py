@@ -30,6 +30,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from heli_jax.scripting import ArgumentParser, script
+
 ROOT = Path(__file__).resolve().parents[1]
 KINDS = ("pad", "concatenate", "copy", "reduce", "dynamic", "select", "dot", "exponential")
 """Kinds reported separately (first match in a kernel's name); the rest is "other"."""
@@ -83,8 +85,9 @@ def worker(mode: str, runs: int, t_final: float) -> dict:
     }
 
 
+@script("profile_gradient")
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=16)
     parser.add_argument("--t-final", type=float, default=0.5)
     parser.add_argument(

@@ -8,7 +8,6 @@ writes ``DIR/trajectory.npz``, ``DIR/metrics.json`` and the Monte Carlo study in
 ``DIR/montecarlo``.
 """
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -21,10 +20,12 @@ import heli_jax as hj  # noqa: E402
 from examples.coulomb_plant import COULOMB  # noqa: E402
 from examples.pid_controller import PID, PIDGains  # noqa: E402
 from heli_jax.metrics import trajectory_metrics  # noqa: E402
+from heli_jax.scripting import ArgumentParser, script  # noqa: E402
 
 
+@script("run_user_models")
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=None, help="output folder (optional)")
     args = parser.parse_args(argv)
 
@@ -59,4 +60,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

@@ -17,9 +17,7 @@ Writes ``comparison.md`` (table), ``comparison.json``, ``compare_ideal.png``,
 ``monte_carlo`` folder per study under ``studies/``.
 """
 
-import argparse
 import json
-import sys
 from pathlib import Path
 
 import heli_jax as hj
@@ -27,6 +25,7 @@ from heli_jax.controllers import CONTROLLERS
 from heli_jax.outputs import atomic_write_text, write_metadata
 from heli_jax.plotting import plot_controller_comparison, save_figure
 from heli_jax.report import study_statistics
+from heli_jax.scripting import ArgumentParser, script
 
 SETTINGS = {
     "ideal": "ideal sensing, 1 kHz, 24 V",
@@ -46,8 +45,9 @@ def _mrad(stats, level):
     return ", ".join(f"{1e3 * v:.2f}" for v in stats["rms_z1"][level])
 
 
+@script("compare_controllers", resume_hint="resume with --resume")
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--runs", type=int, default=256)
     parser.add_argument("--seed", type=int, default=0)
@@ -133,4 +133,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

@@ -36,7 +36,6 @@ out of reach.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -55,6 +54,7 @@ from heli_jax.objective import run_cost, tail_size
 from heli_jax.outputs import atomic_write_text, claim_output, save_npz, write_metadata
 from heli_jax.plotting import save_figure
 from heli_jax.protocols import DEFAULT_BOUND
+from heli_jax.scripting import ArgumentParser, script
 from heli_jax.tuning import load_tune_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -193,8 +193,9 @@ def baseline_inputs(gains, cfg, scen):
     return jax.jit(jax.vmap(one))(*scen)
 
 
+@script("cost_floor", resume_hint="run again to resume")
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
     parser.add_argument("--gains", nargs="*", default=list(DEFAULT_GAINS))
@@ -209,26 +210,17 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
-    try:
-        _check_args(args)
-        config = load_tune_config(args.config)
-        cfg = config.sim
-        if cfg.u_max is None:
-            raise ValueError(f"--config {args.config}: the loop has no voltage limit (u_max)")
-        if args.horizon > cfg.t_final:
-            raise ValueError(f"--horizon={args.horizon} exceeds the loop's t_final={cfg.t_final}")
-        sets = {"baseline": config.initial} | _parse_gains(args.gains, cfg.controller)
-        spec = {
-            k: v for k, v in _args_json(args).items() if k not in ("out", "quiet", "cvar_ratio")
-        }
-        claim_output(args.out, "cost_floor", {"args": spec, "gains": sets}, resume=True)
-        return _run(args, config, sets)
-    except (ValueError, OSError) as err:
-        print(f"cost_floor: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("cost_floor: interrupted; run again to resume", file=sys.stderr)
-        return 130
+    _check_args(args)
+    config = load_tune_config(args.config)
+    cfg = config.sim
+    if cfg.u_max is None:
+        raise ValueError(f"--config {args.config}: the loop has no voltage limit (u_max)")
+    if args.horizon > cfg.t_final:
+        raise ValueError(f"--horizon={args.horizon} exceeds the loop's t_final={cfg.t_final}")
+    sets = {"baseline": config.initial} | _parse_gains(args.gains, cfg.controller)
+    spec = {k: v for k, v in _args_json(args).items() if k not in ("out", "quiet", "cvar_ratio")}
+    claim_output(args.out, "cost_floor", {"args": spec, "gains": sets}, resume=True)
+    return _run(args, config, sets)
 
 
 def _run(args, config, sets) -> int:
@@ -392,4 +384,4 @@ def _figure(path, costs, tail, floor, result, beta):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

@@ -10,9 +10,7 @@ same relative to the float64 signal's peak, and each precision's status. With
 change status and the relative difference of their RMS errors.
 """
 
-import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +18,7 @@ import numpy as np
 import heli_jax as hj
 from heli_jax.controllers import PAPER_CONTROLLERS
 from heli_jax.outputs import atomic_write_text, write_metadata
+from heli_jax.scripting import ArgumentParser, script
 
 
 def compare(controller: str = "proposed", t_final: float = 20.0) -> dict:
@@ -71,12 +70,13 @@ def compare_monte_carlo(n_runs: int, u_max, t_final: float) -> dict:
     }
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+@script("float32_accuracy")
+def main(argv=None) -> int:
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--t-final", type=float, default=20.0)
     parser.add_argument("--mc-runs", type=int, default=0)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     write_metadata(args.out, {"experiment": "float32_accuracy", "t_final": args.t_final})
     results = [compare(c, args.t_final) for c in PAPER_CONTROLLERS]
@@ -110,4 +110,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

@@ -9,9 +9,7 @@ and ``.json``: steady RMS z1 (10-20 s), peak |z1|, peak |u| and the Case 2 / Cas
 ratio of the steady RMS error.
 """
 
-import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +17,7 @@ import numpy as np
 import heli_jax as hj
 from heli_jax.metrics import trajectory_metrics
 from heli_jax.outputs import atomic_write_text, write_metadata
+from heli_jax.scripting import ArgumentParser, script
 
 SWEEPS = {
     "b1": (0.01, 0.1, 1.0),
@@ -27,10 +26,11 @@ SWEEPS = {
 }
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+@script("gap_sensitivity")
+def main(argv=None) -> int:
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     write_metadata(args.out, {"experiment": "gap_sensitivity", "sweeps": SWEEPS})
     rows = []
@@ -66,4 +66,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

@@ -28,10 +28,8 @@ with the growth limit) and ``metadata.json``.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
-import sys
 import time
 from pathlib import Path
 
@@ -44,6 +42,7 @@ from heli_jax.lyapunov import GROWTH_LIMIT, RECORD_EVERY
 from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
 from heli_jax.plotting import plot_lyapunov, save_figure
 from heli_jax.rollout import output_bound
+from heli_jax.scripting import ArgumentParser, script
 from heli_jax.uncertainty import sample_scenarios, scenario_noise_keys
 
 ROBUST_GAINS = Path(__file__).resolve().parents[1] / "tuning" / "results" / "robust_gains.json"
@@ -181,8 +180,8 @@ def _markdown(stats: dict, walls: dict, args, cfgs: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def _parser() -> ArgumentParser:
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--n", type=int, default=32, help="scenarios per gains set (>= 1)")
     parser.add_argument("--seed", type=int, default=0, help="scenario seed (>= 0)")
@@ -210,40 +209,37 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+@script("lyapunov")
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    try:
-        for flag, value, ok in (
-            ("--n", args.n, args.n >= 1),
-            ("--seed", args.seed, args.seed >= 0),
-            ("--record-every", args.record_every, args.record_every >= 1),
-            ("--growth-limit", args.growth_limit, 1 < args.growth_limit < np.inf),
-            ("--tangent-seed", args.tangent_seed, args.tangent_seed >= 0),
-            ("--curves", args.curves, args.curves >= 0),
-        ):
-            if not ok:
-                raise ValueError(f"{flag}={value!r} is out of range (see --help)")
-        if args.u_max is not None and args.u_max.lower() != "none":
-            try:
-                float(args.u_max)
-            except ValueError:
-                raise ValueError(f"--u-max={args.u_max!r} must be a number (V) or 'none'") from None
-        sets = _parse_gains(args.gains)
-        cfgs = {name: _config(args, controller) for name, (controller, _, _) in sets.items()}
-        config = {
-            "n": args.n,
-            "preset": args.preset,
-            "sim_configs": cfgs,
-            "gains": {name: {"source": src, "gains": g} for name, (_, g, src) in sets.items()},
-            "uncertainty": hj.Uncertainty().describe(),
-            "record_every": args.record_every,
-            "growth_limit": args.growth_limit,
-            "tangent_seed": args.tangent_seed,
-        }
-        claim_output(args.out, "lyapunov", config, what="lyapunov experiment")
-    except ValueError as err:
-        print(f"lyapunov: {err}", file=sys.stderr)
-        return 2
+    for flag, value, ok in (
+        ("--n", args.n, args.n >= 1),
+        ("--seed", args.seed, args.seed >= 0),
+        ("--record-every", args.record_every, args.record_every >= 1),
+        ("--growth-limit", args.growth_limit, 1 < args.growth_limit < np.inf),
+        ("--tangent-seed", args.tangent_seed, args.tangent_seed >= 0),
+        ("--curves", args.curves, args.curves >= 0),
+    ):
+        if not ok:
+            raise ValueError(f"{flag}={value!r} is out of range (see --help)")
+    if args.u_max is not None and args.u_max.lower() != "none":
+        try:
+            float(args.u_max)
+        except ValueError:
+            raise ValueError(f"--u-max={args.u_max!r} must be a number (V) or 'none'") from None
+    sets = _parse_gains(args.gains)
+    cfgs = {name: _config(args, controller) for name, (controller, _, _) in sets.items()}
+    config = {
+        "n": args.n,
+        "preset": args.preset,
+        "sim_configs": cfgs,
+        "gains": {name: {"source": src, "gains": g} for name, (_, g, src) in sets.items()},
+        "uncertainty": hj.Uncertainty().describe(),
+        "record_every": args.record_every,
+        "growth_limit": args.growth_limit,
+        "tangent_seed": args.tangent_seed,
+    }
+    claim_output(args.out, "lyapunov", config, what="lyapunov experiment")
 
     results, assumptions, stats, walls = {}, {}, {}, {}
     start = time.perf_counter()
@@ -265,8 +261,7 @@ def main(argv=None) -> int:
                 growth_limit=args.growth_limit,
             )
         except ValueError as err:
-            print(f"lyapunov: {name}: {err}", file=sys.stderr)
-            return 2
+            raise ValueError(f"{name}: {err}") from err
         results[name] = jax.tree.map(np.asarray, result)
         walls[name] = time.perf_counter() - t0
         stats[name] = _statistics(results[name])
@@ -290,4 +285,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

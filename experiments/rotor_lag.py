@@ -33,12 +33,10 @@ per ``tau`` and controller), ``rotor_lag.png`` and ``metadata.json``, and one re
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import io
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -58,6 +56,7 @@ from heli_jax.plant import (
 from heli_jax.plotting import plt, save_figure  # plotting selects the Agg backend
 from heli_jax.report import study_statistics
 from heli_jax.rollout import output_bound
+from heli_jax.scripting import ArgumentParser, script
 
 CONTROLLERS = ("proposed", "lqr")
 LABELS = {"proposed": "proposed (paper's gains)", "lqr": "LQR+I"}
@@ -240,8 +239,8 @@ def plot_rotor_lag(rows, title: str):
     return fig
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def _parser() -> ArgumentParser:
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--runs", type=int, default=256)
     parser.add_argument("--seed", type=int, default=0)
@@ -257,30 +256,27 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+@script("rotor_lag", resume_hint="resume with --resume")
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    try:
-        taus_ms = _parse_taus(args.taus)
-        args.u_max = None if args.u_max.lower() == "none" else float(args.u_max)
-        if args.runs <= 0:
-            raise ValueError(f"--runs={args.runs} must be positive")
-        shortest = min((t for t in taus_ms if t > 0), default=None)
-        if shortest is not None and 1e-3 * shortest < MIN_TAU_STEPS * args.plant_dt * (1 - 1e-9):
-            raise ValueError(
-                f"--taus: tau={shortest:g} ms is below {MIN_TAU_STEPS:g} plant steps "
-                f"(--plant-dt={args.plant_dt:g} s); use a smaller --plant-dt, or tau = 0 "
-                "for the AERO model itself"
-            )
-        base = hj.SimConfig(
-            t_final=args.t_final,
-            dt=args.dt,
-            plant_dt=args.plant_dt,
-            u_max=args.u_max,
-            dtype=args.dtype,
+    taus_ms = _parse_taus(args.taus)
+    args.u_max = None if args.u_max.lower() == "none" else float(args.u_max)
+    if args.runs <= 0:
+        raise ValueError(f"--runs={args.runs} must be positive")
+    shortest = min((t for t in taus_ms if t > 0), default=None)
+    if shortest is not None and 1e-3 * shortest < MIN_TAU_STEPS * args.plant_dt * (1 - 1e-9):
+        raise ValueError(
+            f"--taus: tau={shortest:g} ms is below {MIN_TAU_STEPS:g} plant steps "
+            f"(--plant-dt={args.plant_dt:g} s); use a smaller --plant-dt, or tau = 0 "
+            "for the AERO model itself"
         )
-    except ValueError as err:
-        print(f"rotor_lag: {err}", file=sys.stderr)
-        return 2
+    base = hj.SimConfig(
+        t_final=args.t_final,
+        dt=args.dt,
+        plant_dt=args.plant_dt,
+        u_max=args.u_max,
+        dtype=args.dtype,
+    )
 
     uncertainty = hj.Uncertainty()
     gains = {"proposed": hj.Gains(), "lqr": hj.default_gains("lqr")}
@@ -351,4 +347,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

@@ -26,15 +26,14 @@ study per set and variant, and ``metadata.json`` to ``--out``.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
 import heli_jax as hj
 from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
 from heli_jax.rollout import output_bound
+from heli_jax.scripting import ArgumentParser, script
 from heli_jax.tuning import load_tune_config
 from heli_jax.tuning.report import validation_statistics
 
@@ -59,8 +58,9 @@ def with_hardware(config, **changes):
     return dataclasses.replace(config, sim=dataclasses.replace(config.sim, hardware=hardware))
 
 
+@script("sensing_ablation", resume_hint="run again to resume")
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--runs", type=int, default=512)
     parser.add_argument("--seed", type=int, default=2027)
@@ -73,59 +73,52 @@ def main(argv=None) -> int:
     parser.add_argument("--t-final", type=float, default=None, help="override the horizon (s)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
-    try:
-        if not 1 <= args.runs <= 2**20:
-            raise ValueError(f"--runs={args.runs} must be in [1, 2**20]")
-        if args.seed < 0:
-            raise ValueError(f"--seed={args.seed} must be non-negative")
+    if not 1 <= args.runs <= 2**20:
+        raise ValueError(f"--runs={args.runs} must be in [1, 2**20]")
+    if args.seed < 0:
+        raise ValueError(f"--seed={args.seed} must be non-negative")
+    configs = {
+        "proposed": load_tune_config(args.config),
+        "lqr": load_tune_config(args.lqr_config),
+    }
+    if args.t_final is not None:
         configs = {
-            "proposed": load_tune_config(args.config),
-            "lqr": load_tune_config(args.lqr_config),
+            k: dataclasses.replace(c, sim=dataclasses.replace(c.sim, t_final=args.t_final))
+            for k, c in configs.items()
         }
-        if args.t_final is not None:
-            configs = {
-                k: dataclasses.replace(c, sim=dataclasses.replace(c.sim, t_final=args.t_final))
-                for k, c in configs.items()
-            }
-        used = {s for c in configs.values() for s in (c.seed, c.validation_seed)}
-        if args.seed in used:
-            raise ValueError(f"--seed={args.seed} was used in tuning (seeds {sorted(used)})")
-        gains = {
-            "proposed": hj.load_gains(args.gains, "proposed"),
-            "lqr": hj.load_gains(args.lqr_gains, "lqr"),
-        }
-        spec = {
-            "configs": configs,
-            "gains": gains,
-            "variants": VARIANTS,
-            "runs": args.runs,
-            "seed": args.seed,
-        }
-        claim_output(args.out, "sensing_ablation", spec, resume=True)
-        cost = configs["proposed"]  # one cost for both sets: hardware.toml's
-        results = {}
-        for name, config in configs.items():
-            for i, (variant, changes) in enumerate(VARIANTS.items()):
-                loop = with_hardware(config, **changes)
-                study = hj.monte_carlo(
-                    args.seed,
-                    args.runs,
-                    gains[name],
-                    loop.sim,
-                    loop.uncertainty,
-                    out_dir=args.out / f"{name}_{i}",
-                    resume=True,
-                    progress=not args.quiet,
-                )
-                results[name, variant] = validation_statistics(
-                    study.summary, output_bound(gains[name]), cost.sim, cost.weights
-                )
-    except (ValueError, OSError) as err:
-        print(f"sensing_ablation: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("sensing_ablation: interrupted; run again to resume", file=sys.stderr)
-        return 130
+    used = {s for c in configs.values() for s in (c.seed, c.validation_seed)}
+    if args.seed in used:
+        raise ValueError(f"--seed={args.seed} was used in tuning (seeds {sorted(used)})")
+    gains = {
+        "proposed": hj.load_gains(args.gains, "proposed"),
+        "lqr": hj.load_gains(args.lqr_gains, "lqr"),
+    }
+    spec = {
+        "configs": configs,
+        "gains": gains,
+        "variants": VARIANTS,
+        "runs": args.runs,
+        "seed": args.seed,
+    }
+    claim_output(args.out, "sensing_ablation", spec, resume=True)
+    cost = configs["proposed"]  # one cost for both sets: hardware.toml's
+    results = {}
+    for name, config in configs.items():
+        for i, (variant, changes) in enumerate(VARIANTS.items()):
+            loop = with_hardware(config, **changes)
+            study = hj.monte_carlo(
+                args.seed,
+                args.runs,
+                gains[name],
+                loop.sim,
+                loop.uncertainty,
+                out_dir=args.out / f"{name}_{i}",
+                resume=True,
+                progress=not args.quiet,
+            )
+            results[name, variant] = validation_statistics(
+                study.summary, output_bound(gains[name]), cost.sim, cost.weights
+            )
     atomic_write_text(args.out / "ablation.md", _report(results, args))
     table = [{"set": n, "variant": v, **s} for (n, v), s in results.items()]
     atomic_write_text(args.out / "ablation.json", json.dumps(table, indent=2) + "\n")

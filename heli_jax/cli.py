@@ -20,6 +20,7 @@ import numpy as np
 
 from heli_jax.config import PRESETS, SimConfig, preset
 from heli_jax.controllers import CONTROLLERS, default_gains
+from heli_jax.scripting import ArgumentParser, run
 
 __all__ = ["main"]
 
@@ -29,11 +30,6 @@ _DESCRIPTION = (
     "and gain tuning."
 )
 _RESUMABLE = ("montecarlo", "tune")
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise ValueError(message)
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -106,8 +102,8 @@ _PLANT_HELP = (
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="heli-jax", description=_DESCRIPTION)
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser = ArgumentParser(prog="heli-jax", description=_DESCRIPTION)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
 
     def common(p):
         p.add_argument("--out", required=True, type=Path, help="output folder (created)")
@@ -348,56 +344,35 @@ def _run_tune(args) -> None:
     )
 
 
-def _one_line(err: BaseException) -> str:
-    """The message of ``err`` on one line; an ``OSError`` as its reason and path(s)."""
-    if isinstance(err, OSError) and err.filename is not None:
-        text = f"{err.strerror or err}: {os.fsdecode(err.filename)}"
-        if err.filename2 is not None:
-            text += f" -> {os.fsdecode(err.filename2)}"
-    elif isinstance(err, MemoryError):
-        text = f"out of memory{f' ({err})' if str(err) else ''}; use fewer runs or a smaller chunk"
-    else:
-        text = str(err) or type(err).__name__
-    return "; ".join(line.strip() for line in text.splitlines() if line.strip())
-
-
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``heli-jax`` command; returns the exit status (0; 2 for an error
-    in the input or the file system; 130 when interrupted)."""
-    from heli_jax import progress
-    from heli_jax.outputs import check_out_dir
-
+    in the input or the file system; 130 when interrupted: ``heli_jax.scripting``)."""
     if os.getcwd() not in sys.path:  # --controller my_module:CONTROLLER from the working directory
         sys.path.insert(0, os.getcwd())
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = _parser()
     if not argv:
-        parser.print_usage(sys.stderr)
+        _parser().print_usage(sys.stderr)
         return 2
-    command = None
-    try:
-        args = parser.parse_args(argv)
-        command = args.command
-        check_out_dir(args.out)  # before any work
-        commands = {
-            "paper": _run_paper,
-            "simulate": _run_simulate,
-            "montecarlo": _run_montecarlo,
-            "tune": _run_tune,
-        }
-        commands[command](args)
-    except KeyboardInterrupt:
-        progress.close_all()
-        hint = "; resume with --resume" if command in _RESUMABLE else ""
-        print(f"heli-jax: interrupted{hint}", file=sys.stderr, flush=True)
-        return 130
-    except (ValueError, argparse.ArgumentTypeError, OverflowError, OSError, MemoryError) as err:
-        progress.close_all()
-        print(f"heli-jax: error: {_one_line(err)}", file=sys.stderr, flush=True)
-        return 2
-    finally:
-        progress.close_all()
-    return 0
+    return run("heli-jax", _main, argv, resume_hint=_resume_hint)
+
+
+def _resume_hint(argv: list[str]) -> str | None:
+    command = next((a for a in argv if not a.startswith("-")), None)
+    return "resume with --resume" if command in _RESUMABLE else None
+
+
+def _main(argv: list[str]) -> None:
+    from heli_jax.outputs import check_out_dir
+
+    args = _parser().parse_args(argv)
+    check_out_dir(args.out)  # before any work
+    commands = {
+        "paper": _run_paper,
+        "simulate": _run_simulate,
+        "montecarlo": _run_montecarlo,
+        "tune": _run_tune,
+    }
+    commands[args.command](args)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,14 @@ see ``heli_jax.devices``). With several processes (``jax.distributed``), process
 the chunks c with ``c % process_count == p`` into a shared ``out_dir``, and the process
 that finds every chunk written assembles the results. With an output folder, each
 finished chunk is written atomically to ``chunks/chunk_NNNNN.npz``; ``resume=True``
-skips the chunks already there, so an interrupted study loses at most one chunk.
+skips the chunks already there that verify, so an interrupted study loses at most one
+chunk.
+
+``monte_carlo`` is three steps: ``plan_study`` checks every argument and resolves them
+into a ``StudyPlan`` (before anything is written); ``heli_jax.chunked.run_chunked`` claims
+the folder and, for each chunk, loads its verified file or computes it with
+``run_chunk(plan, c)`` (no IO) and writes it; the chunks are then assembled into a
+``MonteCarloResult`` and the study's outputs written.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ from __future__ import annotations
 import collections
 import functools
 import os
-import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
@@ -28,15 +35,10 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from heli_jax.batch import Summary, _batch_rollout, padded_size
+from heli_jax.chunked import ChunkedJob, run_chunked
 from heli_jax.config import SimConfig, check_int, check_pytree
 from heli_jax.hysteresis import HysteresisParams
-from heli_jax.outputs import (
-    atomic_write_text,
-    claim_folder,
-    save_npz,
-    to_jsonable,
-    write_metadata,
-)
+from heli_jax.outputs import atomic_write_text, save_npz, to_jsonable, write_metadata
 from heli_jax.plant import AERO, PLANT_RULES, PlantParams
 from heli_jax.reference import SineReference
 from heli_jax.rollout import output_bound, prepare_inputs
@@ -46,6 +48,9 @@ __all__ = ["MonteCarloResult", "monte_carlo", "load_study"]
 
 RECORD_EVERY = 20
 """Decimation of the recorded z1 trajectories (every 20 periods = 50 Hz at 1 kHz)."""
+
+_STUDY = ChunkedJob("[monte carlo]", "study.json", "study", "runs")
+"""A study as a chunked job (``heli_jax.chunked``): ``study.json``, ``chunks/``."""
 
 
 class MonteCarloResult(NamedTuple):
@@ -114,20 +119,168 @@ def _check_args(seed, n_runs, chunk_size, n_record, gains, cfg, devices=None):
     return devices
 
 
-class _Progress:
-    """A study's progress on stderr, one update per chunk (``heli_jax.progress``): chunks
-    loaded from disk are counted, not timed; the first computed chunk (with compilation)
-    is left out of the rate."""
+class StudyPlan(NamedTuple):
+    """A checked study, ready to run (``plan_study``): its arguments resolved and the
+    quantities every chunk shares."""
 
-    def __init__(self, n_runs: int, enabled: bool):
-        from heli_jax.progress import Progress
+    seed: int
+    n_runs: int
+    gains: object
+    """The controller's constants (checked against ``cfg.controller``)."""
+    cfg: SimConfig
+    uncertainty: Uncertainty
+    """The scenario distribution, for ``cfg.plant_model`` (``Uncertainty.for_plant``)."""
+    model: PlantParams
+    """The controller's nominal model."""
+    plant: object
+    """The nominal true-plant parameters the relative draws multiply."""
+    reference: object
+    """The desired trajectory shared by all runs."""
+    n_record: int
+    """Runs (the first ones) whose z1 trajectories are recorded."""
+    devices: tuple
+    """The JAX devices the runs are sharded over."""
+    chunk: int
+    """Runs per chunk."""
+    batch: int
+    """Runs of the compiled batch: ``chunk`` padded to whole SIMD groups per device."""
+    n_chunks: int
+    q: np.ndarray
+    """(2,) output bound of ``gains`` (rad), for the initial-angle range."""
+    x_d0: np.ndarray
+    """(2,) desired angles at t = 0 (rad)."""
+    spec: dict
+    """The study's spec (``study.json``; its hash identifies the chunk files)."""
+    draw: Callable
+    """``draw(indices, q=, x_d0=)``: the scenarios of ``indices``, jitted, in float64."""
+    sharded: NamedSharding
+    """Splits the leading (runs) axis over ``devices``."""
+    replicated: NamedSharding
+    """The same array on every device."""
 
-        self.bar = Progress("[monte carlo]", n_runs, "runs", enabled=enabled)
+    def runs(self, c: int) -> int:
+        """Runs of chunk ``c`` (the last one may be short), padding left out."""
+        return min(self.chunk, self.n_runs - c * self.chunk)
 
-    def update(self, n: int, computed: bool, label: str):
-        self.bar.update(n, computed, label)
-        if self.bar.done >= self.bar.total:
-            self.bar.close()
+
+def plan_study(
+    seed,
+    n_runs,
+    gains,
+    cfg,
+    uncertainty,
+    chunk_size,
+    *,
+    model,
+    plant,
+    reference,
+    out_dir,
+    n_record,
+    devices,
+) -> StudyPlan:
+    """The ``StudyPlan`` of ``monte_carlo``'s arguments (see there), after every check:
+    arguments, devices, nominal model and plant, and gains, configuration, reference and
+    initial-state range on one drawn scenario; nothing is written.
+
+    Raises:
+      ValueError: a bad argument, or no ``out_dir`` for a multi-process study.
+    """
+    devices = _check_args(seed, n_runs, chunk_size, n_record, gains, cfg, devices)
+    uncertainty = Uncertainty() if uncertainty is None else uncertainty
+    if not isinstance(uncertainty, Uncertainty):
+        raise ValueError(f"uncertainty must be an Uncertainty, got {type(uncertainty).__name__}")
+    uncertainty = uncertainty.for_plant(cfg.plant_model)
+    model = PlantParams() if model is None else model
+    # The nominal model and plant get the value rules (the draws only shape and finiteness
+    # checks, see rollout.prepare_inputs): check them before drawing from them.
+    if not isinstance(model, PlantParams):
+        raise ValueError(f"model must be a PlantParams, got {type(model).__name__}")
+    check_pytree("model", model, {}, PLANT_RULES)
+    if plant is None:
+        plant = model if cfg.plant_model is AERO else cfg.plant_model.params
+    nominal = type(cfg.plant_model.params)
+    if not isinstance(plant, nominal):
+        raise ValueError(f"plant must be a {nominal.__name__}, got {type(plant).__name__}")
+    check_pytree("plant", plant, cfg.plant_model.shapes, cfg.plant_model.rules)
+    reference = SineReference() if reference is None else reference
+    # The default chunk does not depend on the device count (it is part of the study's
+    # spec), so a study started on one machine resumes on another.
+    chunk = min(n_runs, 1024) if chunk_size is None else int(chunk_size)
+    batch = padded_size(chunk, len(devices))  # the chunk padded to whole SIMD groups
+    # Validate everything (gains, model, reference, initial-state range) before any work.
+    q = np.asarray(output_bound(gains))
+    x_d0 = np.asarray(reference(0.0)[0])
+    probe = sample_scenarios(
+        seed, np.arange(1), uncertainty, plant=plant, q=q, x_d0=x_d0, plant_model=cfg.plant_model
+    )
+    prepare_inputs(
+        gains, cfg, probe.plant, model, probe.hysteresis, probe.x0, reference, batch_shape=(1,)
+    )
+    spec = _study_spec(
+        seed, n_runs, gains, cfg, uncertainty, model, plant, reference, chunk, n_record
+    )
+    if out_dir is None and jax.process_count() > 1:
+        raise ValueError("out_dir is required for a multi-process study (a shared folder)")
+    mesh = Mesh(np.array(devices), ("runs",))
+    # Scenarios are always drawn in float64 (and rounded to cfg.dtype for the simulation),
+    # so scenario i is the same helicopter in a float32 and in a float64 study.
+    draw = jax.jit(
+        functools.partial(
+            sample_scenarios,
+            seed,
+            uncertainty=uncertainty,
+            plant=plant,
+            plant_model=cfg.plant_model,
+        )
+    )
+    return StudyPlan(
+        seed=seed,
+        n_runs=n_runs,
+        gains=gains,
+        cfg=cfg,
+        uncertainty=uncertainty,
+        model=model,
+        plant=plant,
+        reference=reference,
+        n_record=n_record,
+        devices=tuple(devices),
+        chunk=chunk,
+        batch=batch,
+        n_chunks=-(-n_runs // chunk),
+        q=q,
+        x_d0=x_d0,
+        spec=spec,
+        draw=draw,
+        sharded=NamedSharding(mesh, PartitionSpec("runs")),
+        replicated=NamedSharding(mesh, PartitionSpec()),
+    )
+
+
+def run_chunk(plan: StudyPlan, c: int) -> dict:
+    """Chunk ``c`` of the study ``plan``, computed (no IO): its scenarios drawn, simulated
+    sharded over ``plan.devices`` as one padded batch of ``plan.batch`` runs, and returned
+    without the padding as the flat NumPy arrays of ``_flatten`` (leading axis
+    ``plan.runs(c)``; ``z1_record`` only for the runs below ``plan.n_record``)."""
+    n_valid = plan.runs(c)
+    start = c * plan.chunk
+    indices = start + np.minimum(np.arange(plan.batch), n_valid - 1)  # pad with the last
+    scen = plan.draw(indices, q=plan.q, x_d0=plan.x_d0)
+    g, p, m, h, x0, ref = prepare_inputs(
+        plan.gains,
+        plan.cfg,
+        scen.plant,
+        plan.model,
+        scen.hysteresis,
+        scen.x0,
+        plan.reference,
+        batch_shape=(plan.batch,),
+    )
+    g, m, ref = jax.device_put((g, m, ref), plan.replicated)
+    keys = scenario_noise_keys(plan.seed, indices) if plan.cfg.hardware.noisy else None
+    p, h, x0, keys = jax.device_put((p, h, x0, keys), plan.sharded)
+    summary, (t_rec, z1_rec, _) = _batch_rollout(plan.cfg, RECORD_EVERY, g, p, m, h, x0, ref, keys)
+    keep = max(0, min(n_valid, plan.n_record - start))
+    return _to_numpy(scen, summary, n_valid, t_rec, z1_rec[:keep])
 
 
 def monte_carlo(
@@ -185,126 +338,29 @@ def monte_carlo(
     Raises:
       ValueError: bad arguments, or an ``out_dir`` that holds another study.
     """
-    devices = _check_args(seed, n_runs, chunk_size, n_record, gains, cfg, devices)
-    uncertainty = Uncertainty() if uncertainty is None else uncertainty
-    if not isinstance(uncertainty, Uncertainty):
-        raise ValueError(f"uncertainty must be an Uncertainty, got {type(uncertainty).__name__}")
-    uncertainty = uncertainty.for_plant(cfg.plant_model)
-    model = PlantParams() if model is None else model
-    # The nominal model and plant get the value rules (the draws only shape and finiteness
-    # checks, see rollout.prepare_inputs): check them before drawing from them.
-    if not isinstance(model, PlantParams):
-        raise ValueError(f"model must be a PlantParams, got {type(model).__name__}")
-    check_pytree("model", model, {}, PLANT_RULES)
-    if plant is None:
-        plant = model if cfg.plant_model is AERO else cfg.plant_model.params
-    nominal = type(cfg.plant_model.params)
-    if not isinstance(plant, nominal):
-        raise ValueError(f"plant must be a {nominal.__name__}, got {type(plant).__name__}")
-    check_pytree("plant", plant, cfg.plant_model.shapes, cfg.plant_model.rules)
-    reference = SineReference() if reference is None else reference
-    n_dev = len(devices)
-    # The default chunk does not depend on the device count (it is part of the study's
-    # spec), so a study started on one machine resumes on another.
-    chunk = min(n_runs, 1024) if chunk_size is None else int(chunk_size)
-    batch = padded_size(chunk, n_dev)  # compiled batch: the chunk padded to whole SIMD groups
-    n_chunks = -(-n_runs // chunk)
-    # Validate everything (gains, model, reference, initial-state range) before any work.
-    q = np.asarray(output_bound(gains))
-    probe = sample_scenarios(
-        seed,
-        np.arange(1),
-        uncertainty,
+    plan = plan_study(
+        seed=seed,
+        n_runs=n_runs,
+        gains=gains,
+        cfg=cfg,
+        uncertainty=uncertainty,
+        chunk_size=chunk_size,
+        model=model,
         plant=plant,
-        q=q,
-        x_d0=np.asarray(reference(0.0)[0]),
-        plant_model=cfg.plant_model,
-    )
-    prepare_inputs(
-        gains, cfg, probe.plant, model, probe.hysteresis, probe.x0, reference, batch_shape=(1,)
-    )
-
-    spec = _study_spec(
-        seed, n_runs, gains, cfg, uncertainty, model, plant, reference, chunk, n_record
+        reference=reference,
+        out_dir=out_dir,
+        n_record=n_record,
+        devices=devices,
     )
     out = None if out_dir is None else Path(out_dir)
-    if out is None and jax.process_count() > 1:
-        raise ValueError("out_dir is required for a multi-process study (a shared folder)")
+    sizes = [plan.runs(c) for c in range(plan.n_chunks)]
+    run = functools.partial(run_chunk, plan)
+    chunks = run_chunked(_STUDY, plan.spec, out, sizes, run, resume=resume, progress=progress)
+    result = _assemble(chunks.parts, out, type(plan.plant))
+    if not chunks.complete:  # another process of a multi-process study will assemble it
+        return result._replace(complete=False)
     if out is not None:
-        started = any((out / "chunks").glob("chunk_*.npz"))
-        claim_folder(out, "study.json", spec, resume, started, "study")
-        (out / "chunks").mkdir(exist_ok=True)
-
-    mesh = Mesh(np.array(devices), ("runs",))
-    sharded, replicated = (
-        NamedSharding(mesh, PartitionSpec("runs")),
-        NamedSharding(mesh, PartitionSpec()),
-    )
-    # Scenarios are always drawn in float64 (and rounded to cfg.dtype for the simulation),
-    # so scenario i is the same helicopter in a float32 and in a float64 study.
-    draw = jax.jit(
-        functools.partial(
-            sample_scenarios,
-            seed,
-            uncertainty=uncertainty,
-            plant=plant,
-            plant_model=cfg.plant_model,
-        )
-    )
-    x_d0 = np.asarray(reference(0.0)[0])
-    bar = _Progress(n_runs, progress)
-    process, n_processes = jax.process_index(), jax.process_count()
-    parts = []
-    for c in range(n_chunks):
-        path = None if out is None else out / "chunks" / f"chunk_{c:05d}.npz"
-        n_valid = min(chunk, n_runs - c * chunk)
-        if path is not None and path.exists():
-            # a bad chunk of another process is left to it (and named by the assembly)
-            then = "recomputing" if c % n_processes == process else None
-            part = _load_chunk(path, spec, c, then)
-            if part is not None:
-                parts.append(part)
-                bar.update(n_valid, False, f"chunk {c + 1}/{n_chunks} from disk")
-                continue
-        if c % n_processes != process:  # another host's chunk (multi-host studies)
-            continue
-        indices = c * chunk + np.minimum(np.arange(batch), n_valid - 1)  # pad with the last
-        scen = draw(indices, q=q, x_d0=x_d0)
-        inputs = prepare_inputs(
-            gains, cfg, scen.plant, model, scen.hysteresis, scen.x0, reference, batch_shape=(batch,)
-        )
-        g, p, m, h, x0, ref = inputs
-        g, m, ref = jax.device_put((g, m, ref), replicated)
-        keys = scenario_noise_keys(seed, indices) if cfg.hardware.noisy else None
-        p, h, x0, keys = jax.device_put((p, h, x0, keys), sharded)
-        summary, (t_rec, z1_rec, _) = _batch_rollout(cfg, RECORD_EVERY, g, p, m, h, x0, ref, keys)
-        keep = max(0, min(n_valid, n_record - c * chunk))
-        part = _to_numpy(scen, summary, n_valid, t_rec, z1_rec[:keep])
-        if path is not None:
-            _save_chunk(path, part, spec, c)
-        parts.append(part)
-        bar.update(n_valid, True, f"chunk {c + 1}/{n_chunks}")
-
-    if n_processes > 1:
-        then = "its process recomputes it when resumed"
-        loaded = [
-            _load_chunk(out / "chunks" / f"chunk_{c:05d}.npz", spec, c, then)
-            for c in range(n_chunks)
-        ]
-        missing = [c for c, part in enumerate(loaded) if part is None]
-        if missing:
-            print(
-                f"[monte carlo] process {process}: done; {len(missing)} chunk(s) of other "
-                "processes not written yet (or bad); rerun with resume=True once they are, "
-                "to assemble",
-                file=sys.stderr,
-                flush=True,
-            )
-            return _assemble(parts, out, type(plant))._replace(complete=False)
-        parts = loaded
-    result = _assemble(parts, out, type(plant))
-    if out is not None:
-        write_study_outputs(result, spec)
+        write_study_outputs(result, plan.spec)
     return result
 
 
@@ -353,32 +409,6 @@ def _to_numpy(scen: Scenarios, summary: Summary, n_valid: int, t_rec, z1_rec) ->
     """One chunk's flat arrays, without its padding runs."""
     valid = jax.tree.map(lambda a: np.asarray(a)[:n_valid], (scen, summary))
     return _flatten(*valid, t_rec, z1_rec)
-
-
-def _save_chunk(path: Path, part: dict, spec: dict, c: int) -> None:
-    """Write chunk ``c`` of the study ``spec`` as a checked file (``heli_jax.integrity``)."""
-    from heli_jax.integrity import save_checked, study_id
-
-    save_checked(path, part, study=study_id(spec), index=c, kind="chunk")
-
-
-def _load_chunk(path: Path, spec: dict, c: int, then: str | None) -> dict | None:
-    """Chunk ``c`` of the study ``spec`` from ``path``, verified (``heli_jax.integrity``:
-    readable, of this study, of index ``c``, arrays matching their checksum); ``None`` when
-    it is missing, or bad: a bad file is then named on stderr, with ``then`` (what is done
-    about it; None: nothing is printed)."""
-    from heli_jax.integrity import IntegrityError, read_checked, study_id
-    from heli_jax.progress import note
-
-    if not path.exists():
-        return None
-    try:
-        checked = read_checked(path, study=study_id(spec), kind="chunk", index=c)
-    except IntegrityError as err:
-        if then is not None:
-            note(f"[monte carlo] {err.path}: {err.reason}; {then}")
-        return None
-    return checked.arrays
 
 
 def _assemble(parts: list[dict], out: Path | None, kind: type | None = None) -> MonteCarloResult:

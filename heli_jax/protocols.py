@@ -139,9 +139,10 @@ class Plant:
         are ``[theta, phi, theta_dot, phi_dot]`` (rad, rad/s; more may follow, e.g. motor
         states), ``u_act`` (2,) the actuator output (V), ``params`` the plant parameters.
 
+      params: default (nominal) parameters, a NamedTuple of arrays (``hj.PlantParams()``
+        for the AERO's Table I). Monte Carlo draws multiply its fields.
+
     Optional:
-      params: default (nominal) parameters, a NamedTuple of arrays (``PlantParams()`` by
-        default). Monte Carlo draws multiply its fields.
       n_states: length of the state (>= 4). A (4,) initial state given to ``simulate``
         starts the extra states at 0.
       shapes: params field -> allowed shapes of one scenario (a field not listed must be
@@ -172,9 +173,10 @@ class Plant:
         if not callable(self.rhs):
             raise ValueError(f"Plant {self.name!r}: rhs must be callable")
         if self.params is None:
-            from heli_jax.plant import PlantParams
-
-            object.__setattr__(self, "params", PlantParams())
+            raise ValueError(
+                f"Plant {self.name!r}: params is required: a NamedTuple of the plant's "
+                "nominal parameters (e.g. hj.PlantParams(), the AERO's Table I)"
+            )
         if not hasattr(self.params, "_fields"):
             raise ValueError(
                 f"Plant {self.name!r}: params must be a NamedTuple, "

@@ -253,7 +253,7 @@ def folders(tmp_path_factory):
     made = {
         "montecarlo": ["montecarlo", *TINY_MC],
         "simulate": ["simulate", "--t-final", "0.01"],
-        "paper": ["paper", "--t-final", "0.01"],
+        "paper": ["paper", "--t-final", "0.4"],  # test_cli.py's horizon: shared programs
     }
     for name, argv in made.items():
         assert main([argv[0], "--out", str(root / name), *argv[1:]]) == 0
@@ -264,7 +264,7 @@ REFUSED = {
     "montecarlo": ["montecarlo", *TINY_MC],
     "montecarlo --resume": ["montecarlo", *TINY_MC, "--resume"],
     "simulate": ["simulate", "--t-final", "0.01"],
-    "paper": ["paper", "--t-final", "0.01"],
+    "paper": ["paper", "--t-final", "0.4"],
     "tune": ["tune", "--config", str(ROOT / "tuning" / "configs" / "robust.toml")],
 }
 
@@ -294,7 +294,7 @@ def test_the_same_command_with_another_configuration_is_refused(folders, capsys)
     for name, argv in (
         ("simulate", ["simulate", "--t-final", "0.02"]),
         ("paper", ["paper", "--t-final", "0.02"]),
-        ("paper", ["paper", "--t-final", "0.01", "--preset", "hardware"]),
+        ("paper", ["paper", "--t-final", "0.4", "--preset", "hardware"]),
         ("montecarlo", ["montecarlo", *TINY_MC, "--seed", "5"]),
         ("montecarlo", ["montecarlo", *TINY_MC, "--seed", "5", "--resume"]),
     ):

@@ -92,7 +92,15 @@ def _run(tuner, tiny, budget, rng_seed=0, **kwargs):
     )
 
 
-@pytest.mark.parametrize("tuner", sorted(TUNERS))
+_SLOW_CONTRACT = ("guided", "evosax_cma")
+"""Tuners whose contract test is slow; default counterparts: ``evosax_sep`` (the same evosax
+wrapper and generation loop) and ``cma`` (a CMA-ES)."""
+
+
+@pytest.mark.parametrize(
+    "tuner",
+    [pytest.param(t, marks=pytest.mark.slow) if t in _SLOW_CONTRACT else t for t in sorted(TUNERS)],
+)
 def test_tuner_respects_budget_is_monotone_and_deterministic(tiny, tuner):
     objective = tiny[0]
     cost = objective.run_steps(TINY.n_train)
@@ -344,10 +352,15 @@ def _smoothing_reference(tiny, budget):
     )[0]
 
 
+@pytest.mark.slow
 def test_switching_tuner_hands_over_to_lbfgs_at_its_first_informative_probe(tiny):
     """On the tiny, non-chaotic loop the first probe (the 2nd iterate) is informative: one
     smoothing step (its pairs and score), the probe (one batch), then L-BFGS from the
-    probe's iterate with the probe's value and gradient."""
+    probe's iterate with the probe's value and gradient.
+
+    Slow; default counterparts: ``test_switching_tuner_without_an_informative_probe_is_the_
+    smoothing_tuner`` (the first phase and the probe) and ``test_informative_gradients``
+    (the switch's test)."""
     objective, param, theta0, indices, _, _ = tiny
     run = objective.run_steps(TINY.n_train)
     budget = 12 * run

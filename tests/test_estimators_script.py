@@ -4,6 +4,8 @@ import csv
 import importlib.util
 from pathlib import Path
 
+import pytest
+
 SCRIPT = Path(__file__).resolve().parents[1] / "tuning" / "gradient_estimators.py"
 _spec = importlib.util.spec_from_file_location("estimators_script", SCRIPT)
 estimators = importlib.util.module_from_spec(_spec)
@@ -12,9 +14,13 @@ _spec.loader.exec_module(estimators)
 TINY = ["--steps", "2", "--n-train", "2", "--n-validation", "2", "--t-final", "0.05"]
 
 
+@pytest.mark.slow
 def test_only_runs_the_named_estimators_and_writes_its_table(tmp_path):
     """Two estimators (one reverse, one smoothing, names with commas): one table row and
-    validation points at steps 0 and 2 each, both starting from the same objective."""
+    validation points at steps 0 and 2 each, both starting from the same objective.
+
+    Slow; default counterparts: ``test_unknown_estimator_exits_2_with_one_line`` (the
+    script's selection) and ``test_tuning.py``'s reverse and smoothing estimators."""
     names = ["truncated 5 ms, per-run clip", "smoothing sigma 0.1, per-scenario clip"]
     out = tmp_path / "est"
     assert estimators.main(["--out", str(out), "--only", ";".join(names), *TINY]) == 0

@@ -144,9 +144,19 @@ def test_gradient_through_a_violated_bound_is_finite():
         assert np.all(np.isfinite(np.asarray(leaf))), name
 
 
-@pytest.mark.parametrize("controller", ["proposed", "no_hysteresis_comp", "adaptive"])
+@pytest.mark.parametrize(
+    "controller",
+    [
+        "proposed",
+        pytest.param("no_hysteresis_comp", marks=pytest.mark.slow),
+        pytest.param("adaptive", marks=pytest.mark.slow),
+    ],
+)
 def test_batch_statistic_gradient_is_finite_with_a_failed_member(controller):
-    """Mean cost over a batch holding one failed run: finite value and gradient (all variants)."""
+    """Mean cost over a batch holding one failed run: finite value and gradient (all variants).
+
+    The two other variants are slow; default counterpart: the ``proposed`` case (the
+    frozen failed run is the rollout's, whatever the law)."""
     cfg = hj.SimConfig(t_final=0.2, controller=controller)
     X0 = jnp.asarray([[0.0, 0.0, 0.0, 0.0], [0.085, 0.0, 20.0, 0.0]])
 
@@ -166,9 +176,13 @@ def _as(tree, dtype):
     return type(tree)(*(jnp.asarray(v, dtype) for v in tree))
 
 
+@pytest.mark.slow
 def test_float32_gradient_agrees_with_float64():
     """jax.grad of a 0.2 s tracking cost with dtype float32 (gradient computed in float32)
-    equals the float64 gradient to 1e-3 relative, every Gains field and component."""
+    equals the float64 gradient to 1e-3 relative, every Gains field and component.
+
+    Slow; default counterparts: ``test_gradient_matches_central_differences`` (the float64
+    gradient) and ``test_closed_loop.py``'s float32 trajectory against float64."""
     cfgs = {d: hj.SimConfig(t_final=0.2, dtype=d) for d in ("float64", "float32")}
     grads, costs = {}, {}
     for dtype, cfg in cfgs.items():

@@ -233,7 +233,10 @@ def test_noise_seeded_per_run_in_batches_and_monte_carlo():
     np.testing.assert_array_equal(small.summary.rms_z1, large.summary.rms_z1)
 
 
+@pytest.mark.slow
 def test_gradient_through_the_hardware_loop_is_finite_and_nonzero():
+    """Slow; default counterpart: ``test_gradient_with_respect_to_the_rate_cutoff_matches_
+    finite_differences`` (a gradient through the hardware loop against finite differences)."""
     cfg = hj.preset("hardware", t_final=0.5)
 
     def loss(k2):
@@ -297,7 +300,8 @@ def test_cli_paper_hardware_writes_cases_1_2_beside_ideal(tmp_path):
     from heli_jax.cli import main
 
     out = tmp_path / "hw"
-    assert main(["paper", "--preset", "hardware", "--out", str(out), "--t-final", "1"]) == 0
+    # the README's command is checked at this horizon too (test_readme_commands.py)
+    assert main(["paper", "--preset", "hardware", "--out", str(out), "--t-final", "0.4"]) == 0
     for name in (
         "fig6_case1_hardware.png",
         "fig7_case2_hardware.png",

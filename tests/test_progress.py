@@ -167,7 +167,8 @@ def test_a_long_simulate_announces_its_estimated_time(tmp_path, capsys, monkeypa
 def test_paper_progress_per_case(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(progress, "LONG_RUN_STEPS", 5)
     monkeypatch.setattr(progress, "CALIBRATION_STEPS", 5)
-    assert main(["paper", "--out", str(tmp_path / "p"), "--t-final", "0.01"]) == 0
+    # test_cli.py's horizon: the same compiled programs
+    assert main(["paper", "--out", str(tmp_path / "p"), "--t-final", "0.4"]) == 0
     stdout, stderr = capsys.readouterr()
     lines = stderr.splitlines()
     assert re.match(r"\[paper\] 4 runs of 10 control periods \(0\.01 s\): about ", lines[0])

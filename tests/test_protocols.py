@@ -65,7 +65,9 @@ def test_a_new_plant_object_never_reuses_a_compiled_loop():
     ctrl = _constant_controller("open", 0.0)
     x_end = []
     for rhs in (still, drifting):
-        cfg = hj.SimConfig(t_final=0.01, controller=ctrl, plant_model=hj.Plant("p", rhs))
+        cfg = hj.SimConfig(
+            t_final=0.01, controller=ctrl, plant_model=hj.Plant("p", rhs, hj.PlantParams())
+        )
         x_end.append(np.asarray(hj.simulate(OffsetGains(), cfg).x[-1]))
     np.testing.assert_array_equal(x_end[0], np.zeros(4))
     np.testing.assert_allclose(x_end[1][0], 0.01 * hj.PlantParams().Ma, rtol=1e-12)
@@ -96,7 +98,7 @@ def test_user_plant_with_extra_states_and_its_own_params():
 
 
 def test_disturbed_hardware_needs_a_plant_that_takes_torque():
-    plant = hj.Plant("no torque", lambda x, u, p: jnp.zeros_like(x))
+    plant = hj.Plant("no torque", lambda x, u, p: jnp.zeros_like(x), hj.PlantParams())
     with pytest.raises(ValueError, match="^hardware.disturbance="):
         hj.preset("hardware", plant_model=plant)
 

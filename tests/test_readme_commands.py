@@ -48,10 +48,31 @@ def test_the_readme_has_short_commands_to_run():
     assert len(SHORT) >= 4 and any(c.startswith("python examples/") for c in SHORT)
 
 
-@pytest.mark.parametrize("command", SHORT)
+CHECK_HORIZON = "0.4"
+"""The horizon (s) the ``heli-jax`` commands are checked at when they give none: these tests
+check what a command prints and writes, not its physics (which ``test_closed_loop.py``,
+``test_paper_claims.py`` and ``test_cli.py`` check; ``test_cli.py`` runs ``paper`` at this
+horizon too, so the two share their compiled programs)."""
+
+
+def _checked_by_default(command: str) -> bool:
+    """The first ``heli-jax paper`` command and the example scripts run in the default suite;
+    the others are slow, their default counterparts the commands' own tests
+    (``test_hardware.py::test_cli_paper_hardware_writes_cases_1_2_beside_ideal``,
+    ``test_cli_runs.py``'s montecarlo runs) and ``test_readme.py`` (every command parses)."""
+    return command.startswith("python examples/") or command == next(
+        c for c in SHORT if c.startswith("heli-jax paper")
+    )
+
+
+@pytest.mark.parametrize(
+    "command",
+    [c if _checked_by_default(c) else pytest.param(c, marks=pytest.mark.slow) for c in SHORT],
+)
 def test_readme_command_runs(command, tmp_path):
-    """Run with the README's own words, ``--out`` pointed into ``tmp_path``; ``heli-jax`` and
-    ``python`` are this environment's."""
+    """Run with the README's own words, ``--out`` pointed into ``tmp_path`` and, where the
+    command names no horizon, ``--t-final CHECK_HORIZON``; ``heli-jax`` and ``python`` are
+    this environment's."""
     words = shlex.split(command, comments=True)
     env = dict(os.environ)
     while "=" in words[0] and re.match(r"^[A-Za-z_]\w*=", words[0]):
@@ -60,6 +81,8 @@ def test_readme_command_runs(command, tmp_path):
     if "--out" in words:
         i = words.index("--out") + 1
         words[i] = str(tmp_path / Path(words[i]).name)
+    if words[0] == "heli-jax" and "--t-final" not in words:
+        words += ["--t-final", CHECK_HORIZON]
     program = {"heli-jax": str(BIN / "heli-jax"), "python": sys.executable}[words[0]]
     proc = subprocess.run(
         [program, *words[1:]], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300

@@ -25,7 +25,12 @@ def test_variants_remove_the_effects_cumulatively():
     assert not loops[3].delay and loops[3].velocity_cutoff == config.sim.hardware.velocity_cutoff
 
 
+@pytest.mark.slow
 def test_report_rows_and_resume(tmp_path):
+    """Slow (eight studies, each its own loop); default counterparts: the variants' loops
+    (``test_variants_remove_the_effects_cumulatively``), the bad
+    arguments below and ``test_scripts.py``'s boundary; the studies themselves are
+    ``hj.monte_carlo``'s, resumed as ``test_montecarlo.py`` checks."""
     out = tmp_path / "out"
     argv = ["--out", str(out), "--runs", "3", "--t-final", "0.2", "--quiet"]
     assert sa.main(argv) == 0

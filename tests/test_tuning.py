@@ -200,15 +200,29 @@ def _one_scenario(cfg):
     return prepare_inputs(hj.Gains(), cfg, run(s.plant), None, run(s.hysteresis), s.x0[0], None)
 
 
+_LAYOUTS = [
+    {"checkpoint_every": 20, "truncate_every": 400},
+    *(
+        pytest.param(layout, marks=pytest.mark.slow)
+        for layout in ({"checkpoint_every": 17}, {"checkpoint_every": 2}, {"truncate_every": 400})
+    ),
+]
+
+
+@pytest.mark.parametrize("options", _LAYOUTS, ids=["both", "ckpt17", "ckpt2", "trunc400"])
 @pytest.mark.parametrize(
     "cfg",
     [pytest.param(SMOOTH, marks=pytest.mark.slow), SATURATED],
     ids=["smooth", "saturated"],
 )
-def test_checkpointed_scan_changes_neither_values_nor_gradients(cfg):
+def test_checkpointed_scan_changes_neither_values_nor_gradients(cfg, options):
     """checkpoint_every and truncate_every >= the horizon give the plain scan's Summary
     bitwise and, in the smooth regime, its gradient to rounding (a saturated, chattering
-    loop amplifies rounding in its gradient by orders of magnitude within 0.3 s)."""
+    loop amplifies rounding in its gradient by orders of magnitude within 0.3 s).
+
+    The default run checks the combined layout (checkpoint blocks and truncation windows
+    together) in the saturated loop; the layouts alone and the smooth loop's gradients
+    are slow."""
     g, p, m, h, x0, ref = _one_scenario(cfg)
 
     def cost(gains, **options):
@@ -216,27 +230,21 @@ def test_checkpointed_scan_changes_neither_values_nor_gradients(cfg):
         return jnp.sum(s.rms_z1**2) + 1e-3 * jnp.sum(s.rms_u**2), s
 
     _, plain_summary = cost(g)
+    _, summary = cost(g, **options)
+    for a, b in zip(summary, plain_summary, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=str(options))
+    if cfg.u_max is not None:
+        return
     plain_grad = jax.grad(lambda gg: cost(gg)[0])(g)
-    for options in (
-        {"checkpoint_every": 17},
-        {"checkpoint_every": 2},
-        {"truncate_every": 400},
-        {"checkpoint_every": 20, "truncate_every": 400},
-    ):
-        _, summary = cost(g, **options)
-        for a, b in zip(summary, plain_summary, strict=True):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=str(options))
-        if cfg.u_max is not None:
-            continue
-        grad = jax.grad(lambda gg, o=options: cost(gg, **o)[0])(g)
-        for name in hj.Gains._fields:
-            np.testing.assert_allclose(
-                np.asarray(getattr(grad, name)),
-                np.asarray(getattr(plain_grad, name)),
-                rtol=1e-9,
-                atol=1e-300,
-                err_msg=f"{name} {options}",
-            )
+    grad = jax.grad(lambda gg: cost(gg, **options)[0])(g)
+    for name in hj.Gains._fields:
+        np.testing.assert_allclose(
+            np.asarray(getattr(grad, name)),
+            np.asarray(getattr(plain_grad, name)),
+            rtol=1e-9,
+            atol=1e-300,
+            err_msg=f"{name} {options}",
+        )
 
 
 def test_truncation_cuts_the_gradient_through_the_state():
@@ -301,11 +309,29 @@ def _small_config(**overrides):
     return TuneConfig(**(base | overrides))
 
 
-@pytest.mark.parametrize("mode", ["reverse", "forward"])
-@pytest.mark.parametrize("aggregate_name", ["mean", "cvar", "smooth_max"])
+@pytest.mark.parametrize(
+    ("mode", "aggregate_name"),
+    [
+        ("reverse", "cvar"),
+        ("forward", "mean"),
+        *(
+            pytest.param(mode, name, marks=pytest.mark.slow)
+            for mode, name in (
+                ("reverse", "mean"),
+                ("reverse", "smooth_max"),
+                ("forward", "cvar"),
+                ("forward", "smooth_max"),
+            )
+        ),
+    ],
+)
 def test_objective_gradient_matches_central_differences(mode, aggregate_name):
     """d objective / d theta (reverse with checkpointing, or forward mode) equals a central
-    finite difference of the objective's value, float64, smooth regime, every parameter."""
+    finite difference of the objective's value, float64, smooth regime, every parameter.
+
+    Four of the six mode x aggregate cases are slow; default counterparts: the other two
+    (each mode once) and ``test_aggregates_against_numpy`` / ``test_cvar_gradient_weights_
+    only_the_tail`` (each aggregate and its weights ``d aggregate / d costs``)."""
     config = _small_config(
         grad_mode=mode, weights=CostWeights(aggregate=aggregate_name, beta=0.6, tau=0.05)
     )

@@ -270,7 +270,11 @@ validate_every = 1
 """
 
 
+@pytest.mark.slow
 def test_cli_tune_user_controller_writes_loadable_gains(tmp_path, monkeypatch, capsys):
+    """Slow; default counterparts: ``test_cli_runs.py::test_tune_command_writes_gains_history_
+    and_resumes_a_finished_run`` (the tune command) and ``test_cli_simulate_user_controller_
+    from_repo_root`` (a user controller named on the command line)."""
     monkeypatch.chdir(ROOT)
     config = tmp_path / "tune.toml"
     config.write_text(TUNE_TOML)

@@ -58,12 +58,14 @@ def test_lqr_against_itself_and_the_report(tmp_path, capsys):
         (["--seed", "0"], "was used in tuning"),
         (["--runs", "0"], "--runs=0"),
         (["--runs", "4", "--chaos-runs", "8"], "exceeds --runs"),
+        (["--runs", "many"], "invalid int value"),
     ],
 )
 def test_bad_arguments_are_one_line(tmp_path, capsys, extra, match):
     argv = _files(tmp_path, hj.Gains(), hj.default_gains("lqr"))
     assert vh.main([*argv, "--out", str(tmp_path / "out"), *extra]) == 2
     err = capsys.readouterr().err
+    assert err.startswith("validate_hardware: error: ")
     assert match in err and err.count("\n") == 1
     assert not (tmp_path / "out").exists()
 

@@ -5,8 +5,11 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import heli_jax as hj
+from heli_jax.tuning import load_tune_config
+from heli_jax.tuning import validation as pipeline
 
 SCRIPT = Path(__file__).resolve().parents[1] / "tuning" / "validate.py"
 _spec = importlib.util.spec_from_file_location("validate_script", SCRIPT)
@@ -93,3 +96,60 @@ def test_a_baseline_file_and_ratio_targets(tmp_path):
     assert status == 1
     assert doc["checks"]["median per-run cost <= 0.99x the baseline's"] is False
     assert validate.main(["--gains", "g.json", "--cvar-ratio", "0", "--out", "o", "--quiet"]) == 2
+
+
+def test_an_interrupted_validation_says_how_to_resume(tmp_path, capsys, monkeypatch):
+    """Ctrl-C during a study: one line with the resume hint, exit status 130 (the
+    ``heli_jax.scripting`` boundary); an argparse error is one line and status 2."""
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline, "monte_carlo", interrupted)
+    hj.save_gains(tmp_path / "g.json", hj.Gains())
+    (tmp_path / "c.toml").write_text(TINY)
+    argv = ["--gains", str(tmp_path / "g.json"), "--config", str(tmp_path / "c.toml")]
+    assert validate.main([*argv, "--seed", "7", "--out", str(tmp_path / "o"), "--quiet"]) == 130
+    assert capsys.readouterr().err == "validate: interrupted; run again to resume\n"
+    assert validate.main([*argv, "--runs", "x", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("validate: error: argument --runs") and err.count("\n") == 1
+
+
+def test_the_shared_pipeline_with_its_hooks(tmp_path, capsys):
+    """``heli_jax.tuning.validation.validate`` on one set: the ``per_set`` entries join the
+    statistics, ``extra_files`` writes beside the report, the table has the set's column;
+    set names must be unique."""
+    (tmp_path / "c.toml").write_text(TINY)
+    config = load_tune_config(tmp_path / "c.toml")
+    one = pipeline.GainSet("mine", "my gains", hj.Gains(), config)
+    kwargs = dict(
+        cost=config,
+        seed=7,
+        runs=8,
+        out=tmp_path / "out",
+        command="validate",
+        spec={"gains": hj.Gains()},
+        report=pipeline.Report("Title", ["Intro."], lambda s: [("n", str(s["mine"]["n_runs"]))]),
+        progress=False,
+    )
+    status = pipeline.validate(
+        [one],
+        [
+            pipeline.Check("has runs", lambda s: s["mine"]["n_runs"] == 8),
+            pipeline.Check("no", lambda s: False),
+        ],
+        per_set=lambda s: {"extra": s.name},
+        extra_files=lambda out: (out / "extra.txt").write_text("x"),
+        **kwargs,
+    )
+    assert status == 1
+    doc = json.loads((tmp_path / "out" / "validation.json").read_text())
+    assert doc["statistics"]["mine"]["extra"] == "mine"
+    assert doc["checks"] == {"has runs": True, "no": False}
+    md = (tmp_path / "out" / "validation.md").read_text()
+    assert md.startswith("# Title\n\nIntro.\n\n| | my gains |\n|---|---|\n| n | 8 |\n")
+    assert (tmp_path / "out" / "extra.txt").exists()
+    assert capsys.readouterr().out == "PASS  has runs\nFAIL  no\n"
+    with pytest.raises(ValueError, match="unique"):
+        pipeline.validate([one, one], [], **kwargs)

@@ -94,13 +94,11 @@ against run-steps and against wall time, log-x, median and min-max band over see
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import functools
 import io
 import math
-import sys
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -117,6 +115,7 @@ from heli_jax.objective import describe
 from heli_jax.outputs import atomic_write_text, check_out_dir, write_metadata
 from heli_jax.plotting import save_figure
 from heli_jax.progress import Progress, note
+from heli_jax.scripting import ArgumentParser, script
 from heli_jax.tuning import Objective, load_tune_config, tune
 
 ROOT = Path(__file__).resolve().parent
@@ -1079,8 +1078,9 @@ def _seconds_or_none(text: str):
     return None if text.strip().lower() == "none" else float(text)
 
 
+@script("compare_tuners")
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
     parser.add_argument(
@@ -1113,14 +1113,10 @@ def main(argv=None) -> int:
     )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
-    try:
-        check_out_dir(args.out)
-        if args.compilation_cache is not None:
-            use_compilation_cache(args.compilation_cache)
-        _run(args)
-    except ValueError as err:
-        print(f"compare_tuners: error: {err}", file=sys.stderr)
-        return 2
+    check_out_dir(args.out)
+    if args.compilation_cache is not None:
+        use_compilation_cache(args.compilation_cache)
+    _run(args)
     return 0
 
 

@@ -15,7 +15,6 @@ objective (CVaR_0.9 of the per-run cost) is measured before and after. Written t
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import io
@@ -26,6 +25,7 @@ from pathlib import Path
 import heli_jax as hj
 from heli_jax.outputs import atomic_write_text, write_metadata
 from heli_jax.plotting import save_figure
+from heli_jax.scripting import ArgumentParser, script
 from heli_jax.tuning import load_tune_config, tune
 
 ROOT = Path(__file__).resolve().parent
@@ -46,8 +46,9 @@ ESTIMATORS = {
 }
 
 
+@script("gradient_estimators")
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--config", type=Path, default=ROOT / "configs" / "robust_truncated.toml")
     parser.add_argument(
@@ -71,8 +72,7 @@ def main(argv=None) -> int:
     names = list(ESTIMATORS) if args.only is None else [n.strip() for n in args.only.split(";")]
     for name in names:
         if name not in ESTIMATORS:
-            print(f"gradient_estimators: error: unknown estimator {name!r}", file=sys.stderr)
-            return 2
+            raise ValueError(f"unknown estimator {name!r}")
     rows = []
     for name in names:
         options = ESTIMATORS[name]

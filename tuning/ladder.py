@@ -73,7 +73,6 @@ log-log, one row per problem), the best gains of each problem's largest rung
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import json
@@ -106,6 +105,7 @@ from heli_jax.gains_io import save_gains  # noqa: E402
 from heli_jax.outputs import atomic_write_text, check_out_dir, to_jsonable, write_metadata  # noqa: E402
 from heli_jax.plotting import save_figure  # noqa: E402
 from heli_jax.progress import note  # noqa: E402
+from heli_jax.scripting import ArgumentParser, script  # noqa: E402
 from heli_jax.tuning import Objective, Parametrisation, load_tune_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent
@@ -493,8 +493,9 @@ def _check(args):
         )
 
 
+@script("ladder", resume_hint="resume with --resume")
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--rungs", type=int, nargs="+", default=list(RUNGS))
     parser.add_argument("--problems", nargs="+", default=list(PROBLEMS))
@@ -510,18 +511,12 @@ def main(argv=None) -> int:
     parser.add_argument("--resume", action="store_true")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
-    try:
-        _check(args)
-        out = check_out_dir(args.out)
-        base = load_tune_config(CONFIG)
-        configs = {
-            (p, n): problem_config(base, p, n, args)
-            for p in args.problems
-            for n in sorted(args.rungs)
-        }
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    _check(args)
+    out = check_out_dir(args.out)
+    base = load_tune_config(CONFIG)
+    configs = {
+        (p, n): problem_config(base, p, n, args) for p in args.problems for n in sorted(args.rungs)
+    }
     out.mkdir(parents=True, exist_ok=True)
     state_path = out / "runs.json"
     spec = {
@@ -532,8 +527,7 @@ def main(argv=None) -> int:
     if args.resume and state_path.exists():
         state = json.loads(state_path.read_text())
         if state["spec"] != spec:
-            print(f"error: {state_path} was made with other options", file=sys.stderr)
-            return 2
+            raise ValueError(f"{state_path} was made with other options")
     else:
         state = {"spec": spec, "runs": {}, "compile_s": {}}
         (out / "curves.csv").write_text(",".join(CSV_FIELDS) + "\n")

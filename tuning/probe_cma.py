@@ -24,7 +24,6 @@ generation: f, CVaR ratio and median ratios of the best so far, run-steps, wall 
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import io
@@ -38,6 +37,7 @@ import numpy as np
 from heli_jax.gains_io import save_gains
 from heli_jax.objective import aggregate
 from heli_jax.outputs import atomic_write_bytes, atomic_write_text, write_metadata
+from heli_jax.scripting import ArgumentParser, script
 from heli_jax.tuning import Objective, Parametrisation, load_tune_config
 
 ROOT = Path(__file__).resolve().parent
@@ -73,8 +73,9 @@ def probe_objective(objective: Objective, param, seed: int, indices, penalty: fl
     return f
 
 
+@script("probe_cma", resume_hint="resume with --resume")
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", type=Path, default=ROOT / "configs" / "robust.toml")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--runs", type=int, default=64, help="training scenarios")
@@ -91,28 +92,23 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         import cma
-
-        config = load_tune_config(args.config)
-        extra = tuple(n for n in args.extra.split(",") if n)
-        names = config.parametrisation.names + tuple(
-            n for n in extra if n not in config.parametrisation.names
-        )
-        param = Parametrisation(names=names, positivity=config.parametrisation.positivity)
-        for name, value in (("runs", args.runs), ("generations", args.generations)):
-            if value < 1:
-                raise ValueError(f"--{name}={value} must be at least 1")
-        if not (args.sigma > 0 and args.penalty >= 0 and args.popsize >= 2):
-            raise ValueError("--sigma must be > 0, --penalty >= 0 and --popsize >= 2")
-        sim = config.sim
-        if args.t_final is not None:
-            sim = dataclasses.replace(sim, t_final=args.t_final)
-        config = dataclasses.replace(config, sim=sim, parametrisation=param, n_train=args.runs)
     except ImportError:
-        print("probe_cma: error: CMA-ES needs 'cma': pip install 'heli-jax[tune]'", file=sys.stderr)
-        return 2
-    except ValueError as err:
-        print(f"probe_cma: error: {err}", file=sys.stderr)
-        return 2
+        raise ValueError("CMA-ES needs 'cma': pip install 'heli-jax[tune]'") from None
+    config = load_tune_config(args.config)
+    extra = tuple(n for n in args.extra.split(",") if n)
+    names = config.parametrisation.names + tuple(
+        n for n in extra if n not in config.parametrisation.names
+    )
+    param = Parametrisation(names=names, positivity=config.parametrisation.positivity)
+    for name, value in (("runs", args.runs), ("generations", args.generations)):
+        if value < 1:
+            raise ValueError(f"--{name}={value} must be at least 1")
+    if not (args.sigma > 0 and args.penalty >= 0 and args.popsize >= 2):
+        raise ValueError("--sigma must be > 0, --penalty >= 0 and --popsize >= 2")
+    sim = config.sim
+    if args.t_final is not None:
+        sim = dataclasses.replace(sim, t_final=args.t_final)
+    config = dataclasses.replace(config, sim=sim, parametrisation=param, n_train=args.runs)
     objective = Objective(config)
     indices = np.arange(args.runs)
     f = probe_objective(objective, param, config.seed, indices, args.penalty)

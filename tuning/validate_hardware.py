@@ -22,18 +22,17 @@ LQR+I (``--lqr-gains``). The targets:
 Writes ``validation.md``, ``validation.json``, ``chaos.csv`` (per set and scenario: the
 exponent, the horizon at which the exact gradient stops being informative, and, for the
 tuned sets, the exact gradient's norm), ``lyapunov.png`` and one Monte Carlo study per set
-(resumable) to ``--out``; prints one line per target; exits 1 if a target is missed.
+(resumable) to ``--out``; prints one line per target; exits 1 if a target is missed (the
+shared pipeline of ``tuning/validate.py``: ``heli_jax.tuning.validation.validate``).
 
     python tuning/validate_hardware.py --out out/validate_hardware      # ~15 min, 2 cores
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import io
-import json
 import sys
 from pathlib import Path
 
@@ -41,10 +40,10 @@ import numpy as np
 
 import heli_jax as hj
 from heli_jax.lyapunov import GROWTH_LIMIT
-from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
-from heli_jax.rollout import output_bound
+from heli_jax.outputs import atomic_write_text
+from heli_jax.scripting import ArgumentParser, script
 from heli_jax.tuning import Objective, load_tune_config
-from heli_jax.tuning.report import validation_statistics
+from heli_jax.tuning.validation import Check, GainSet, Report, axes, validate
 
 ROOT = Path(__file__).resolve().parent
 RESULTS = ROOT / "results"
@@ -99,8 +98,19 @@ def _fractions(c: dict) -> dict:
     return result
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+LABELS = {
+    "paper": "proposed, paper's gains",
+    "robust": "proposed, robust gains (ideal-loop tuned)",
+    "tuned": "proposed, hardware-tuned",
+    "lqr_default": "LQR+I, Bryson weights",
+    "lqr_tuned": "LQR+I, hardware-tuned",
+}
+"""The sets' column headers and curve labels."""
+
+
+@script("validate_hardware", resume_hint="run again to resume")
+def main(argv) -> int:
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", type=Path, default=ROOT / "configs" / "hardware.toml")
     parser.add_argument("--gains", type=Path, default=RESULTS / "hardware_gains.json")
     parser.add_argument("--lqr-config", type=Path, default=ROOT / "configs" / "hardware_lqr.toml")
@@ -113,106 +123,91 @@ def main(argv=None) -> int:
     parser.add_argument("--t-final", type=float, default=None, help="override the horizon (s)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
-    try:
-        config = load_tune_config(args.config)
-        lqr_config = load_tune_config(args.lqr_config)
-        if args.t_final is not None:
-            config = dataclasses.replace(
-                config, sim=dataclasses.replace(config.sim, t_final=args.t_final)
-            )
-            lqr_config = dataclasses.replace(
-                lqr_config, sim=dataclasses.replace(lqr_config.sim, t_final=args.t_final)
-            )
-        for name in ("runs", "chaos_runs"):
-            if not 1 <= getattr(args, name) <= 2**20:
-                raise ValueError(
-                    f"--{name.replace('_', '-')}={getattr(args, name)} must be in [1, 2**20]"
-                )
-        if args.chaos_runs > args.runs:
-            raise ValueError(f"--chaos-runs={args.chaos_runs} exceeds --runs={args.runs}")
-        used = {config.seed, config.validation_seed, lqr_config.seed, lqr_config.validation_seed}
-        if args.seed in used:
+    config = load_tune_config(args.config)
+    lqr_config = load_tune_config(args.lqr_config)
+    if args.t_final is not None:
+        config, lqr_config = (
+            dataclasses.replace(c, sim=dataclasses.replace(c.sim, t_final=args.t_final))
+            for c in (config, lqr_config)
+        )
+    for name in ("runs", "chaos_runs"):
+        if not 1 <= getattr(args, name) <= 2**20:
             raise ValueError(
-                f"--seed={args.seed} was used in tuning (seeds {sorted(used)}); validation "
-                "needs fresh scenarios"
+                f"--{name.replace('_', '-')}={getattr(args, name)} must be in [1, 2**20]"
             )
-        sets = {
-            "paper": (config.initial, config),
-            "robust": (hj.load_gains(args.robust_gains, "proposed"), config),
-            "tuned": (hj.load_gains(args.gains, "proposed"), config),
-            "lqr_default": (lqr_config.initial, lqr_config),
-            "lqr_tuned": (hj.load_gains(args.lqr_gains, "lqr"), lqr_config),
-        }
-        spec = {
+    if args.chaos_runs > args.runs:
+        raise ValueError(f"--chaos-runs={args.chaos_runs} exceeds --runs={args.runs}")
+    gains = {
+        "paper": (config.initial, config),
+        "robust": (hj.load_gains(args.robust_gains, "proposed"), config),
+        "tuned": (hj.load_gains(args.gains, "proposed"), config),
+        "lqr_default": (lqr_config.initial, lqr_config),
+        "lqr_tuned": (hj.load_gains(args.lqr_gains, "lqr"), lqr_config),
+    }
+    # each set in its own config's loop; one cost for every set: hardware.toml's
+    sets = [GainSet(name, LABELS[name], g, own) for name, (g, own) in gains.items()]
+    chaos_runs = {}
+
+    def diagnose(s: GainSet) -> dict:
+        if not args.quiet:
+            print(f"[validate] {s.name}: chaos diagnostic", file=sys.stderr)
+        gradient = s.name.endswith("tuned")
+        chaos_runs[s.name] = chaos(s.config, s.gains, args.seed, args.chaos_runs, gradient)
+        return {"chaos": _fractions(chaos_runs[s.name])}
+
+    return validate(
+        sets,
+        _checks(config.weights.beta),
+        cost=config,
+        seed=args.seed,
+        runs=args.runs,
+        out=args.out,
+        command="validate_hardware",
+        spec={
             "tune": config,
             "lqr_tune": lqr_config,
-            "gains": {k: v[0] for k, v in sets.items()},
+            "gains": {s.name: s.gains for s in sets},
             "runs": args.runs,
             "chaos_runs": args.chaos_runs,
             "seed": args.seed,
-        }
-        claim_output(args.out, "validate_hardware", spec, resume=True)
-        results, chaos_runs = {}, {}
-        for name, (gains, own) in sets.items():  # each set in its own config's loop
-            result = hj.monte_carlo(
-                args.seed,
-                args.runs,
-                gains,
-                own.sim,
-                own.uncertainty,
-                out_dir=args.out / name,
-                resume=True,
-                progress=not args.quiet,
-            )
-            # one cost for every set: hardware.toml's
-            results[name] = validation_statistics(
-                result.summary, output_bound(gains), config.sim, config.weights
-            )
-            if not args.quiet:
-                print(f"[validate] {name}: chaos diagnostic", file=sys.stderr)
-            chaos_runs[name] = chaos(own, gains, args.seed, args.chaos_runs, name.endswith("tuned"))
-            results[name]["chaos"] = _fractions(chaos_runs[name])
-    except (ValueError, OverflowError, OSError) as err:
-        print(f"validate_hardware: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("validate_hardware: interrupted; run again to resume", file=sys.stderr)
-        return 130
-    mine, lqr = results["tuned"], results["lqr_tuned"]
-    checks = {
-        "zero violations (tuned proposed)": mine["violations"] == 0,
-        "median time at the limit <= 5% (both axes)": all(
-            f <= 0.05 for f in mine["median_sat_fraction"]
-        ),
-        "median RMS z1 <= the tuned LQR+I's (both axes)": all(
-            a <= b for a, b in zip(mine["median_rms_z1"], lqr["median_rms_z1"], strict=True)
-        ),
-        f"CVaR_{config.weights.beta:g} <= the tuned LQR+I's": mine["cvar"] <= lqr["cvar"],
-        "median RMS u < the tuned LQR+I's": mine["median_rms_u_both"] < lqr["median_rms_u_both"],
-        "FTLE < 0 in >= 95% of the scenarios": mine["chaos"]["negative_exponent"] >= 0.95,
-        "exact gradient finite and <= 1e3 x median in >= 95%": mine["chaos"]["gradient_usable"]
-        >= 0.95,
-    }
-    cfg = config.sim
-    atomic_write_text(args.out / "validation.md", _report(results, checks, args, cfg))
-    atomic_write_text(
-        args.out / "validation.json",
-        json.dumps({"statistics": results, "checks": checks}, indent=2) + "\n",
+        },
+        report=_report(args, config.sim),
+        progress=not args.quiet,
+        per_set=diagnose,
+        extra_files=lambda out: _write_chaos(out, chaos_runs),
     )
-    _write_chaos(args.out, chaos_runs)
-    write_metadata(args.out, spec, seed=args.seed)
-    for name, ok in checks.items():
-        print(f"{'PASS' if ok else 'FAIL'}  {name}")
-    return 0 if all(checks.values()) else 1
 
 
-LABELS = {
-    "paper": "proposed, paper's gains",
-    "robust": "proposed, robust gains (ideal-loop tuned)",
-    "tuned": "proposed, hardware-tuned",
-    "lqr_default": "LQR+I, Bryson weights",
-    "lqr_tuned": "LQR+I, hardware-tuned",
-}
+def _checks(beta) -> list[Check]:
+    return [
+        Check("zero violations (tuned proposed)", lambda s: s["tuned"]["violations"] == 0),
+        Check(
+            "median time at the limit <= 5% (both axes)",
+            lambda s: np.less_equal(s["tuned"]["median_sat_fraction"], 0.05).all(),
+        ),
+        Check(
+            "median RMS z1 <= the tuned LQR+I's (both axes)",
+            lambda s: np.less_equal(
+                s["tuned"]["median_rms_z1"], s["lqr_tuned"]["median_rms_z1"]
+            ).all(),
+        ),
+        Check(
+            f"CVaR_{beta:g} <= the tuned LQR+I's",
+            lambda s: s["tuned"]["cvar"] <= s["lqr_tuned"]["cvar"],
+        ),
+        Check(
+            "median RMS u < the tuned LQR+I's",
+            lambda s: s["tuned"]["median_rms_u_both"] < s["lqr_tuned"]["median_rms_u_both"],
+        ),
+        Check(
+            "FTLE < 0 in >= 95% of the scenarios",
+            lambda s: s["tuned"]["chaos"]["negative_exponent"] >= 0.95,
+        ),
+        Check(
+            "exact gradient finite and <= 1e3 x median in >= 95%",
+            lambda s: s["tuned"]["chaos"]["gradient_usable"] >= 0.95,
+        ),
+    ]
 
 
 def _write_chaos(out: Path, chaos_runs: dict) -> None:
@@ -234,58 +229,42 @@ def _write_chaos(out: Path, chaos_runs: dict) -> None:
     save_figure(plot_lyapunov(curves, GROWTH_LIMIT, 3, title), out / "lyapunov.png")
 
 
-def _report(results, checks, args, cfg) -> str:
-    def mrad(v):
-        return " / ".join(f"{1e3 * x:.2f}" for x in v)
-
-    def pct(v):
-        return " / ".join(f"{100 * x:.1f}%" for x in v)
+def _report(args, cfg) -> Report:
+    def mrad(r, key):
+        return axes(r[key], ".2f", 1e3)
 
     rows = [
         ("violations", lambda r: str(r["violations"])),
         ("CVaR_0.9 of the per-run cost", lambda r: f"{r['cvar']:.4f}"),
         ("median per-run cost", lambda r: f"{r['median_cost']:.4f}"),
-        ("median RMS z1, pitch / yaw (mrad)", lambda r: mrad(r["median_rms_z1"])),
-        ("95% RMS z1, pitch / yaw (mrad)", lambda r: mrad(r["p95_rms_z1"])),
-        ("median time at the limit, pitch / yaw", lambda r: pct(r["median_sat_fraction"])),
+        ("median RMS z1, pitch / yaw (mrad)", lambda r: mrad(r, "median_rms_z1")),
+        ("95% RMS z1, pitch / yaw (mrad)", lambda r: mrad(r, "p95_rms_z1")),
+        ("median time at the limit, pitch / yaw", lambda r: axes(r["median_sat_fraction"], ".1%")),
         ("median RMS u, both axes (V)", lambda r: f"{r['median_rms_u_both']:.2f}"),
-        (
-            "median mean abs du, pitch / yaw (V)",
-            lambda r: " / ".join(f"{x:.3f}" for x in r["median_mean_abs_du"]),
-        ),
-        (
-            "FTLE < 0 (share of scenarios)",
-            lambda r: f"{100 * r['chaos']['negative_exponent']:.1f}%",
-        ),
+        ("median mean abs du, pitch / yaw (V)", lambda r: axes(r["median_mean_abs_du"], ".3f")),
+        ("FTLE < 0 (share of scenarios)", lambda r: f"{r['chaos']['negative_exponent']:.1%}"),
         ("median FTLE (1/s)", lambda r: f"{r['chaos']['median_exponent']:.3f}"),
         ("90% FTLE (1/s)", lambda r: f"{r['chaos']['p90_exponent']:.3f}"),
         ("median gradient horizon (s)", lambda r: f"{r['chaos']['median_horizon']:.3g}"),
         (
             "exact gradient usable (share)",
             lambda r: (
-                f"{100 * r['chaos']['gradient_usable']:.1f}%"
-                if "gradient_usable" in r["chaos"]
-                else "-"
+                f"{r['chaos']['gradient_usable']:.1%}" if "gradient_usable" in r["chaos"] else "-"
             ),
         ),
     ]
-    names = list(results)
-    lines = [
-        "# Hardware-loop validation",
-        "",
-        f"{args.runs} fresh scenarios of the hardware preset (seed {args.seed}), "
-        f"{cfg.t_final:g} s, u_max = {cfg.u_max} V, {cfg.dtype}; the chaos rows on the first "
-        f"{args.chaos_runs}. Cost: `{args.config.name}`'s for every set.",
-        "",
-        "| | " + " | ".join(LABELS[n] for n in names) + " |",
-        "|---|" + "---|" * len(names),
-        *(f"| {label} | " + " | ".join(f(results[n]) for n in names) + " |" for label, f in rows),
-        "",
-        *(f"- {'PASS' if ok else 'FAIL'}: {name}" for name, ok in checks.items()),
-        "",
-        "Regenerate: `python tuning/validate_hardware.py --out DIR`.",
-    ]
-    return "\n".join(lines) + "\n"
+    return Report(
+        title="Hardware-loop validation",
+        intro=[
+            f"{args.runs} fresh scenarios of the hardware preset (seed {args.seed}), "
+            f"{cfg.t_final:g} s, u_max = {cfg.u_max} V, {cfg.dtype}; the chaos rows on the first "
+            f"{args.chaos_runs}. Cost: `{args.config.name}`'s for every set."
+        ],
+        rows=lambda results: [
+            (label, *(cell(r) for r in results.values())) for label, cell in rows
+        ],
+        footer=["Regenerate: `python tuning/validate_hardware.py --out DIR`."],
+    )
 
 
 if __name__ == "__main__":

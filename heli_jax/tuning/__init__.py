@@ -34,7 +34,8 @@ positive adaptation rates and leakages) by construction of the parametrisation.
 
 Submodules: ``config`` (``TuneConfig``, ``load_tune_config``), ``parametrisation``
 (``Parametrisation``), ``estimators`` (``Objective`` and the gradient estimators),
-``loop`` (``tune``), ``state`` (the resumable state) and ``report`` (``tuning_report``).
+``loop`` (``tune``), ``state`` (the resumable state), ``report`` (``tuning_report``) and
+``validation`` (the held-out validation pipeline of ``tuning/validate*.py``).
 """
 
 from heli_jax.tuning.config import TuneConfig, load_tune_config

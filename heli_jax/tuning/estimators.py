@@ -189,83 +189,11 @@ class Objective:
         base, _, model_p, _, _, ref_p = prepare_inputs(
             config.initial, cfg, None, model, None, None, self.reference, record=False
         )
-        self._base, self._model, self._ref = base, model_p, ref_p
         self._q = output_bound(base)
         self._plant = model if cfg.plant_model is AERO else cfg.plant_model.params
         self._uncertainty = config.uncertainty.for_plant(cfg.plant_model)
-        checkpoint_every, truncate_every = config.blocks()
-        param, weights = config.parametrisation, config.weights
-
-        def one_cost(theta, plant, hysteresis, x0, key, options):
-            gains = param.gains(theta, self._base)
-            gains = gains._replace(
-                **{f: jnp.asarray(getattr(gains, f), cfg.dtype) for f in param.names}
-            )
-            summary = summary_rollout(
-                cfg, gains, plant, self._model, hysteresis, x0, self._ref, key, **options
-            )
-            return run_cost(summary, self._q, cfg.u_max, cfg.t_final, weights), summary
-
-        grad_options = {"checkpoint_every": checkpoint_every, "truncate_every": truncate_every}
-
-        def value(theta, plant, hysteresis, x0, key):
-            costs, summary = jax.vmap(one_cost, (None, 0, 0, 0, 0, None))(
-                theta, plant, hysteresis, x0, key, {}
-            )
-            return aggregate(costs, weights), costs, summary
-
-        def per_run(theta, plant, hysteresis, x0, key):
-            def cost(th):
-                return one_cost(th, plant, hysteresis, x0, key, grad_options)[0]
-
-            if config.grad_mode != "forward":  # reverse, and blend's pathwise part
-                return jax.value_and_grad(cost)(theta)
-            jac, value = jax.jacfwd(lambda th: (cost(th),) * 2, has_aux=True)(theta)
-            return value, jac
-
-        def smoothed(theta, directions_key, plant, hysteresis, x0, key):
-            n, sigma = x0.shape[0], config.smoothing_sigma
-            eps = smoothing_directions(directions_key, theta, n)
-            pairs = {
-                k: jnp.concatenate([theta[k] + sigma * e, theta[k] - sigma * e])
-                for k, e in eps.items()
-            }
-            twice = jax.tree.map(lambda a: jnp.concatenate([a, a]), (plant, hysteresis, x0, key))
-            costs = jax.vmap(one_cost, (0, 0, 0, 0, 0, None))(pairs, *twice, {})[0]
-            costs, grads = smoothed_run_gradients(costs[:n], costs[n:], eps, sigma)
-            total, info = combine_run_gradients(costs, grads, weights, config.per_run_clip)
-            return aggregate(costs, weights), total, info | {"directions": eps}
-
-        def blended(theta, directions_key, plant, hysteresis, x0, key):
-            n, sigma = x0.shape[0], config.smoothing_sigma
-            eps = smoothing_directions(directions_key, theta, n)
-            plus = {k: theta[k] + sigma * e for k, e in eps.items()}
-            minus = {k: theta[k] - sigma * e for k, e in eps.items()}
-            scen = (plant, hysteresis, x0, key)
-            costs_plus, path = jax.lax.map(
-                lambda run: per_run(*run), (plus, *scen), batch_size=min(config.grad_group, n)
-            )
-            costs_minus = jax.vmap(one_cost, (0, 0, 0, 0, 0, None))(minus, *scen, {})[0]
-            costs, zero = smoothed_run_gradients(costs_plus, costs_minus, eps, sigma)
-            grads, blend = blend_run_gradients(
-                path, zero, config.per_run_clip, config.blend_confidence
-            )
-            total, info = combine_run_gradients(costs, grads, weights, config.per_run_clip)
-            return aggregate(costs, weights), total, info | blend | {"directions": eps}
-
-        def value_and_grad(theta, plant, hysteresis, x0, key):
-            costs, grads = jax.lax.map(
-                lambda run: per_run(theta, *run),
-                (plant, hysteresis, x0, key),
-                batch_size=min(config.grad_group, len(x0)),
-            )
-            total, info = combine_run_gradients(costs, grads, weights, config.per_run_clip)
-            return aggregate(costs, weights), total, info
-
-        self._value = jax.jit(value)
-        self._value_and_grad = jax.jit(value_and_grad)
-        self._smoothed = jax.jit(smoothed)
-        self._blended = jax.jit(blended)
+        self._programs = _programs(config, base, model_p, ref_p, self._q)
+        self._value, self._value_and_grad, self._smoothed, self._blended = self._programs
 
     def scenarios(self, seed: int, indices):
         """Prepared ``(plant, hysteresis, x0, noise keys)`` of scenarios ``indices`` of ``seed``
@@ -332,3 +260,115 @@ class Objective:
             return self._value(theta, *scenarios)[0]
 
         return aggregate_at
+
+
+_PROGRAM_CACHE: dict = {}
+_PROGRAM_CACHE_SIZE = 16
+"""Jitted programs of the most recent static specs (``_programs``), oldest dropped first."""
+
+
+def _static_spec(config: TuneConfig, *constants) -> tuple:
+    """What an ``Objective``'s programs depend on: the configuration fields they read and
+    the values (dtype, shape and bytes of every leaf, and the tree structure) of the
+    constants they close over. Equal specs build the same programs."""
+
+    def frozen(tree):
+        leaves, treedef = jax.tree.flatten(tree)
+        arrays = [np.asarray(leaf) for leaf in leaves]
+        return treedef, tuple((a.dtype.str, a.shape, a.tobytes()) for a in arrays)
+
+    fields = (
+        config.sim,
+        config.parametrisation,
+        config.weights,
+        config.grad_mode,
+        config.blocks(),
+        config.per_run_clip,
+        config.smoothing_sigma,
+        config.blend_confidence,
+        config.grad_group,
+    )
+    return fields + tuple(frozen(c) for c in constants)
+
+
+def _programs(config: TuneConfig, base, model_p, ref_p, q):
+    """The jitted ``(value, value_and_grad, smoothed, blended)`` of the objective (see
+    ``Objective``), built once per static spec (``_static_spec``) in a process: a second
+    ``Objective`` (a second ``tune()``) with the same configuration reuses the programs
+    already compiled instead of tracing and compiling them again."""
+    key = _static_spec(config, base, model_p, ref_p, q)
+    programs = _PROGRAM_CACHE.pop(key, None)
+    if programs is None:
+        programs = _build_programs(config, base, model_p, ref_p, q)
+    _PROGRAM_CACHE[key] = programs  # most recent last
+    while len(_PROGRAM_CACHE) > _PROGRAM_CACHE_SIZE:
+        del _PROGRAM_CACHE[next(iter(_PROGRAM_CACHE))]
+    return programs
+
+
+def _build_programs(config: TuneConfig, base, model_p, ref_p, q):
+    cfg, param, weights = config.sim, config.parametrisation, config.weights
+    checkpoint_every, truncate_every = config.blocks()
+
+    def one_cost(theta, plant, hysteresis, x0, key, options):
+        gains = param.gains(theta, base)
+        gains = gains._replace(
+            **{f: jnp.asarray(getattr(gains, f), cfg.dtype) for f in param.names}
+        )
+        summary = summary_rollout(cfg, gains, plant, model_p, hysteresis, x0, ref_p, key, **options)
+        return run_cost(summary, q, cfg.u_max, cfg.t_final, weights), summary
+
+    grad_options = {"checkpoint_every": checkpoint_every, "truncate_every": truncate_every}
+
+    def value(theta, plant, hysteresis, x0, key):
+        costs, summary = jax.vmap(one_cost, (None, 0, 0, 0, 0, None))(
+            theta, plant, hysteresis, x0, key, {}
+        )
+        return aggregate(costs, weights), costs, summary
+
+    def per_run(theta, plant, hysteresis, x0, key):
+        def cost(th):
+            return one_cost(th, plant, hysteresis, x0, key, grad_options)[0]
+
+        if config.grad_mode != "forward":  # reverse, and blend's pathwise part
+            return jax.value_and_grad(cost)(theta)
+        jac, value = jax.jacfwd(lambda th: (cost(th),) * 2, has_aux=True)(theta)
+        return value, jac
+
+    def smoothed(theta, directions_key, plant, hysteresis, x0, key):
+        n, sigma = x0.shape[0], config.smoothing_sigma
+        eps = smoothing_directions(directions_key, theta, n)
+        pairs = {
+            k: jnp.concatenate([theta[k] + sigma * e, theta[k] - sigma * e]) for k, e in eps.items()
+        }
+        twice = jax.tree.map(lambda a: jnp.concatenate([a, a]), (plant, hysteresis, x0, key))
+        costs = jax.vmap(one_cost, (0, 0, 0, 0, 0, None))(pairs, *twice, {})[0]
+        costs, grads = smoothed_run_gradients(costs[:n], costs[n:], eps, sigma)
+        total, info = combine_run_gradients(costs, grads, weights, config.per_run_clip)
+        return aggregate(costs, weights), total, info | {"directions": eps}
+
+    def blended(theta, directions_key, plant, hysteresis, x0, key):
+        n, sigma = x0.shape[0], config.smoothing_sigma
+        eps = smoothing_directions(directions_key, theta, n)
+        plus = {k: theta[k] + sigma * e for k, e in eps.items()}
+        minus = {k: theta[k] - sigma * e for k, e in eps.items()}
+        scen = (plant, hysteresis, x0, key)
+        costs_plus, path = jax.lax.map(
+            lambda run: per_run(*run), (plus, *scen), batch_size=min(config.grad_group, n)
+        )
+        costs_minus = jax.vmap(one_cost, (0, 0, 0, 0, 0, None))(minus, *scen, {})[0]
+        costs, zero = smoothed_run_gradients(costs_plus, costs_minus, eps, sigma)
+        grads, blend = blend_run_gradients(path, zero, config.per_run_clip, config.blend_confidence)
+        total, info = combine_run_gradients(costs, grads, weights, config.per_run_clip)
+        return aggregate(costs, weights), total, info | blend | {"directions": eps}
+
+    def value_and_grad(theta, plant, hysteresis, x0, key):
+        costs, grads = jax.lax.map(
+            lambda run: per_run(theta, *run),
+            (plant, hysteresis, x0, key),
+            batch_size=min(config.grad_group, len(x0)),
+        )
+        total, info = combine_run_gradients(costs, grads, weights, config.per_run_clip)
+        return aggregate(costs, weights), total, info
+
+    return tuple(jax.jit(f) for f in (value, value_and_grad, smoothed, blended))

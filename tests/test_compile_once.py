@@ -1,0 +1,65 @@
+"""Programs are compiled once per static spec within a process: a second ``Objective`` or
+``tune()`` with the same configuration builds no program (counted by JAX's compile events,
+``heli_jax.compilation_cache.Compilations``), and one whose programs would differ (another
+constant, another static field) gets its own."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import heli_jax as hj
+from heli_jax.compilation_cache import Compilations
+from heli_jax.tuning import estimators
+from heli_jax.tuning.estimators import Objective
+
+
+@pytest.fixture(scope="module")
+def config():
+    cfg = hj.load_tune_config("tuning/configs/robust.toml")
+    return dataclasses.replace(
+        cfg,
+        sim=dataclasses.replace(cfg.sim, t_final=0.3),
+        steps=2,
+        n_train=4,
+        n_validation=4,
+        validate_every=1,
+        grad_mode="smoothing",  # the cheapest estimator to compile
+    )
+
+
+def test_a_second_tune_with_the_same_configuration_compiles_nothing(config):
+    with Compilations() as first:
+        one = hj.tune(config, progress=False)
+    with Compilations() as second:
+        two = hj.tune(config, progress=False)
+    assert first.lowered > 0  # the counter sees the first run's programs
+    assert second.lowered == 0 and second.compiled == 0
+    assert [r.get("objective") for r in one.history] == [r.get("objective") for r in two.history]
+
+
+def test_objectives_of_equal_specs_share_programs_and_of_other_specs_do_not(config):
+    a, b = Objective(config), Objective(config)
+    assert a._programs is b._programs
+    other = dataclasses.replace(config, weights=dataclasses.replace(config.weights, effort=1.0))
+    assert Objective(other)._programs is not a._programs
+    assert Objective(dataclasses.replace(config, grad_group=3))._programs is not a._programs
+
+
+def test_a_shared_program_computes_with_its_own_constants(config):
+    """Two configurations that differ only in an untuned gain (a constant the programs close
+    over) give each its own value: the one a freshly built program gives."""
+    tuned = config.parametrisation.names
+    untuned = next(f for f in ("b1", "omega_hat0") if f not in tuned)
+    gains = config.initial._replace(**{untuned: 2.0 * np.asarray(getattr(config.initial, untuned))})
+    changed = dataclasses.replace(config, initial=gains)
+    theta = config.parametrisation.init(changed.initial)
+    indices = np.arange(4)
+    shared = Objective(config)  # warms the cache for config
+    value = float(Objective(changed).value(theta, 0, indices)[0])
+    estimators._PROGRAM_CACHE.clear()
+    fresh = float(Objective(changed).value(theta, 0, indices)[0])
+    assert value == fresh
+    assert value != float(shared.value(theta, 0, indices)[0])
