@@ -171,7 +171,7 @@ def test_paper_progress_per_case(tmp_path, capsys, monkeypatch):
     assert main(["paper", "--out", str(tmp_path / "p"), "--t-final", "0.4"]) == 0
     stdout, stderr = capsys.readouterr()
     lines = stderr.splitlines()
-    assert re.match(r"\[paper\] 4 runs of 10 control periods \(0\.01 s\): about ", lines[0])
+    assert re.match(r"\[paper\] 4 runs of 400 control periods \(0\.4 s\): about ", lines[0])
     assert [re.match(r"\[paper\] (\d/4) cases \((case\w+)\)", x).groups() for x in lines[1:]] == [
         ("1/4", "case1"),
         ("2/4", "case2"),
