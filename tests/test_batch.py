@@ -256,9 +256,14 @@ def test_hysteresis_outside_eq_8_is_simulated_in_a_batch():
         hj.simulate(hj.Gains(), cfg, hysteresis=_run(odd, 1))
 
 
+@pytest.mark.slow
 def test_jit_grad_of_a_batch_statistic_matches_central_differences():
     """jax.jit(jax.grad(mean(rms_z1 ** 2))) over 3 scenarios (float64, 0.2 s, no saturation)
-    equals central finite differences for a few Gains fields (rtol 1e-5)."""
+    equals central finite differences for a few Gains fields (rtol 1e-5).
+
+    Slow; default counterpart: ``test_tuning.py::test_objective_gradient_matches_central_
+    differences[reverse-cvar]`` (the gradient of a batch statistic of ``summary_rollout``
+    runs against central differences, every tuned gain)."""
     cfg = hj.SimConfig(t_final=0.2)
     plant, hyst, x0 = _scenarios(n=3)
 

@@ -79,11 +79,34 @@ def _smooth_config(**overrides):
     return TuneConfig(**(base | overrides))
 
 
+def test_blend_objective_reports_its_pairs_and_counts_twice_the_runs():
+    """The blend estimator through ``Objective`` (one compiled program): a finite gradient
+    of theta's shape, alpha in [0, 1], no pathwise gradient dropped in the smooth loop,
+    the aggregate that of the pair means, and two runs per scenario counted."""
+    config = _smooth_config(grad_mode="blend", smoothing_sigma=1e-4)
+    theta = config.parametrisation.init(config.initial)
+    objective = Objective(config)
+    value, grad, info = objective.value_and_grad(theta, 0, np.arange(6), 3)
+    param = config.parametrisation
+    assert param.flatten(grad).shape == param.flatten(theta).shape
+    assert np.all(np.isfinite(param.flatten(grad)))
+    assert 0.0 <= float(info["alpha"]) <= 1.0 and int(info["n_path_dropped"]) == 0
+    costs = np.asarray(info["costs"])
+    assert float(value) == pytest.approx(float(aggregate(jnp.asarray(costs), config.weights)))
+    assert objective.gradient_run_steps(6) == 2 * objective.run_steps(6)
+
+
+@pytest.mark.slow
 def test_blend_follows_the_exact_gradient_in_the_smooth_loop():
     """Smooth loop, small sigma: the pathwise gradients are quieter than the antithetic
     ones (whose variance grows with the dimension), alpha > 1/2, and the blended aggregate
     gradient is much closer to the exact one (reverse mode of the mean at theta) than the
-    smoothing estimate from the same directions; the aggregate is that of the pair means."""
+    smoothing estimate from the same directions; the aggregate is that of the pair means.
+
+    Slow (three estimators compiled); default counterparts: ``test_blend_objective_reports_
+    its_pairs_and_counts_twice_the_runs`` (the same estimator, its plumbing) and
+    ``test_blend_weights_by_variance_and_drops_unusable_pathwise_gradients`` (its
+    arithmetic against NumPy)."""
     config = _smooth_config(grad_mode="blend", smoothing_sigma=1e-4)
     theta = config.parametrisation.init(config.initial)
     idx = np.arange(6)

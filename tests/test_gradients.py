@@ -84,8 +84,13 @@ def test_grad_with_respect_to_default_gains(grad_and_cost):
         )
 
 
+@pytest.mark.slow
 def test_gradient_with_respect_to_the_true_plant():
-    """d cost / d (true plant parameter) from jax.grad equals central finite differences."""
+    """d cost / d (true plant parameter) from jax.grad equals central finite differences.
+
+    Slow; default counterpart: ``test_user_extensions.py::test_grad_wrt_friction_matches_
+    finite_difference_of_reference`` (the gradient with respect to a true plant parameter,
+    through the same loop, against finite differences of an independent NumPy loop)."""
     plant0 = hj.PlantParams(*(jnp.asarray(v, jnp.float64) for v in hj.PlantParams()))
 
     def cost(plant):
@@ -233,6 +238,11 @@ def test_lqr_gradient_matches_central_differences():
     assert _check_against_central_differences("lqr", ("K", "u0")) == 14
 
 
+@pytest.mark.slow
 def test_smc_gradient_matches_central_differences():
-    """The sliding-surface slope lam and the reaching gain k_s, both axes."""
+    """The sliding-surface slope lam and the reaching gain k_s, both axes.
+
+    Slow; default counterparts: ``test_lqr_gradient_matches_central_differences`` (the same
+    check on another baseline law) and ``test_baselines.py::test_baseline_gradient_matches_
+    finite_differences``."""
     assert _check_against_central_differences("smc", ("lam", "k_s")) == 4

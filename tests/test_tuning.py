@@ -356,10 +356,15 @@ def test_objective_gradient_matches_central_differences(mode, aggregate_name):
             assert ad == pytest.approx(fd, rel=2e-5, abs=1e-12), (name, j)
 
 
+@pytest.mark.slow
 def test_smoothing_estimate_is_the_directional_derivative_along_each_direction():
     """In the smooth regime with a small sigma, the smoothing estimate equals
     sum_j w_j (eps_j . grad J_j) eps_j, with each run's exact gradient J_j from reverse mode
-    and the directions the estimator reports, to O(sigma^2); CVaR weights at the pair means."""
+    and the directions the estimator reports, to O(sigma^2); CVaR weights at the pair means.
+
+    Slow; default counterparts: ``test_smoothing_targets_the_smoothed_function`` (the
+    estimator against the smoothed function's gradient) and ``test_smoothing_directions_
+    depend_on_seed_and_step_and_count_two_runs``."""
     weights = CostWeights(aggregate="cvar", beta=0.6)
     config = _small_config(grad_mode="smoothing", smoothing_sigma=1e-5, weights=weights)
     theta = config.parametrisation.init(config.initial)

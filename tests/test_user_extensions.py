@@ -302,32 +302,36 @@ def _console_script() -> list[str]:
     return [str(script)] if script.exists() else [sys.executable, "-m", "heli_jax.cli"]
 
 
-def test_cli_simulate_user_controller_from_repo_root(tmp_path):
-    out = tmp_path / "sim"
-    argv = ["simulate", "--controller", "examples.pid_controller:PID", "--t-final", "1"]
+_USER_SIMULATE = ["simulate", "--controller", "examples.pid_controller:PID", "--t-final", "1"]
+
+
+def _simulate_from_repo_root(*extra):
     proc = subprocess.run(
-        [*_console_script(), *argv, "--plant", "examples.coulomb_plant:COULOMB"]
-        + ["--out", str(tmp_path / "coulomb")],
+        [*_console_script(), *_USER_SIMULATE, *extra],
         cwd=ROOT,
         capture_output=True,
         text=True,
         timeout=600,
     )
     assert proc.returncode == 0, proc.stderr
-    with np.load(tmp_path / "coulomb" / "trajectory.npz") as traj:
+
+
+def test_cli_simulate_user_controller_and_plant_from_repo_root(tmp_path):
+    _simulate_from_repo_root("--plant", "examples.coulomb_plant:COULOMB", "--out", str(tmp_path))
+    with np.load(tmp_path / "trajectory.npz") as traj:
         want = uref.closed_loop(n_steps=1000, gains=_gains_dict(PIDGains()))
         _assert_close(traj["x"], want["x"], "x")  # the Coulomb plant, its default friction
-    proc = subprocess.run(
-        [*_console_script(), *argv, "--out", str(out)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr
-    metrics = json.loads((out / "metrics.json").read_text())
+
+
+@pytest.mark.slow
+def test_cli_simulate_user_controller_on_the_default_plant(tmp_path):
+    """Slow; default counterpart: ``test_cli_simulate_user_controller_and_plant_from_repo_
+    root`` (the same controller from the command line) and ``test_simulate_matches_numpy_
+    reference`` (the AERO without friction is the Coulomb plant with Fc_y = 0)."""
+    _simulate_from_repo_root("--out", str(tmp_path))
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["status"] == 0
-    with np.load(out / "trajectory.npz") as traj:
+    with np.load(tmp_path / "trajectory.npz") as traj:
         want = uref.closed_loop(
             n_steps=1000, gains=_gains_dict(PIDGains()), plant=dict(uref.COULOMB_PLANT, Fc_y=0.0)
         )

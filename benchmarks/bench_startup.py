@@ -1,0 +1,98 @@
+"""Time of a fresh ``heli-jax tune`` process to its first step, with JAX's persistent
+compilation cache cold and warm.
+
+Each trial starts ``heli-jax tune --config CONFIG --out <tmp>`` in a new process and stops
+it once ``history.csv`` appears (written after the first iteration: the step-0 validation
+batch and the first gradient estimate, both compiled in that process). A cold trial uses a
+new, empty ``HELI_JAX_CACHE`` folder; a warm trial one that a previous process of the same
+command filled. The first warm trial's folder is the one the last cold trial filled.
+Prints a table and writes ``--json``:
+
+    python benchmarks/bench_startup.py --trials 3 --json benchmarks/results_startup.json
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from heli_jax.outputs import atomic_write_text, provenance
+from heli_jax.scripting import ArgumentParser, script
+
+ROOT = Path(__file__).resolve().parents[1]
+HELI_JAX_BIN = Path(sys.executable).parent / "heli-jax"
+
+
+def first_step_seconds(config: Path, cache: Path, timeout: float) -> float:
+    """Seconds from the start of a ``heli-jax tune`` process to its first ``history.csv``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "tune"
+        env = dict(os.environ, HELI_JAX_CACHE=str(cache))
+        command = [str(HELI_JAX_BIN), "tune", "--config", str(config), "--out", str(out), "--quiet"]
+        start = time.perf_counter()
+        proc = subprocess.Popen(command, env=env, stderr=subprocess.PIPE, text=True)
+        try:
+            while not (out / "history.csv").exists():
+                if proc.poll() is not None:
+                    raise ValueError(
+                        f"heli-jax tune exited {proc.returncode}: {proc.stderr.read()}"
+                    )
+                if time.perf_counter() - start > timeout:
+                    raise ValueError(f"no first step within --timeout={timeout:g} s")
+                time.sleep(0.05)
+            return time.perf_counter() - start
+        finally:
+            proc.kill()
+            proc.wait()
+
+
+@script("bench_startup")
+def main(argv=None) -> int:
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--config", type=Path, default=ROOT / "tuning" / "configs" / "hardware.toml"
+    )
+    parser.add_argument("--trials", type=int, default=3, help="cold and warm trials each")
+    parser.add_argument("--timeout", type=float, default=600.0, help="per trial (s)")
+    parser.add_argument("--json", type=Path, default=None, help="write the results here")
+    args = parser.parse_args(argv)
+    if args.trials < 1:
+        raise ValueError(f"--trials={args.trials} must be at least 1")
+    if not args.config.is_file():
+        raise ValueError(f"--config={str(args.config)!r} is not a file")
+    times = {"cold": [], "warm": []}
+    with tempfile.TemporaryDirectory() as caches:
+        for i in range(args.trials):
+            cache = Path(caches) / f"cold{i}"
+            times["cold"].append(first_step_seconds(args.config, cache, args.timeout))
+            print(f"cold trial {i + 1}: {times['cold'][-1]:.1f} s", flush=True)
+        for i in range(args.trials):  # the last cold trial's folder, now warm
+            times["warm"].append(first_step_seconds(args.config, cache, args.timeout))
+            print(f"warm trial {i + 1}: {times['warm'][-1]:.1f} s", flush=True)
+    cold, warm = (statistics.median(times[k]) for k in ("cold", "warm"))
+    print("\n| cache | median to first step (s) | trials |\n|---|---|---|")
+    print(f"| cold | {cold:.1f} | {args.trials} |\n| warm | {warm:.1f} | {args.trials} |")
+    print(f"warm / cold = {warm / cold:.2f}")
+    if args.json is not None:
+        result = {
+            "config": str(
+                args.config.relative_to(ROOT) if args.config.is_relative_to(ROOT) else args.config
+            ),
+            "seconds": times,
+            "median_cold_s": cold,
+            "median_warm_s": warm,
+            "ratio": warm / cold,
+            "provenance": provenance(),
+        }
+        atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
