@@ -39,7 +39,7 @@ import sys
 import time
 from pathlib import Path
 
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 
 ROOT = Path(__file__).resolve().parents[1]
 MODES = {
@@ -125,7 +125,9 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--checkpoint-every", type=int, default=None, help="periods per checkpointed block"
     )
-    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results_gradient.json")
+    parser.add_argument(
+        "--out", type=path_arg, default=ROOT / "benchmarks" / "results_gradient.json"
+    )
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker is not None:

@@ -30,7 +30,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tuning"))
@@ -89,7 +89,7 @@ def main(argv=None) -> int:
     parser.add_argument("--t-final", type=float, default=20.0)
     parser.add_argument("--n-train", type=int, default=16)
     parser.add_argument(
-        "--out", type=Path, default=ROOT / "benchmarks" / "results_memory_dimension.json"
+        "--out", type=path_arg, default=ROOT / "benchmarks" / "results_memory_dimension.json"
     )
     parser.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)

@@ -39,7 +39,7 @@ import sys
 import time
 from pathlib import Path
 
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -226,7 +226,7 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--default-only", action="store_true", help="only the default-process comparison"
     )
-    parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--out", type=path_arg, default=None)
     parser.add_argument("--worker", nargs="*", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 

@@ -30,7 +30,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 
 ROOT = Path(__file__).resolve().parents[1]
 KINDS = ("pad", "concatenate", "copy", "reduce", "dynamic", "select", "dot", "exponential")
@@ -91,7 +91,7 @@ def main(argv=None) -> int:
     parser.add_argument("--runs", type=int, default=16)
     parser.add_argument("--t-final", type=float, default=0.5)
     parser.add_argument(
-        "--out", type=Path, default=ROOT / "benchmarks" / "results_gradient_profile.json"
+        "--out", type=path_arg, default=ROOT / "benchmarks" / "results_gradient_profile.json"
     )
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)

@@ -20,13 +20,13 @@ import heli_jax as hj  # noqa: E402
 from examples.coulomb_plant import COULOMB  # noqa: E402
 from examples.pid_controller import PID, PIDGains  # noqa: E402
 from heli_jax.metrics import trajectory_metrics  # noqa: E402
-from heli_jax.scripting import ArgumentParser, script  # noqa: E402
+from heli_jax.scripting import ArgumentParser, path_arg, script  # noqa: E402
 
 
 @script("run_user_models")
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=None, help="output folder (optional)")
+    parser.add_argument("--out", type=path_arg, default=None, help="output folder (optional)")
     args = parser.parse_args(argv)
 
     gains = PIDGains()

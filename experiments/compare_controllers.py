@@ -18,14 +18,13 @@ Writes ``comparison.md`` (table), ``comparison.json``, ``compare_ideal.png``,
 """
 
 import json
-from pathlib import Path
 
 import heli_jax as hj
 from heli_jax.controllers import CONTROLLERS
 from heli_jax.outputs import atomic_write_text, write_metadata
 from heli_jax.plotting import plot_controller_comparison, save_figure
 from heli_jax.report import study_statistics
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 
 SETTINGS = {
     "ideal": "ideal sensing, 1 kHz, 24 V",
@@ -48,7 +47,7 @@ def _mrad(stats, level):
 @script("compare_controllers", resume_hint="resume with --resume")
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=path_arg, required=True)
     parser.add_argument("--runs", type=int, default=256)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--t-final", type=float, default=20.0)

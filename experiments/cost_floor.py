@@ -54,7 +54,7 @@ from heli_jax.objective import run_cost, tail_size
 from heli_jax.outputs import atomic_write_text, claim_output, save_npz, write_metadata
 from heli_jax.plotting import save_figure
 from heli_jax.protocols import DEFAULT_BOUND
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 from heli_jax.tuning import load_tune_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -196,7 +196,7 @@ def baseline_inputs(gains, cfg, scen):
 @script("cost_floor", resume_hint="run again to resume")
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=path_arg, required=True)
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
     parser.add_argument("--gains", nargs="*", default=list(DEFAULT_GAINS))
     parser.add_argument("--runs", type=int, default=4096)

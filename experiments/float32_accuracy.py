@@ -11,14 +11,13 @@ change status and the relative difference of their RMS errors.
 """
 
 import json
-from pathlib import Path
 
 import numpy as np
 
 import heli_jax as hj
 from heli_jax.controllers import PAPER_CONTROLLERS
 from heli_jax.outputs import atomic_write_text, write_metadata
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 
 
 def compare(controller: str = "proposed", t_final: float = 20.0) -> dict:
@@ -73,7 +72,7 @@ def compare_monte_carlo(n_runs: int, u_max, t_final: float) -> dict:
 @script("float32_accuracy")
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=path_arg, required=True)
     parser.add_argument("--t-final", type=float, default=20.0)
     parser.add_argument("--mc-runs", type=int, default=0)
     args = parser.parse_args(argv)

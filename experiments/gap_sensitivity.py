@@ -10,14 +10,13 @@ ratio of the steady RMS error.
 """
 
 import json
-from pathlib import Path
 
 import numpy as np
 
 import heli_jax as hj
 from heli_jax.metrics import trajectory_metrics
 from heli_jax.outputs import atomic_write_text, write_metadata
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 
 SWEEPS = {
     "b1": (0.01, 0.1, 1.0),
@@ -29,7 +28,7 @@ SWEEPS = {
 @script("gap_sensitivity")
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=path_arg, required=True)
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     write_metadata(args.out, {"experiment": "gap_sensitivity", "sweeps": SWEEPS})

@@ -42,7 +42,7 @@ from heli_jax.lyapunov import GROWTH_LIMIT, RECORD_EVERY
 from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
 from heli_jax.plotting import plot_lyapunov, save_figure
 from heli_jax.rollout import output_bound
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 from heli_jax.uncertainty import sample_scenarios, scenario_noise_keys
 
 ROBUST_GAINS = Path(__file__).resolve().parents[1] / "tuning" / "results" / "robust_gains.json"
@@ -182,7 +182,7 @@ def _markdown(stats: dict, walls: dict, args, cfgs: dict) -> str:
 
 def _parser() -> ArgumentParser:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=path_arg, required=True)
     parser.add_argument("--n", type=int, default=32, help="scenarios per gains set (>= 1)")
     parser.add_argument("--seed", type=int, default=0, help="scenario seed (>= 0)")
     parser.add_argument(

@@ -38,7 +38,6 @@ import dataclasses
 import io
 import json
 import time
-from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -56,7 +55,7 @@ from heli_jax.plant import (
 from heli_jax.plotting import plt, save_figure  # plotting selects the Agg backend
 from heli_jax.report import study_statistics
 from heli_jax.rollout import output_bound
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 
 CONTROLLERS = ("proposed", "lqr")
 LABELS = {"proposed": "proposed (paper's gains)", "lqr": "LQR+I"}
@@ -241,7 +240,7 @@ def plot_rotor_lag(rows, title: str):
 
 def _parser() -> ArgumentParser:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=path_arg, required=True)
     parser.add_argument("--runs", type=int, default=256)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--t-final", type=float, default=20.0)

@@ -33,7 +33,7 @@ from pathlib import Path
 import heli_jax as hj
 from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
 from heli_jax.rollout import output_bound
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 from heli_jax.tuning import load_tune_config
 from heli_jax.tuning.report import validation_statistics
 
@@ -61,7 +61,7 @@ def with_hardware(config, **changes):
 @script("sensing_ablation", resume_hint="run again to resume")
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=path_arg, required=True)
     parser.add_argument("--runs", type=int, default=512)
     parser.add_argument("--seed", type=int, default=2027)
     parser.add_argument("--config", type=Path, default=TUNING / "configs" / "hardware.toml")

@@ -20,7 +20,7 @@ import numpy as np
 
 from heli_jax.config import PRESETS, SimConfig, preset
 from heli_jax.controllers import CONTROLLERS, default_gains
-from heli_jax.scripting import ArgumentParser, run
+from heli_jax.scripting import ArgumentParser, path_arg, run
 
 __all__ = ["main"]
 
@@ -106,7 +106,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=ArgumentParser)
 
     def common(p):
-        p.add_argument("--out", required=True, type=Path, help="output folder (created)")
+        p.add_argument("--out", required=True, type=path_arg, help="output folder (created)")
         p.add_argument("--t-final", type=float, default=20.0, help="horizon in s (default 20)")
         p.add_argument(
             "--dt", type=float, default=None, help="control period in s (default: the preset's)"
@@ -216,7 +216,7 @@ def _parser() -> argparse.ArgumentParser:
 
     tune = sub.add_parser("tune", help="robust gain tuning by gradient through the simulator")
     tune.add_argument("--config", required=True, type=Path, help="tuning TOML file")
-    tune.add_argument("--out", required=True, type=Path, help="output folder (created)")
+    tune.add_argument("--out", required=True, type=path_arg, help="output folder (created)")
     tune.add_argument("--resume", action="store_true", help="continue an interrupted tuning run")
     tune.add_argument("--quiet", action="store_true", help="no progress lines")
     return parser

@@ -47,26 +47,28 @@ def enable() -> Path | None:
     """Turn JAX's persistent compilation cache on in ``cache_folder()`` (created).
 
     Returns:
-      The folder, or ``None`` when ``HELI_JAX_CACHE`` turns the cache off.
+      The folder, or ``None`` when ``HELI_JAX_CACHE`` turns the cache off, or when the
+      default folder (no ``HELI_JAX_CACHE``) cannot be created or written: the program
+      then runs without the cache.
 
     Raises:
-      ValueError: naming ``HELI_JAX_CACHE`` and the folder, when it cannot be created or
-        written.
+      ValueError: naming ``HELI_JAX_CACHE`` and the folder, when the folder it names
+        cannot be created or written.
     """
     folder = cache_folder()
     if folder is None:
         return None
+    chosen = bool(os.environ.get(CACHE_ENV, "").strip())
     try:
         folder.mkdir(parents=True, exist_ok=True)
+        problem = None if os.access(folder, os.W_OK | os.X_OK) else "it is not writable"
     except OSError as err:
+        problem = f"it cannot be created ({err.strerror or err})"
+    if problem is not None:
+        if not chosen:  # the default folder (a read-only home): run without the cache
+            return None
         raise ValueError(
-            f"{CACHE_ENV}={str(folder)!r}: cannot create the compilation cache folder "
-            f"({err.strerror or err}); set {CACHE_ENV} to another folder or to 'off'"
-        ) from None
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise ValueError(
-            f"{CACHE_ENV}={str(folder)!r}: the compilation cache folder is not writable; "
-            f"set {CACHE_ENV} to another folder or to 'off'"
+            f"{CACHE_ENV}={str(folder)!r}: {problem}; set {CACHE_ENV} to another folder or to 'off'"
         )
     import jax
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import os
 
 import matplotlib
@@ -32,9 +33,18 @@ _AXES = (("pitch", r"\theta", "11"), ("yaw", r"\phi", "12"))
 
 
 def save_figure(fig, path: str | os.PathLike) -> None:
-    """Save and close a figure (PNG, 150 dpi)."""
-    fig.savefig(path, dpi=150, bbox_inches="tight")
-    plt.close(fig)
+    """Save and close a figure (150 dpi, in the format its suffix names, PNG by default),
+    atomically like every other output (``outputs.atomic_write_bytes``): a process killed
+    while the figure is written leaves the previous file or none, never a torn one."""
+    from heli_jax.outputs import atomic_write_bytes
+
+    suffix = os.path.splitext(os.fspath(path))[1].lstrip(".").lower() or "png"
+    buffer = io.BytesIO()
+    try:
+        fig.savefig(buffer, format=suffix, dpi=150, bbox_inches="tight")
+    finally:
+        plt.close(fig)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def plot_hysteresis_loop(u, loops: dict, title: str):

@@ -26,8 +26,9 @@ import functools
 import os
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
-__all__ = ["ArgumentParser", "ERRORS", "one_line", "run", "script"]
+__all__ = ["ArgumentParser", "ERRORS", "one_line", "path_arg", "run", "script"]
 
 ERRORS = (ValueError, argparse.ArgumentTypeError, OverflowError, OSError, MemoryError)
 """The exceptions a program answers with one line and exit status 2."""
@@ -38,6 +39,14 @@ class ArgumentParser(argparse.ArgumentParser):
 
     def error(self, message):
         raise ValueError(message)
+
+
+def path_arg(text: str) -> Path:
+    """argparse ``type`` of a file or folder option (``--out``): a ``Path``, refusing an
+    empty name (``Path("")`` is the working directory, which nobody means by it)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is empty; give a file or folder name")
+    return Path(text)
 
 
 def one_line(err: BaseException) -> str:

@@ -63,3 +63,43 @@ def test_a_shared_program_computes_with_its_own_constants(config):
     fresh = float(Objective(changed).value(theta, 0, indices)[0])
     assert value == fresh
     assert value != float(shared.value(theta, 0, indices)[0])
+
+
+def test_the_cache_folder_follows_the_environment(monkeypatch, tmp_path):
+    from heli_jax import compilation_cache as cc
+
+    monkeypatch.delenv(cc.CACHE_ENV, raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cc.cache_folder() == tmp_path / "xdg" / "heli_jax" / "jax"
+    for off in ("off", "OFF", "0", "none", "false", "no"):
+        monkeypatch.setenv(cc.CACHE_ENV, off)
+        assert cc.cache_folder() is None and cc.enable() is None
+    monkeypatch.setenv(cc.CACHE_ENV, str(tmp_path / "mine"))
+    assert cc.cache_folder() == tmp_path / "mine"
+
+
+def test_an_unusable_cache_folder_is_an_error_only_when_chosen(monkeypatch, tmp_path):
+    from heli_jax import compilation_cache as cc
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    monkeypatch.setenv(cc.CACHE_ENV, str(blocker / "cache"))
+    with pytest.raises(ValueError, match=r"^HELI_JAX_CACHE='.*file/cache': it cannot be created"):
+        cc.enable()
+    monkeypatch.delenv(cc.CACHE_ENV)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(blocker))  # the default folder, under a file
+    assert cc.enable() is None
+
+
+def test_a_bad_cache_folder_is_one_line_before_any_work(monkeypatch, tmp_path, capsys):
+    from heli_jax import compilation_cache as cc
+    from heli_jax.cli import main
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    monkeypatch.setenv(cc.CACHE_ENV, str(blocker / "cache"))
+    out = tmp_path / "sim"
+    assert main(["simulate", "--out", str(out), "--t-final", "0.01"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("heli-jax: error: HELI_JAX_CACHE=") and err.count("\n") == 1
+    assert not out.exists()

@@ -154,3 +154,24 @@ def test_run_as_a_program_an_unknown_option_exits_2(path, isolated, capsys, monk
     assert _one_line(err).startswith(f"{_program(path)}: error: ")
     assert out == ""
     assert list(isolated.iterdir()) == []
+
+
+_OUT_OPTION = re.compile(r'add_argument\(\s*"--out"')
+WITH_OUT = [p for p in SCRIPTS if _OUT_OPTION.search(p.read_text()) or _forwards(p)]
+
+
+@pytest.mark.parametrize("path", WITH_OUT, ids=[str(p.relative_to(ROOT)) for p in WITH_OUT])
+def test_an_empty_out_is_refused_in_one_line(path, isolated, capsys, monkeypatch):
+    """``--out ""`` named the working directory (``Path("")``) and wrote into it."""
+    assert _call(path, ["--out", ""], monkeypatch) == 2
+    out, err = capsys.readouterr()
+    assert "--out" in _one_line(err) and "empty" in err
+    assert out == "" and list(isolated.iterdir()) == []
+
+
+def test_the_cli_refuses_an_empty_out(isolated, capsys):
+    for command in (["simulate"], ["paper"], ["montecarlo"], ["tune", "--config", "x.toml"]):
+        assert heli_jax.cli.main([*command, "--out", ""]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("heli-jax: error: argument --out: '' is empty"), err
+    assert list(isolated.iterdir()) == []

@@ -115,7 +115,7 @@ from heli_jax.objective import describe
 from heli_jax.outputs import atomic_write_text, check_out_dir, write_metadata
 from heli_jax.plotting import save_figure
 from heli_jax.progress import Progress, note
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 from heli_jax.tuning import Objective, load_tune_config, tune
 
 ROOT = Path(__file__).resolve().parent
@@ -1081,7 +1081,7 @@ def _seconds_or_none(text: str):
 @script("compare_tuners")
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=path_arg, required=True)
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
     parser.add_argument(
         "--tuners", nargs="+", default=None, help=f"default: {' '.join(DEFAULT_TUNERS)}"

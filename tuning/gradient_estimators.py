@@ -25,7 +25,7 @@ from pathlib import Path
 import heli_jax as hj
 from heli_jax.outputs import atomic_write_text, write_metadata
 from heli_jax.plotting import save_figure
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 from heli_jax.tuning import load_tune_config, tune
 
 ROOT = Path(__file__).resolve().parent
@@ -49,7 +49,7 @@ ESTIMATORS = {
 @script("gradient_estimators")
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=path_arg, required=True)
     parser.add_argument("--config", type=Path, default=ROOT / "configs" / "robust_truncated.toml")
     parser.add_argument(
         "--only", default=None, help="estimator names separated by ';' (default: all)"

@@ -105,7 +105,7 @@ from heli_jax.gains_io import save_gains  # noqa: E402
 from heli_jax.outputs import atomic_write_text, check_out_dir, to_jsonable, write_metadata  # noqa: E402
 from heli_jax.plotting import save_figure  # noqa: E402
 from heli_jax.progress import note  # noqa: E402
-from heli_jax.scripting import ArgumentParser, script  # noqa: E402
+from heli_jax.scripting import ArgumentParser, path_arg, script  # noqa: E402
 from heli_jax.tuning import Objective, Parametrisation, load_tune_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent
@@ -496,7 +496,7 @@ def _check(args):
 @script("ladder", resume_hint="resume with --resume")
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=path_arg, required=True)
     parser.add_argument("--rungs", type=int, nargs="+", default=list(RUNGS))
     parser.add_argument("--problems", nargs="+", default=list(PROBLEMS))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])

@@ -37,7 +37,7 @@ import numpy as np
 from heli_jax.gains_io import save_gains
 from heli_jax.objective import aggregate
 from heli_jax.outputs import atomic_write_bytes, atomic_write_text, write_metadata
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 from heli_jax.tuning import Objective, Parametrisation, load_tune_config
 
 ROOT = Path(__file__).resolve().parent
@@ -77,7 +77,7 @@ def probe_objective(objective: Objective, param, seed: int, indices, penalty: fl
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", type=Path, default=ROOT / "configs" / "robust.toml")
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=path_arg, required=True)
     parser.add_argument("--runs", type=int, default=64, help="training scenarios")
     parser.add_argument("--t-final", type=float, default=None, help="horizon (s) for quick checks")
     parser.add_argument("--generations", type=int, default=20)

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 import heli_jax as hj
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 from heli_jax.tuning import load_tune_config
 from heli_jax.tuning.validation import Check, GainSet, Report, axes, validate
 
@@ -45,7 +45,7 @@ def main(argv) -> int:
     parser.add_argument("--config", type=Path, default=ROOT / "configs" / "robust.toml")
     parser.add_argument("--runs", type=int, default=4096)
     parser.add_argument("--seed", type=int, default=2026)
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=path_arg, required=True)
     parser.add_argument("--dtype", default=None, choices=["float64", "float32"])
     parser.add_argument("--baseline", type=Path, default=None, help="baseline gains (JSON)")
     parser.add_argument("--cvar-ratio", type=float, default=0.5)

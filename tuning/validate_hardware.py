@@ -41,7 +41,7 @@ import numpy as np
 import heli_jax as hj
 from heli_jax.lyapunov import GROWTH_LIMIT
 from heli_jax.outputs import atomic_write_text
-from heli_jax.scripting import ArgumentParser, script
+from heli_jax.scripting import ArgumentParser, path_arg, script
 from heli_jax.tuning import Objective, load_tune_config
 from heli_jax.tuning.validation import Check, GainSet, Report, axes, validate
 
@@ -119,7 +119,7 @@ def main(argv) -> int:
     parser.add_argument("--runs", type=int, default=4096)
     parser.add_argument("--chaos-runs", type=int, default=512)
     parser.add_argument("--seed", type=int, default=2026)
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=path_arg, required=True)
     parser.add_argument("--t-final", type=float, default=None, help="override the horizon (s)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
