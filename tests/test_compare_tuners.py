@@ -458,9 +458,13 @@ def test_main_writes_the_comparison(tmp_path):
     meta = json.loads((out / "metadata.json").read_text())
     wall = meta["config"]["budget_wall_s"]  # default: the gradient tuner's wall time
     assert wall == pytest.approx(float(by["smoothing", 0][-1]["wall_s"]))
-    for mine in by.values():
+    for (tuner, _), mine in by.items():
         assert mine and int(mine[-1]["run_steps"]) <= 2244
-        assert all(float(r["wall_s"]) < wall for r in mine[:-1])  # started before the budget
+        # the wall budget ends a run at its first unit (a step, or a whole generation of 11,
+        # evaluated in one call) that finishes past it; a record's wall_s is its unit's end
+        unit = 11 if tuner in ("evosax_cmaes", "pycma_cmaes") else 1
+        late = [r for r in mine if float(r["wall_s"]) >= wall]
+        assert len(late) <= unit and mine[len(mine) - len(late) :] == late
     assert len(by["evosax_cmaes", 0]) in (11, 22)  # whole generations only
     results = meta["results"]
     initial = meta["initial"]["training"]
