@@ -24,7 +24,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["CACHE_ENV", "Compilations", "cache_folder", "enable"]
+__all__ = ["CACHE_ENV", "Compilations", "cache_folder", "enable", "use"]
 
 CACHE_ENV = "HELI_JAX_CACHE"
 """Environment variable: the cache folder, or ``off``."""
@@ -70,12 +70,18 @@ def enable() -> Path | None:
         raise ValueError(
             f"{CACHE_ENV}={str(folder)!r}: {problem}; set {CACHE_ENV} to another folder or to 'off'"
         )
+    use(folder)
+    return folder
+
+
+def use(folder: str | os.PathLike) -> None:
+    """Keep every compiled program, whatever its compile time, in JAX's persistent cache in
+    ``folder`` (an existing, writable folder: ``enable`` checks the one it chooses)."""
     import jax
 
-    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_compilation_cache_dir", os.fspath(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    return folder
 
 
 class Compilations:

@@ -97,6 +97,14 @@ def _one_line(text: str) -> str:
     return text[:-1]
 
 
+def _only_line(capsys, folder: Path) -> str:
+    """The one stderr line of a refused run, which printed nothing on stdout and wrote
+    nothing in ``folder``."""
+    out, err = capsys.readouterr()
+    assert out == "" and list(folder.iterdir()) == []
+    return _one_line(err)
+
+
 def test_the_scripts_are_found():
     names = {f"{p.parent.name}/{p.stem}" for p in SCRIPTS}
     assert {
@@ -114,10 +122,7 @@ def test_the_scripts_are_found():
 @pytest.mark.parametrize("path", SCRIPTS, ids=IDS)
 def test_an_unknown_option_is_one_line_and_exit_2(path, isolated, capsys, monkeypatch):
     assert _call(path, ["--no-such-option"], monkeypatch) == 2
-    out, err = capsys.readouterr()
-    assert _one_line(err).startswith(f"{_program(path)}: error: ")
-    assert out == ""
-    assert list(isolated.iterdir()) == []
+    assert _only_line(capsys, isolated).startswith(f"{_program(path)}: error: ")
 
 
 @pytest.mark.parametrize("path", SCRIPTS, ids=IDS)
@@ -127,10 +132,7 @@ def test_an_interrupt_is_one_line_and_exit_130(path, isolated, capsys, monkeypat
 
     monkeypatch.setattr(heli_jax.scripting.ArgumentParser, "parse_args", interrupted)
     assert _call(path, [], monkeypatch) == 130
-    out, err = capsys.readouterr()
-    assert _one_line(err).startswith(f"{_program(path)}: interrupted")
-    assert out == ""
-    assert list(isolated.iterdir()) == []
+    assert _only_line(capsys, isolated).startswith(f"{_program(path)}: interrupted")
 
 
 @pytest.mark.parametrize("path", SCRIPTS, ids=IDS)
@@ -150,10 +152,7 @@ def test_the_script_runs_through_heli_jax_scripting(path, isolated, monkeypatch)
 @pytest.mark.parametrize("path", SCRIPTS, ids=IDS)
 def test_run_as_a_program_an_unknown_option_exits_2(path, isolated, capsys, monkeypatch):
     assert _run_as_main(path, ["--no-such-option"], monkeypatch) == 2
-    out, err = capsys.readouterr()
-    assert _one_line(err).startswith(f"{_program(path)}: error: ")
-    assert out == ""
-    assert list(isolated.iterdir()) == []
+    assert _only_line(capsys, isolated).startswith(f"{_program(path)}: error: ")
 
 
 _OUT_OPTION = re.compile(r'add_argument\(\s*"--out"')
@@ -164,9 +163,8 @@ WITH_OUT = [p for p in SCRIPTS if _OUT_OPTION.search(p.read_text()) or _forwards
 def test_an_empty_out_is_refused_in_one_line(path, isolated, capsys, monkeypatch):
     """``--out ""`` named the working directory (``Path("")``) and wrote into it."""
     assert _call(path, ["--out", ""], monkeypatch) == 2
-    out, err = capsys.readouterr()
-    assert "--out" in _one_line(err) and "empty" in err
-    assert out == "" and list(isolated.iterdir()) == []
+    line = _only_line(capsys, isolated)
+    assert "--out" in line and "empty" in line
 
 
 def test_the_cli_refuses_an_empty_out(isolated, capsys):

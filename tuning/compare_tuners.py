@@ -109,6 +109,7 @@ import numpy as np
 import optax
 
 import heli_jax as hj
+from heli_jax import compilation_cache
 from heli_jax.gains_io import save_gains
 from heli_jax.lyapunov import GROWTH_LIMIT
 from heli_jax.objective import describe
@@ -1068,9 +1069,7 @@ def use_compilation_cache(folder: Path) -> None:
     of compiling."""
     check_out_dir(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", str(folder))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    compilation_cache.use(folder)
 
 
 def _seconds_or_none(text: str):
