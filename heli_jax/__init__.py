@@ -43,13 +43,28 @@ from heli_jax.rbf import rbf_activation, rbf_centres, rbf_sq_distance  # noqa: E
 from heli_jax.reference import SetpointReference, SineReference  # noqa: E402
 from heli_jax.robustness import robustness_study  # noqa: E402
 from heli_jax.rollout import STATUS, Trajectory, simulate  # noqa: E402
-from heli_jax.tuning import Parametrisation, TuneConfig, load_tune_config, tune  # noqa: E402
+from heli_jax.tuning import (  # noqa: E402
+    STRATEGIES,
+    Budget,
+    Parametrisation,
+    Problem,
+    Strategy,
+    TuneConfig,
+    load_tune_config,
+    minimise,
+    tune,
+)
 from heli_jax.uncertainty import Dist, Scenarios, Uncertainty, sample_scenarios  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = [
     "tune",
+    "minimise",
+    "Problem",
+    "Strategy",
+    "STRATEGIES",
+    "Budget",
     "load_tune_config",
     "TuneConfig",
     "Parametrisation",

@@ -227,10 +227,23 @@ def load_object(spec, kind: type, builtins: dict, field: str):
         )
     if spec in builtins:
         return builtins[spec]
+    value = import_attribute(spec, field, list(builtins))
+    if not isinstance(value, kind):
+        raise ValueError(f"{field}={spec!r}: it is a {type(value).__name__}, not a {what}")
+    return value
+
+
+def import_attribute(spec: str, field: str, builtins: list):
+    """The module-level attribute that ``"package.module:attribute"`` names.
+
+    Raises:
+      ValueError: naming ``field`` and ``spec``: not of that form (an unknown name:
+        ``builtins`` listed), a module that cannot be imported, a missing attribute.
+    """
     module_name, sep, attribute = spec.partition(":")
     if not sep or not module_name or not attribute:
         raise ValueError(
-            f"{field}={spec!r} is unknown; choose one of {list(builtins)} or give "
+            f"{field}={spec!r} is unknown; choose one of {builtins} or give "
             "'package.module:attribute'"
         )
     try:
@@ -238,9 +251,6 @@ def load_object(spec, kind: type, builtins: dict, field: str):
     except ImportError as err:
         raise ValueError(f"{field}={spec!r}: cannot import {module_name!r} ({err})") from None
     value = getattr(module, attribute, None)
-    if not isinstance(value, kind):
-        raise ValueError(
-            f"{field}={spec!r}: {module_name}.{attribute} is "
-            + ("missing" if value is None else f"a {type(value).__name__}, not a {what}")
-        )
+    if value is None:
+        raise ValueError(f"{field}={spec!r}: {module_name}.{attribute} is missing")
     return value

@@ -40,19 +40,34 @@ Submodules: ``config`` (``TuneConfig``, ``load_tune_config``), ``parametrisation
 
 from heli_jax.tuning.config import TuneConfig, load_tune_config
 from heli_jax.tuning.estimators import (
+    ESTIMATORS,
+    Estimator,
     Objective,
+    blend,
     combine_run_gradients,
+    forward,
+    reverse,
     smoothed_run_gradients,
+    smoothing,
     smoothing_directions,
 )
 from heli_jax.tuning.loop import TuneResult, tune
+from heli_jax.tuning.minimise import Budget, Minimised, Report, minimise
 from heli_jax.tuning.parametrisation import (
     DEFAULT_TUNABLE,
     POSITIVITY,  # noqa: F401 (public, not in __all__)
     Parametrisation,
     tunable,
 )
+from heli_jax.tuning.problem import Problem
 from heli_jax.tuning.report import tuning_report
+from heli_jax.tuning.strategies import (
+    STRATEGIES,
+    Strategy,
+    from_optax,
+    informative,
+    make_strategy,
+)
 
 __all__ = [
     "tunable",
@@ -62,6 +77,22 @@ __all__ = [
     "TuneResult",
     "load_tune_config",
     "Objective",
+    "Estimator",
+    "ESTIMATORS",
+    "reverse",
+    "forward",
+    "smoothing",
+    "blend",
+    "Problem",
+    "Strategy",
+    "STRATEGIES",
+    "from_optax",
+    "informative",
+    "make_strategy",
+    "Budget",
+    "Report",
+    "Minimised",
+    "minimise",
     "combine_run_gradients",
     "smoothed_run_gradients",
     "smoothing_directions",

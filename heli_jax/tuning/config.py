@@ -31,7 +31,6 @@ from heli_jax.rollout import prepare_inputs
 from heli_jax.tuning.parametrisation import Parametrisation
 from heli_jax.uncertainty import Uncertainty
 
-_OPTIMISERS = ("adam", "sgd")
 _SCHEDULES = ("constant", "cosine")
 _MODES = ("reverse", "forward", "smoothing", "blend")
 _PATHWISE = ("reverse", "blend")  # modes that run reverse mode (checkpointed, truncatable)
@@ -50,9 +49,18 @@ class TuneConfig:
         ``Parametrisation(controller=sim.controller)``); its controller must be
         ``sim.controller``.
       weights: per-run cost and aggregate.
-      steps: optimiser iterations.
-      optimiser: ``"adam"`` or ``"sgd"`` (momentum 0.9).
-      learning_rate: peak step size in theta (for ``"log"``, 0.05 ~ 5% per step).
+      steps: strategy steps (iterations or generations).
+      optimiser: the tuning strategy: a name in ``heli_jax.STRATEGIES`` (``"adam"``,
+        ``"sgd"``, ``"lbfgs"``, ``"switch"``, ``"cmaes"``, ...), ``"package.module:attribute"``
+        (a user's ``Strategy`` or a function of options returning one), or a ``Strategy``.
+      strategy_options: the strategy's options (keyword arguments of its ``STRATEGIES``
+        function, e.g. ``{"sigma": 0.3}`` for ``"cmaes"``), a dict or ``(name, value)`` pairs.
+      budget_run_steps: stop once the simulated run-steps would pass this (None: no limit;
+        ``heli_jax.tuning.Budget``).
+      budget_wall_s: stop once the strategy's steps have taken this many seconds (None: no
+        limit; validation excluded).
+      learning_rate: peak step size in theta of ``"adam"`` and ``"sgd"`` (and Guided ES's
+        mean) (for ``"log"``, 0.05 ~ 5% per step).
       schedule: ``"constant"`` or ``"cosine"`` (decay to 10% over ``steps``).
       clip_norm: global-norm clip of the aggregated gradient (None: none).
       grad_mode: ``"smoothing"`` (default: the gradient of the Gaussian-smoothed objective
@@ -86,9 +94,9 @@ class TuneConfig:
       n_train: scenarios per iteration.
       fresh: draw new training scenarios each iteration (else one fixed sample).
       seed: training seed; validation_seed: the held-out scenarios' seed (must differ).
-      direction_seed: seed of the perturbation directions of the ``"smoothing"`` and
-        ``"blend"`` estimators (None: ``seed``), to repeat a run with other directions on
-        the same scenarios.
+      direction_seed: seed of the tuner's own randomness, the perturbation directions of
+        the ``"smoothing"`` and ``"blend"`` estimators and a strategy's samples (None:
+        ``seed``), to repeat a run with other randomness on the same scenarios.
       n_validation: held-out scenarios; validate_every: iterations between validations.
     """
 
@@ -98,7 +106,10 @@ class TuneConfig:
     parametrisation: Parametrisation | None = None
     weights: CostWeights = CostWeights()
     steps: int = 60
-    optimiser: str = "adam"
+    optimiser: object = "adam"
+    strategy_options: tuple = ()
+    budget_run_steps: int | None = None
+    budget_wall_s: float | None = None
     learning_rate: float = 0.05
     schedule: str = "constant"
     clip_norm: float | None = None
@@ -162,7 +173,22 @@ class TuneConfig:
                 f"validation_seed={self.validation_seed} equals seed: validation scenarios "
                 "must be held out"
             )
-        _choice("optimiser", self.optimiser, _OPTIMISERS)
+        options = self.strategy_options
+        if isinstance(options, dict):
+            options = tuple(sorted(options.items()))
+            object.__setattr__(self, "strategy_options", options)
+        if not (
+            isinstance(options, tuple)
+            and all(isinstance(p, tuple) and len(p) == 2 and isinstance(p[0], str) for p in options)
+        ):
+            raise ValueError(
+                f"strategy_options={show_value(options)} must be a dict of option values"
+            )
+        if self.budget_run_steps is not None:
+            _positive_int("budget_run_steps", self.budget_run_steps)
+        if self.budget_wall_s is not None:
+            _positive_float("budget_wall_s", self.budget_wall_s)
+        self.strategy()  # a known strategy with options it takes
         _choice("schedule", self.schedule, _SCHEDULES)
         _choice("grad_mode", self.grad_mode, _MODES)
         _positive_float("learning_rate", self.learning_rate)
@@ -206,6 +232,26 @@ class TuneConfig:
             filled = np.where(value == 0, cutoff, value)
             object.__setattr__(self, "initial", self.initial._replace(rate_cutoff=filled))
 
+    def strategy(self):
+        """The ``Strategy`` of ``optimiser`` with ``strategy_options``
+        (``strategies.make_strategy``).
+
+        Raises:
+          ValueError: an unknown strategy or option (named as the ``optimiser`` field).
+        """
+        from heli_jax.tuning.strategies import make_strategy
+
+        try:
+            return make_strategy(self.optimiser, dict(self.strategy_options))
+        except ValueError as err:
+            raise ValueError(f"optimiser: {err}") from None
+
+    def budget(self):
+        """The run's ``Budget``: ``steps``, ``budget_run_steps``, ``budget_wall_s``."""
+        from heli_jax.tuning.minimise import Budget
+
+        return Budget(self.steps, self.budget_run_steps, self.budget_wall_s)
+
     def blocks(self) -> tuple[int | None, int | None]:
         """``(checkpoint_every, truncate_every)`` in periods for ``summary_rollout``; the
         automatic block is ~sqrt(n_steps) periods."""
@@ -241,7 +287,7 @@ _SECTIONS = {
     "initial": None,  # the fields of the controller's gains
     "tunable": {"names", "positivity", "relative", "groups"},
     "cost": {f.name for f in dataclasses.fields(CostWeights)},
-    "optimiser": {"steps", "name", "learning_rate", "schedule", "clip_norm"},
+    "optimiser": None,  # steps, name, learning_rate, schedule, clip_norm, budgets, options
     "gradient": {
         "mode",
         "checkpoint_every",
@@ -263,6 +309,19 @@ _SECTIONS = {
 }
 
 
+_OPTIMISER_KEYS = (
+    "steps",
+    "name",
+    "learning_rate",
+    "schedule",
+    "clip_norm",
+    "budget_run_steps",
+    "budget_wall_s",
+)
+"""``[optimiser]`` keys that are ``TuneConfig`` fields; the others are the strategy's
+options."""
+
+
 def load_tune_config(path: str | os.PathLike) -> TuneConfig:
     """Read a ``TuneConfig`` from TOML (see ``tuning/configs/robust.toml``).
 
@@ -276,7 +335,9 @@ def load_tune_config(path: str | os.PathLike) -> TuneConfig:
     fields, float levels), ``[initial]`` (overrides of the controller's default gains),
     ``[tunable]`` (``names``, ``positivity``, ``relative``, ``groups``), ``[cost]``
     (``CostWeights``),
-    ``[optimiser]`` (``steps``, ``name``, ``learning_rate``, ``schedule``, ``clip_norm``),
+    ``[optimiser]`` (``steps``, ``name`` (the strategy), ``learning_rate``, ``schedule``,
+    ``clip_norm``, ``budget_run_steps``, ``budget_wall_s``, and any other key an option of
+    the strategy, e.g. ``sigma`` of ``"cmaes"``),
     ``[gradient]`` (``mode``, ``checkpoint_every``, ``truncate``, ``per_run_clip``,
     ``smoothing_sigma``, ``grad_group``),
     ``[scenarios]`` (``n_train``, ``fresh``, ``seed``, ``n_validation``,
@@ -344,6 +405,9 @@ def _tune_config_from(doc: dict, where: str) -> TuneConfig:
         weights=CostWeights(**cost),
         steps=opt.get("steps", base.steps),
         optimiser=opt.get("name", base.optimiser),
+        strategy_options={k: v for k, v in opt.items() if k not in _OPTIMISER_KEYS},
+        budget_run_steps=opt.get("budget_run_steps"),
+        budget_wall_s=opt.get("budget_wall_s"),
         learning_rate=opt.get("learning_rate", base.learning_rate),
         schedule=opt.get("schedule", base.schedule),
         clip_norm=opt.get("clip_norm", base.clip_norm),

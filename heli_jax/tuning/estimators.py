@@ -7,6 +7,8 @@ pairs), with ``combine_run_gradients`` (per-run weighting, clipping and dropping
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -18,6 +20,64 @@ from heli_jax.reference import SineReference
 from heli_jax.rollout import output_bound, prepare_inputs
 from heli_jax.tuning.config import TuneConfig
 from heli_jax.uncertainty import sample_scenarios, scenario_noise_keys
+
+
+@dataclasses.dataclass(frozen=True)
+class Estimator:
+    """A gradient estimator of the objective, as a value: the ``TuneConfig`` fields that
+    select it (``grad_mode`` and its options; an option left None keeps the config's).
+
+    Made by ``reverse``, ``forward``, ``smoothing`` and ``blend`` (``ESTIMATORS``); a
+    ``Problem`` built with one estimates with it (``Problem(config, estimator=...)``,
+    ``Problem.with_estimator``).
+    """
+
+    mode: str
+    options: tuple = ()
+    """``(TuneConfig field, value)`` pairs; a None value keeps the config's."""
+    truncate: float | None = None
+    """Reverse mode's truncation window (s), None: the whole horizon; set, not inherited."""
+
+    def configure(self, config: TuneConfig) -> TuneConfig:
+        """``config`` estimating with this estimator.
+
+        Raises:
+          ValueError: a value the config refuses (``TuneConfig``'s message).
+        """
+        changes = {k: v for k, v in self.options if v is not None}
+        return dataclasses.replace(config, grad_mode=self.mode, truncate=self.truncate, **changes)
+
+
+def reverse(truncate=None, checkpoint_every=None) -> Estimator:
+    """Reverse mode through the checkpointed scan, per run: the exact gradient of the
+    horizon (``truncate=None``) or truncated backpropagation over windows of ``truncate``
+    seconds. The truncation is set, not inherited: None is the whole horizon."""
+    return Estimator("reverse", (("checkpoint_every", checkpoint_every),), truncate)
+
+
+def forward() -> Estimator:
+    """Forward mode (one JVP per parameter), per run: the exact gradient."""
+    return Estimator("forward")
+
+
+def smoothing(sigma=None) -> Estimator:
+    """The gradient of the Gaussian-smoothed cost from antithetic pairs of forward runs
+    (``smoothed_run_gradients``), perturbation ``sigma`` (None: the config's
+    ``smoothing_sigma``)."""
+    return Estimator("smoothing", (("smoothing_sigma", sigma),))
+
+
+def blend(sigma=None, confidence=None, truncate=None) -> Estimator:
+    """Per scenario, the reverse-mode gradient at ``theta + sigma eps_j`` and the antithetic
+    estimate of the same pair mixed by their empirical variances
+    (``blend_run_gradients``); None keeps the config's ``smoothing_sigma`` and
+    ``blend_confidence``."""
+    options = (("smoothing_sigma", sigma), ("blend_confidence", confidence))
+    return Estimator("blend", options, truncate)
+
+
+ESTIMATORS = {"reverse": reverse, "forward": forward, "smoothing": smoothing, "blend": blend}
+"""The estimators by name (each a function of its options returning an ``Estimator``)."""
 
 
 def combine_run_gradients(costs, grads: dict, weights: CostWeights, per_run_clip):
@@ -192,8 +252,14 @@ class Objective:
         self._q = output_bound(base)
         self._plant = model if cfg.plant_model is AERO else cfg.plant_model.params
         self._uncertainty = config.uncertainty.for_plant(cfg.plant_model)
-        self._programs = _programs(config, base, model_p, ref_p, self._q)
-        self._value, self._value_and_grad, self._smoothed, self._blended = self._programs
+        self.spec, self._programs = _programs(config, base, model_p, ref_p, self._q)
+        (
+            self._value,
+            self._value_and_grad,
+            self._smoothed,
+            self._blended,
+            self._population,
+        ) = self._programs
 
     def scenarios(self, seed: int, indices):
         """Prepared ``(plant, hysteresis, x0, noise keys)`` of scenarios ``indices`` of ``seed``
@@ -224,6 +290,22 @@ class Objective:
 
     def value(self, theta, seed: int, indices):
         return self._value(theta, *self.scenarios(seed, indices))
+
+    def population(self, thetas, seed: int, indices):
+        """The aggregate at each of k parameter sets ``thetas`` (leaves (k, ...)) on the same
+        scenarios, one compiled call: (k,)."""
+        return self._population(thetas, *self.scenarios(seed, indices))
+
+    def value_function(self):
+        """``(theta, scenarios) -> aggregate``, traceable (``value``'s aggregate with the
+        prepared ``scenarios`` as an argument; see ``population_function``)."""
+        return lambda theta, scenarios: self._value(theta, *scenarios)[0]
+
+    def population_function(self):
+        """``(thetas, scenarios) -> (k,)`` aggregates, traceable (``population`` with the
+        prepared ``scenarios`` as an argument): for a caller's own compiled step that takes
+        the scenarios as an input, so that one compiled program serves every sample."""
+        return lambda thetas, scenarios: self._population(thetas, *scenarios)
 
     def value_and_grad(self, theta, seed: int, indices, step: int = 0, direction_seed=None):
         """See the class docstring; ``direction_seed`` replaces the config's (one compiled
@@ -292,10 +374,11 @@ def _static_spec(config: TuneConfig, *constants) -> tuple:
 
 
 def _programs(config: TuneConfig, base, model_p, ref_p, q):
-    """The jitted ``(value, value_and_grad, smoothed, blended)`` of the objective (see
-    ``Objective``), built once per static spec (``_static_spec``) in a process: a second
-    ``Objective`` (a second ``tune()``) with the same configuration reuses the programs
-    already compiled instead of tracing and compiling them again."""
+    """``(spec, programs)``: the static spec (``_static_spec``) and the jitted ``(value,
+    value_and_grad, smoothed, blended, population)`` of the objective (see ``Objective``),
+    built once per static spec in a process: a second ``Objective`` (a second ``tune()``)
+    with the same configuration reuses the programs already compiled instead of tracing
+    and compiling them again."""
     key = _static_spec(config, base, model_p, ref_p, q)
     programs = _PROGRAM_CACHE.pop(key, None)
     if programs is None:
@@ -303,7 +386,7 @@ def _programs(config: TuneConfig, base, model_p, ref_p, q):
     _PROGRAM_CACHE[key] = programs  # most recent last
     while len(_PROGRAM_CACHE) > _PROGRAM_CACHE_SIZE:
         del _PROGRAM_CACHE[next(iter(_PROGRAM_CACHE))]
-    return programs
+    return key, programs
 
 
 def _build_programs(config: TuneConfig, base, model_p, ref_p, q):
@@ -371,4 +454,7 @@ def _build_programs(config: TuneConfig, base, model_p, ref_p, q):
         total, info = combine_run_gradients(costs, grads, weights, config.per_run_clip)
         return aggregate(costs, weights), total, info
 
-    return tuple(jax.jit(f) for f in (value, value_and_grad, smoothed, blended))
+    def population(thetas, plant, hysteresis, x0, key):
+        return jax.vmap(lambda th: value(th, plant, hysteresis, x0, key)[0])(thetas)
+
+    return tuple(jax.jit(f) for f in (value, value_and_grad, smoothed, blended, population))

@@ -1,7 +1,6 @@
-"""The optimisation loop (the iteration of the ``heli_jax.tuning`` docstring): ``tune``,
-which runs optax on the ``Objective`` with periodic held-out validation, keeps the best
-iterate, writes the run's files (``history.csv``, the state to resume from, the gains)
-and reports progress, and ``TuneResult``, what it returns.
+"""The tuning run: ``tune``, the library's loop (``minimise``) with its callbacks:
+periodic held-out validation keeping the best point, the run's files (``history.csv``,
+the state to resume from, the gains) and progress; and ``TuneResult``, what it returns.
 """
 
 from __future__ import annotations
@@ -11,12 +10,11 @@ import io
 import math
 import os
 import sys
-import time
 from pathlib import Path
 from typing import NamedTuple
 
+import jax
 import numpy as np
-import optax
 
 from heli_jax.gains_io import save_gains
 from heli_jax.outputs import (
@@ -25,10 +23,12 @@ from heli_jax.outputs import (
     to_jsonable,
     write_metadata,
 )
+from heli_jax.progress import note
 from heli_jax.tuning.config import TuneConfig
-from heli_jax.tuning.estimators import Objective
+from heli_jax.tuning.minimise import minimise
 from heli_jax.tuning.parametrisation import Parametrisation
-from heli_jax.tuning.state import _has_state, _load_state, _save_state
+from heli_jax.tuning.problem import Problem
+from heli_jax.tuning.state import Saved, has_state, load_state, save_state
 
 
 class TuneResult(NamedTuple):
@@ -51,19 +51,12 @@ _HISTORY_FIELDS = (
     "n_clipped",
     "n_dropped",
     "alpha",
+    "phase",
+    "evaluations",
     "run_steps",
     "wall_s",
 )
-
-
-def _optimiser(config: TuneConfig):
-    lr = config.learning_rate
-    if config.schedule == "cosine":
-        lr = optax.cosine_decay_schedule(lr, config.steps, alpha=0.1)
-    opt = optax.adam(lr) if config.optimiser == "adam" else optax.sgd(lr, momentum=0.9)
-    if config.clip_norm is not None:
-        opt = optax.chain(optax.clip_by_global_norm(config.clip_norm), opt)
-    return opt
+_INFO_FIELDS = ("grad_norm", "n_clipped", "n_dropped", "alpha", "phase")
 
 
 def tune(
@@ -74,81 +67,110 @@ def tune(
     progress: bool = True,
     reference=None,
 ) -> TuneResult:
-    """Tune the gains of ``config.sim``'s controller; see the module docstring.
+    """Tune the gains of ``config.sim``'s controller: ``minimise`` of ``config.strategy()``
+    on ``Problem(config)`` within ``config.budget()``, with the key of ``direction_seed``
+    (``seed`` when None), and these callbacks: validation, the history, the state
+    checkpoint and the progress bar.
 
-    With ``out_dir``: writes ``tune.json`` (the configuration), ``history.csv`` (one row
-    per iteration: objective (in ``"smoothing"`` and ``"blend"`` modes, of the antithetic
-    pairs' means), validation objective, gradient norm, clipped / dropped runs, the
-    pathwise gradient's weight ``alpha`` (``"blend"``), cumulative simulated
-    run-steps and wall time of the training iterations (validation excluded), gains),
-    ``state.npz`` (theta, optimiser state, best-so-far: what ``resume`` continues from,
-    with an integrity record, ``heli_jax.integrity``) after every iteration, the previous
-    verified one kept as ``state.prev.npz`` (``resume`` falls back to it, naming the bad
-    file), and at the end ``gains.json`` (best by validation, loadable with
-    ``hj.load_gains``), ``final_gains.json`` and ``metadata.json``.
+    Every ``validate_every`` steps and after the last, the step's point (a gradient
+    strategy's iterate, a population strategy's best so far) is evaluated on the held-out
+    scenarios; the best of these is the result. With ``out_dir``: writes ``tune.json``
+    (the configuration), ``history.csv`` (one row per step: objective (a gradient step's
+    estimator value, in ``"smoothing"`` and ``"blend"`` modes that of the antithetic pairs'
+    means; a population's best), validation objective, gradient norm, clipped / dropped
+    runs, the pathwise gradient's weight ``alpha`` (``"blend"``), the phase (``switch``),
+    the points evaluated, cumulative simulated run-steps and wall time of the strategy's
+    steps (validation excluded), the step's point's gains), ``state.npz`` (the strategy's
+    state, best-so-far and history: what ``resume`` continues from, with an integrity
+    record, ``heli_jax.integrity``) after every step, the previous verified one kept as
+    ``state.prev.npz`` (``resume`` falls back to it, naming the bad file), and at the end
+    ``gains.json`` (best by validation, loadable with ``hj.load_gains``),
+    ``final_gains.json`` (the strategy's final point) and ``metadata.json``. A resumed run
+    ends with the files of an uninterrupted one, bitwise (wall times aside), for every
+    strategy.
 
     Raises:
       ValueError: a bad configuration, or an ``out_dir`` holding another tuning run.
     """
     if not isinstance(config, TuneConfig):
         raise ValueError(f"config must be a TuneConfig, got {type(config).__name__}")
+    strategy = config.strategy()
     out = None if out_dir is None else Path(out_dir)
     spec = to_jsonable(config)
     if out is not None:
         claim_folder(out, "tune.json", spec, resume, (out / "state.npz").exists(), "tuning run")
-    objective = Objective(config, reference=reference)
+    problem = Problem(config, reference=reference)
     param = config.parametrisation
-    opt = _optimiser(config)
-    theta = param.init(config.initial)
-    opt_state = opt.init(theta)
-    best = {"validation": math.inf, "theta": theta, "step": -1}
-    history: list[dict] = []
-    start = 0
+    own = config.seed if config.direction_seed is None else config.direction_seed
+    key = jax.random.key(own)
     state_file = None if out is None else out / "state.npz"
-    if state_file is not None and resume and _has_state(state_file):
-        theta, opt_state, best, history, start = _load_state(state_file, opt_state, param, spec)
-    run_steps = history[-1]["run_steps"] if history else 0
-    wall0 = history[-1]["wall_s"] if history else 0.0
-    val_indices = np.arange(config.n_validation)
-    clock = time.perf_counter() - wall0
-    for step in range(start, config.steps + 1):
-        row = {"step": step}
-        if step % config.validate_every == 0 or step == config.steps:
-            started = time.perf_counter()
-            row["validation"] = float(
-                objective.value(theta, config.validation_seed, val_indices)[0]
-            )
-            clock += time.perf_counter() - started  # wall_s counts training only
+    saved = None
+    if state_file is not None and resume and has_state(state_file):
+        template = strategy.init(problem.at(0), problem.x0, jax.random.split(key)[0])
+        saved = load_state(state_file, template, spec)
+    if saved is None:
+        saved = Saved(None, {"validation": math.inf, "x": problem.x0, "step": -1}, [], 0, 0, False)
+    history = list(saved.history)
+    first_row = len(history)
+    best = dict(saved.best)
+    problem.run_steps = history[-1]["run_steps"] if history else 0
+
+    def natural(x):
+        return dict(
+            zip(param.labels(), _natural(param.unflatten(x), param, config.initial), strict=True)
+        )
+
+    def validate(row, x):
+        if row["step"] % config.validate_every == 0 or row.get("final"):
+            row["validation"] = problem.validation(x)
             if row["validation"] < best["validation"]:
-                best = {"validation": row["validation"], "theta": theta, "step": step}
-        if step < config.steps:
-            first = step * config.n_train if config.fresh else 0
-            value, grad, info = objective.value_and_grad(
-                theta, config.seed, first + np.arange(config.n_train), step
-            )
-            run_steps += objective.gradient_run_steps(config.n_train)
-            row |= {
-                "objective": float(value),
-                "grad_norm": float(np.linalg.norm(param.flatten(grad))),
-                "n_clipped": int(info["n_clipped"]),
-                "n_dropped": int(info["n_dropped"]),
-            }
-            if "alpha" in info:  # blend mode: the pathwise gradient's weight
-                row["alpha"] = float(info["alpha"])
-        # a row's gains are those its objective and validation were evaluated at
-        row |= {"run_steps": run_steps, "wall_s": time.perf_counter() - clock}
-        row |= dict(zip(param.labels(), _natural(theta, param, config.initial), strict=True))
+                best.update(validation=row["validation"], x=np.asarray(x, float), step=row["step"])
+        row.pop("final", None)
+
+    def record(row, state, step_cost, finished):
         history.append(row)
-        if step < config.steps:
-            updates, opt_state = opt.update(grad, opt_state, theta)
-            theta = optax.apply_updates(theta, updates)
         if out is not None:
-            _save_state(state_file, theta, opt_state, best, history, step + 1, param, spec)
+            current = Saved(state, dict(best), history, len(history), step_cost, finished)
+            save_state(state_file, current, spec)
             _write_history(out / "history.csv", history, param)
         if progress:
-            _print_progress(row, config.steps, start, history)
-    best_gains = _as_numpy(param.gains(best["theta"], config.initial))
-    final_gains = _as_numpy(param.gains(theta, config.initial))
+            _print_progress(row, config.steps, first_row, history)
+
+    def on_step(report):
+        values = report.info["values"]
+        finite = values[np.isfinite(values)]
+        row = {"step": report.step}
+        validate(row, report.info["point"])
+        row["objective"] = float(finite.min()) if finite.size else float(values[0])
+        row |= {k: report.info[k] for k in _INFO_FIELDS if k in report.info}
+        row |= {"evaluations": len(values), "run_steps": report.run_steps, "wall_s": report.wall_s}
+        row |= natural(report.info["point"])
+        cost = report.run_steps - (history[-1]["run_steps"] if history else 0)
+        record(row, report.state, cost, False)
+
+    state = saved.state
+    if not saved.finished:
+        done = minimise(
+            problem,
+            strategy,
+            config.budget(),
+            key,
+            (on_step,),
+            state=state,
+            start=saved.next_step,
+            wall_s=history[-1]["wall_s"] if history else 0.0,
+            step_cost=saved.step_cost,
+        )
+        state = done.state
+        # the final row: the final point validated, no step
+        row = {"step": done.next_step, "final": True}
+        validate(row, state["x"])
+        row |= {"run_steps": done.run_steps, "wall_s": done.wall_s} | natural(state["x"])
+        record(row, state, 0, True)
+        if done.stop != "steps" and progress:
+            note(f"[tune] stopped at step {done.next_step}: {done.stop}")
+    best_gains = _as_numpy(param.gains(param.unflatten(best["x"]), config.initial))
+    final_gains = _as_numpy(param.gains(param.unflatten(state["x"]), config.initial))
     if out is not None:
         info = {"validation_objective": best["validation"], "step": best["step"], "tune": spec}
         controller = config.sim.controller
@@ -156,7 +178,7 @@ def tune(
         save_gains(
             out / "final_gains.json",
             final_gains,
-            {"step": config.steps, "tune": spec},
+            {"step": history[-1]["step"], "tune": spec},
             controller=controller,
         )
         write_metadata(

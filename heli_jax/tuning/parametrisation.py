@@ -206,6 +206,18 @@ class Parametrisation:
             i += size
         return theta
 
+    def split(self, vectors) -> dict:
+        """``unflatten`` of a batch, traceable: (..., n) vectors (a NumPy or JAX array, or a
+        tracer) as a theta whose leaves are (..., *shape)."""
+        theta, i = {}, 0
+        lead = jnp.shape(vectors)[:-1]
+        for name in self.names:
+            shape = self.shape(name)
+            size = math.prod(shape)
+            theta[name] = jnp.reshape(vectors[..., i : i + size], lead + shape)
+            i += size
+        return theta
+
     @property
     def size(self) -> int:
         """The number n of scalar parameters (the length of ``flatten``)."""

@@ -1,50 +1,66 @@
-"""The tuning run's resumable state: ``state.npz`` (theta, optimiser state, best so far
-and history) written as a checked file (``heli_jax.integrity``) after every iteration,
-the previous verified one kept as ``state.prev.npz``, and read back on resume, falling
-back to the previous file when the newest does not verify.
+"""The tuning run's resumable state: ``state.npz`` (the strategy's state pytree, the best
+so far and the history) written as a checked file (``heli_jax.integrity``) after every
+step, the previous verified one kept as ``state.prev.npz``, and read back on resume,
+falling back to the previous file when the newest does not verify.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from heli_jax.tuning.parametrisation import Parametrisation
+
+class Saved(NamedTuple):
+    """What ``state.npz`` holds."""
+
+    state: dict
+    """The strategy's state after step ``next_step - 1``."""
+    best: dict
+    """``{"validation", "x", "step"}``: the best validated point so far."""
+    history: list
+    """The rows of ``history.csv`` so far (one per step, ``next_step`` of them)."""
+    next_step: int
+    step_cost: int
+    """The run-steps of the last step done (``minimise``'s run-step rule)."""
+    finished: bool
+    """Whether the run ended (its final row written)."""
 
 
-def _save_state(
-    path: Path, theta, opt_state, best, history, next_step: int, param, spec: dict
-) -> None:
-    """``state.npz`` of the tuning run ``spec`` before step ``next_step``, a checked file
-    (``heli_jax.integrity``, index ``next_step``). The state it replaces, if it verifies,
-    is first copied to ``state.prev.npz``: after a crash at any point both files are
-    whole, and one of them is good."""
+def save_state(path: Path, saved: Saved, spec: dict) -> None:
+    """``state.npz`` of the tuning run ``spec``, a checked file (``heli_jax.integrity``,
+    index ``next_step``). The state it replaces, if it verifies, is first copied to
+    ``state.prev.npz``: after a crash at any point both files are whole, and one of them
+    is good."""
     from heli_jax.integrity import copy_checked, save_checked, study_id
 
     study = study_id(spec)
     copy_checked(path, path.with_name("state.prev.npz"), study=study, kind="tuning state")
-    leaves = jax.tree.leaves(opt_state)
+    leaves = jax.tree.leaves(saved.state)
     arrays = {
-        "theta": param.flatten(theta),
-        "best_theta": param.flatten(best["theta"]),
-        "best_validation": best["validation"],
-        "best_step": best["step"],
-        "next_step": next_step,
-        "history": json.dumps(history),
-        **{f"opt_{i}": leaf for i, leaf in enumerate(leaves)},
+        "best_theta": np.asarray(saved.best["x"], float),
+        "best_validation": saved.best["validation"],
+        "best_step": saved.best["step"],
+        "next_step": saved.next_step,
+        "step_cost": saved.step_cost,
+        "finished": saved.finished,
+        "history": json.dumps(saved.history),
+        **{f"state_{i}": np.asarray(leaf) for i, leaf in enumerate(leaves)},
     }
-    save_checked(path, arrays, study=study, index=next_step, kind="tuning state")
+    save_checked(path, arrays, study=study, index=saved.next_step, kind="tuning state")
 
 
-def _has_state(path: Path) -> bool:
+def has_state(path: Path) -> bool:
     return path.exists() or path.with_name("state.prev.npz").exists()
 
 
-def _read_state(path: Path, study: str, n_leaves: int):
-    """The verified arrays of a state file, and its history (``IntegrityError`` if bad)."""
+def _read_state(path: Path, study: str, template: list):
+    """The verified arrays of a state file, and its history (``IntegrityError`` if bad).
+    ``template``: the leaves of a fresh state of the strategy (their number and dtypes)."""
     from heli_jax.integrity import IntegrityError, read_checked
 
     checked = read_checked(path, study=study, kind="tuning state", owner="tuning run")
@@ -54,7 +70,11 @@ def _read_state(path: Path, study: str, n_leaves: int):
         consistent = (
             int(data["next_step"]) == checked.index == len(history)
             and [row["step"] for row in history] == list(range(len(history)))
-            and all(f"opt_{i}" in data for i in range(n_leaves))
+            and all(
+                f"state_{i}" in data and data[f"state_{i}"].dtype == np.asarray(leaf).dtype
+                for i, leaf in enumerate(template)
+            )
+            and f"state_{len(template)}" not in data
         )
     except (KeyError, TypeError, ValueError):
         consistent = False
@@ -63,10 +83,10 @@ def _read_state(path: Path, study: str, n_leaves: int):
     return data, history
 
 
-def _load_state(path: Path, opt_state_template, param: Parametrisation, spec: dict):
+def load_state(path: Path, template: dict, spec: dict) -> Saved:
     """The state to resume the tuning run ``spec`` from: ``path`` (``state.npz``) if it
     verifies, else ``state.prev.npz`` (one step older) if that does, naming on stderr
-    what happened.
+    what happened. ``template``: a fresh state of the run's strategy (its structure).
 
     Raises:
       ValueError: neither verifies (named, with the reasons).
@@ -75,13 +95,13 @@ def _load_state(path: Path, opt_state_template, param: Parametrisation, spec: di
     from heli_jax.progress import note
 
     study = study_id(spec)
-    treedef = jax.tree.structure(opt_state_template)
+    leaves, treedef = jax.tree.flatten(template)
     prev = path.with_name("state.prev.npz")
     try:
-        data, history = _read_state(path, study, treedef.num_leaves)
+        data, history = _read_state(path, study, leaves)
     except IntegrityError as err:
         try:
-            data, history = _read_state(prev, study, treedef.num_leaves)
+            data, history = _read_state(prev, study, leaves)
         except IntegrityError as err_prev:
             raise ValueError(
                 f"cannot resume from {str(path.parent)!r}: {err} and {err_prev}; delete "
@@ -89,12 +109,20 @@ def _load_state(path: Path, opt_state_template, param: Parametrisation, spec: di
                 "(resume=False), or use a new folder"
             ) from None
         note(f"[tune] {path}: {err.reason}; resuming from {prev.name} (before step {len(history)})")
-    leaves = [jnp.asarray(data[f"opt_{i}"]) for i in range(treedef.num_leaves)]
+    restored = [
+        jnp.asarray(data[f"state_{i}"]) if isinstance(leaf, jax.Array) else data[f"state_{i}"]
+        for i, leaf in enumerate(leaves)
+    ]
     best = {
         "validation": float(data["best_validation"]),
-        "theta": param.unflatten(data["best_theta"]),
+        "x": np.asarray(data["best_theta"], float),
         "step": int(data["best_step"]),
     }
-    theta = param.unflatten(data["theta"])
-    next_step = int(data["next_step"])
-    return theta, jax.tree.unflatten(treedef, leaves), best, history, next_step
+    return Saved(
+        jax.tree.unflatten(treedef, restored),
+        best,
+        history,
+        int(data["next_step"]),
+        int(data["step_cost"]),
+        bool(data["finished"]),
+    )

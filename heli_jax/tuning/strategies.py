@@ -1,0 +1,645 @@
+"""Tuning strategies as values: ``Strategy(name, init, step)`` and the built-ins of
+``STRATEGIES`` (the shape of optax's ``GradientTransformation`` and evosax's
+``init/ask/tell``: the algorithm is a frozen value with a state pytree, the loop is
+``heli_jax.tuning.minimise``'s).
+
+The contract (checked by ``minimise`` at every call):
+
+* ``init(problem, x0, key) -> state``: ``problem`` a ``Problem``, ``x0`` (n,) the start,
+  ``key`` a ``jax.random`` key. ``state`` is a dict, a pytree of arrays (what ``state.npz``
+  holds, so that a run resumes bitwise), whose ``"x"`` (n,) is the strategy's current
+  point (its answer if stopped now). No key in the state: each step gets its own.
+* ``step(problem, state, key) -> (state, info)``: one iteration (a gradient step, a
+  generation) on ``problem``'s training scenarios of the step (``Problem.at``); the new
+  state has the structure of the old. ``info`` is a dict with ``"x"`` (k, n) the points
+  evaluated and ``"values"`` (k,) their objective values (the estimator's value for a
+  gradient step; non-finite allowed), and optionally ``"point"`` (n,), the point the step
+  reports (validated by ``tune``; default: the best of ``"x"``), ``"done"`` (the strategy
+  stopped on its own criterion), and scalars ``grad_norm``, ``n_clipped``, ``n_dropped``,
+  ``alpha``, ``phase`` (written to ``history.csv``). The run-steps a step costs are what
+  its calls to ``problem`` count.
+
+Built-ins (``STRATEGIES``; each a function of its options returning a ``Strategy``):
+``adam``, ``sgd`` (the config's ``learning_rate``, ``schedule``, ``clip_norm`` on the
+configured estimator; ``from_optax`` for any other optax transformation), ``lbfgs``
+(``optax.lbfgs`` with its backtracking line search on the exact reverse-mode gradient),
+``switch`` (a first strategy until the exact gradient at its point is informative, then a
+second), ``cmaes`` and ``sep_cmaes`` (evosax, a whole generation in one ``jax.jit``),
+``pycma`` (the ``cma`` package, one batch per generation), ``guided_es`` (evosax's Guided
+ES on a truncated reverse-mode surrogate) and ``random`` (random search around x0).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import math
+import pickle
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from heli_jax.tuning.estimators import ESTIMATORS, reverse
+
+PENALTY = 1e6
+"""The objective told to a population strategy for a non-finite value."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Strategy:
+    """A tuning strategy (see the module docstring for ``init`` and ``step``).
+
+    Attributes:
+      name: its name in messages and outputs.
+      init: ``(problem, x0, key) -> state``.
+      step: ``(problem, state, key) -> (state, info)``.
+      options: the options it was made with (recorded in outputs).
+    """
+
+    name: str
+    init: Callable
+    step: Callable
+    options: tuple = ()
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"Strategy name must be a non-empty string, got {self.name!r}")
+        for field in ("init", "step"):
+            if not callable(getattr(self, field)):
+                raise ValueError(f"Strategy {self.name!r}: {field} must be callable")
+
+
+def default_population(n: int) -> int:
+    """CMA-ES's default population for dimension n: ``4 + floor(3 ln n)`` (Hansen)."""
+    return 4 + int(3 * math.log(max(n, 1)))
+
+
+def _finite_or_penalty(values):
+    values = np.asarray(values, float)
+    return np.where(np.isfinite(values), values, PENALTY)
+
+
+def _incumbent(state: dict, xs, values) -> tuple:
+    """``(x, value)``: the best of the state's incumbent and the evaluated points."""
+    values = _finite_or_penalty(values)
+    i = int(np.argmin(values))
+    if values[i] < float(state["best"]):
+        return np.asarray(xs[i], float), np.asarray(values[i], float)
+    return np.asarray(state["x"], float), np.asarray(state["best"], float)
+
+
+def _gradient_info(x, value, grad, info) -> dict:
+    out = {
+        "x": np.asarray(x, float)[None],
+        "values": np.array([value]),
+        "point": np.asarray(x, float),
+        "grad_norm": float(np.linalg.norm(grad)),
+        "n_clipped": int(info["n_clipped"]),
+        "n_dropped": int(info["n_dropped"]),
+    }
+    if "alpha" in info:
+        out["alpha"] = float(info["alpha"])
+    return out
+
+
+# ---------------------------------------------------------------- optax
+
+
+def config_optimiser(config, name: str = "adam") -> optax.GradientTransformation:
+    """Adam or SGD (momentum 0.9) with ``config``'s ``learning_rate``, ``schedule`` (cosine:
+    decay to 10% over ``steps``) and ``clip_norm`` (global norm)."""
+    lr = config.learning_rate
+    if config.schedule == "cosine":
+        lr = optax.cosine_decay_schedule(lr, config.steps, alpha=0.1)
+    opt = optax.adam(lr) if name == "adam" else optax.sgd(lr, momentum=0.9)
+    if config.clip_norm is not None:
+        opt = optax.chain(optax.clip_by_global_norm(config.clip_norm), opt)
+    return opt
+
+
+def from_optax(name: str, transformation) -> Strategy:
+    """A gradient strategy from an optax transformation on the problem's estimator.
+
+    Args:
+      name: the strategy's name.
+      transformation: an ``optax.GradientTransformation``, or a function of the
+        ``TuneConfig`` returning one (to read its learning rate or steps).
+
+    A step: the configured estimator's value and gradient at the state's x, then the
+    transformation's update (applied whatever the gradient: a non-finite run's gradient is
+    already dropped by the estimator).
+    """
+
+    def make(config):
+        opt = transformation(config) if callable(transformation) else transformation
+        if not isinstance(opt, optax.GradientTransformation):
+            raise ValueError(
+                f"strategy {name!r}: the transformation must be an optax "
+                f"GradientTransformation, got {type(opt).__name__}"
+            )
+        return opt
+
+    def init(problem, x0, key):
+        return {
+            "x": np.asarray(x0, float),
+            "opt": make(problem.config).init(problem.param.unflatten(x0)),
+        }
+
+    def step(problem, state, key):
+        value, grad, info = problem.value_and_grad(state["x"])
+        theta = problem.param.unflatten(state["x"])
+        updates, opt_state = make(problem.config).update(
+            problem.param.unflatten(grad), state["opt"], theta
+        )
+        theta = optax.apply_updates(theta, updates)
+        new = {"x": problem.param.flatten(theta), "opt": opt_state}
+        return new, _gradient_info(state["x"], value, grad, info)
+
+    return Strategy(name, init, step)
+
+
+def adam() -> Strategy:
+    """Adam with the config's ``learning_rate``, ``schedule`` and ``clip_norm`` on the
+    configured estimator (``[gradient] mode``): the library's first tuner."""
+    return from_optax("adam", lambda config: config_optimiser(config, "adam"))
+
+
+def sgd() -> Strategy:
+    """SGD with momentum 0.9, otherwise as ``adam``."""
+    return from_optax("sgd", lambda config: config_optimiser(config, "sgd"))
+
+
+# ---------------------------------------------------------------- L-BFGS
+
+_COMPILED: dict = {}
+"""Jitted steps of the strategies, per (problem spec, strategy settings)."""
+_COMPILED_SIZE = 32
+
+
+def _compiled(key, build):
+    if key not in _COMPILED:
+        _COMPILED[key] = build()
+        while len(_COMPILED) > _COMPILED_SIZE:
+            del _COMPILED[next(iter(_COMPILED))]
+    return _COMPILED[key]
+
+
+def lbfgs(memory: int = 10, linesearch_steps: int = 15) -> Strategy:
+    """L-BFGS (``optax.lbfgs``, ``memory`` pairs) on the exact reverse-mode gradient of the
+    whole horizon, with optax's backtracking (Armijo) line search on the objective (at most
+    ``linesearch_steps`` forward batches a step, counted). The update and its line search
+    are one jitted call, compiled once per problem spec. A non-finite gradient stops it
+    (``done``): the loop is chaotic there (``switch`` starts it where it is not)."""
+    _check_int("lbfgs", "memory", memory)
+    _check_int("lbfgs", "linesearch_steps", linesearch_steps)
+
+    def program(exact):
+        def build():
+            evaluate = exact.objective.value_function()
+            search = optax.scale_by_backtracking_linesearch(linesearch_steps, store_grad=False)
+            opt = optax.lbfgs(memory_size=memory, linesearch=search)
+
+            @jax.jit
+            def update(grad, state, theta, value, scenarios):
+                updates, state = opt.update(
+                    grad,
+                    state,
+                    theta,
+                    value=value,
+                    grad=grad,
+                    value_fn=lambda th: evaluate(th, scenarios),
+                )
+                searched = state[-1].info.num_linesearch_steps
+                return state, optax.apply_updates(theta, updates), searched
+
+            return opt, update
+
+        return _compiled(("lbfgs", exact.objective.spec, memory, linesearch_steps), build)
+
+    def init(problem, x0, key):
+        opt, _ = program(problem.with_estimator(reverse()))
+        return {"x": np.asarray(x0, float), "opt": opt.init(problem.param.unflatten(x0))}
+
+    def step(problem, state, key):
+        exact = problem.with_estimator(reverse())
+        _, update = program(exact)
+        value, grad, info = exact.value_and_grad(state["x"])
+        out = _gradient_info(state["x"], value, grad, info)
+        if not (np.all(np.isfinite(grad)) and math.isfinite(value)):
+            return state, out | {"done": True}
+        param = problem.param
+        opt_state, theta, searched = update(
+            param.unflatten(grad),
+            state["opt"],
+            param.unflatten(state["x"]),
+            value,
+            exact.scenarios(),
+        )
+        exact.charge(int(searched) * exact.n_train)
+        return {"x": param.flatten(theta), "opt": opt_state}, out
+
+    return Strategy(
+        "lbfgs", init, step, (("memory", memory), ("linesearch_steps", linesearch_steps))
+    )
+
+
+# ---------------------------------------------------------------- switch
+
+
+def informative(grad_norms, per_run_clip) -> bool:
+    """Whether a batch's exact per-run gradients are all informative: finite, and none
+    above ``per_run_clip`` (``heli_jax.lyapunov.GROWTH_LIMIT`` when None) times their
+    median norm, so that none is clipped or dropped and their sum is the objective's exact
+    gradient. A chaotic run's gradient (1e19-1e145 in the saturated hardware loop) fails
+    it."""
+    from heli_jax.lyapunov import GROWTH_LIMIT
+
+    norms = np.asarray(grad_norms, float)
+    if norms.size == 0 or not np.all(np.isfinite(norms)):
+        return False
+    ratio = GROWTH_LIMIT if per_run_clip is None else per_run_clip
+    return bool(np.max(norms) <= ratio * np.median(norms))
+
+
+def switch(
+    first="cmaes", second="lbfgs", probe_every: int = 4, first_estimator: str | None = None
+) -> Strategy:
+    """``first`` until the exact gradient is informative, then ``second``.
+
+    Every ``probe_every``-th step of phase 1, the exact reverse-mode gradient of the whole
+    horizon at ``first``'s point (its ``info["point"]``) is computed (``n_train`` runs,
+    counted, its value recorded as an evaluation); once its per-run gradients are
+    ``informative``, phase 2 starts there: ``second.init`` at that point, ``second``'s
+    steps from then on. The hardware study's finding: the objective has a plateau where
+    the loop chatters between the limits and a basin out of it; a global or derivative-free
+    phase crosses the cliff, the exact gradient then descends the basin.
+
+    Args:
+      first, second: strategies or names in ``STRATEGIES`` (made with their defaults).
+      probe_every: phase-1 steps between probes (>= 1).
+      first_estimator: the estimator of phase 1's gradient steps (a name in
+        ``ESTIMATORS``; None: the config's), e.g. ``"smoothing"`` for "smoothing, then
+        L-BFGS".
+    """
+    first, second = _as_strategy("first", first), _as_strategy("second", second)
+    _check_int("switch", "probe_every", probe_every)
+    if first_estimator is not None and first_estimator not in ESTIMATORS:
+        raise ValueError(
+            f"switch: first_estimator={first_estimator!r} is unknown; choose one of "
+            f"{list(ESTIMATORS)}"
+        )
+
+    def phase1(problem):
+        return (
+            problem
+            if first_estimator is None
+            else problem.with_estimator(ESTIMATORS[first_estimator]())
+        )
+
+    def init(problem, x0, key):
+        k1, k2 = jax.random.split(key)
+        return {
+            "x": np.asarray(x0, float),
+            "phase": np.asarray(1),
+            "count": np.asarray(0),
+            "first": first.init(phase1(problem), x0, k1),
+            "second": second.init(problem, x0, k2),
+        }
+
+    def step(problem, state, key):
+        if int(state["phase"]) == 2:
+            inner, info = second.step(problem, state["second"], key)
+            return state | {"x": inner["x"], "second": inner}, info | {"phase": 2}
+        k_step, k_init = jax.random.split(key)
+        inner, info = first.step(phase1(problem), state["first"], k_step)
+        point = np.asarray(info.get("point", _best_of(info)), float)
+        count = int(state["count"]) + 1
+        new = state | {
+            "x": np.asarray(inner["x"], float),
+            "first": inner,
+            "count": np.asarray(count),
+        }
+        info = info | {"phase": 1, "point": point}
+        if count % probe_every:
+            return new, info
+        exact = problem.with_estimator(reverse())
+        value, _, probe = exact.value_and_grad(point)
+        info = info | {
+            "x": np.concatenate([np.asarray(info["x"], float), point[None]]),
+            "values": np.concatenate([np.asarray(info["values"], float), [value]]),
+        }
+        if math.isfinite(value) and informative(probe["grad_norms"], problem.config.per_run_clip):
+            second_state = second.init(problem, point, k_init)
+            new = new | {"x": point, "phase": np.asarray(2), "second": second_state}
+        return new, info
+
+    options = (("first", first.name), ("second", second.name), ("probe_every", probe_every))
+    options += (("first_estimator", first_estimator),)
+    return Strategy("switch", init, step, options)
+
+
+def _best_of(info):
+    values = _finite_or_penalty(info["values"])
+    return np.asarray(info["x"], float)[int(np.argmin(values))]
+
+
+# ---------------------------------------------------------------- evosax
+
+
+def _strong(tree):
+    """``tree`` with no weak-typed leaf: a jitted generation then sees the same types at
+    every call (evosax's initial state holds weak Python scalars, its updated state not)."""
+
+    def cast(a):
+        a = jnp.asarray(a)
+        return a if jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key) else jnp.array(a, a.dtype)
+
+    return jax.tree.map(cast, tree)
+
+
+def _import_evosax():
+    try:
+        from evosax import algorithms
+    except ImportError:
+        raise ValueError(
+            "the evosax strategies need the 'evosax' package: pip install 'heli-jax[tune]'"
+        ) from None
+    return algorithms
+
+
+def _evosax_strategy(name: str, algorithm: str, sigma: float, population: int | None, guided):
+    """An evosax algorithm as a ``Strategy``: a generation (ask, the population's objectives
+    on the step's scenarios, tell with a non-finite one as ``PENALTY``) is one jitted call,
+    compiled once per problem spec; the state's x is the best point evaluated so far.
+    ``guided``: None, or the truncation window (s, None: the horizon) of Guided ES's
+    reverse-mode surrogate gradient, computed at the mean before each generation
+    (``n_train`` runs, counted; its value recorded as an evaluation at the mean)."""
+    _check_positive(name, "sigma", sigma)
+    if population is not None:
+        _check_int(name, "population", population, 2)
+    algorithms = _import_evosax()
+
+    def size(problem):
+        pop = population or default_population(problem.dim)
+        return pop + pop % 2 if guided is not False else pop
+
+    def program(problem):
+        pop = size(problem)
+
+        def build():
+            x0 = jnp.zeros(problem.dim)
+            if guided is False:
+                es = getattr(algorithms, algorithm)(population_size=pop, solution=x0)
+                params = es.default_params.replace(std_init=jnp.asarray(sigma, float))
+            else:
+                es = algorithms.GuidedES(
+                    population_size=pop,
+                    solution=x0,
+                    subspace_dims=1,
+                    optimizer=config_optimiser(problem.config),
+                    std_schedule=optax.constant_schedule(sigma),
+                )
+                params = es.default_params
+            evaluate = problem.population_function()
+
+            @jax.jit
+            def generation(state, key, scenarios, grad):
+                key_ask, key_tell = jax.random.split(key)
+                if guided is not False:
+                    state = state.replace(grad=grad)
+                xs, state = es.ask(key_ask, state, params)
+                raw = evaluate(xs, scenarios)
+                fitness = jnp.where(jnp.isfinite(raw), raw, PENALTY)
+                state, _ = es.tell(key_tell, xs, fitness, state, params)
+                return _strong(state), xs, raw
+
+            return es, params, generation
+
+        settings = (algorithm, pop, sigma, guided)
+        if guided is not False:
+            c = problem.config
+            settings += (c.learning_rate, c.schedule, c.clip_norm, c.steps)
+        return _compiled(("evosax", problem.objective.spec, *settings), build)
+
+    def init(problem, x0, key):
+        es, params, _ = program(problem)
+        es_state = _strong(es.init(key, jnp.asarray(x0, float), params))
+        return {"x": np.asarray(x0, float), "best": np.asarray(np.inf), "es": es_state}
+
+    def step(problem, state, key):
+        _, _, generation = program(problem)
+        xs_extra, values_extra = [], []
+        grad = None
+        if guided is not False:
+            mean = np.asarray(state["es"].mean, float)
+            value, g, _ = problem.with_estimator(reverse(guided)).value_and_grad(mean)
+            grad = jnp.asarray(np.where(np.isfinite(g), g, 0.0))
+            xs_extra, values_extra = [mean], [value]
+        es_state, xs, raw = generation(state["es"], key, problem.scenarios(), grad)
+        problem.charge(len(xs) * problem.n_train)
+        xs = np.concatenate([np.reshape(xs_extra, (-1, problem.dim)), np.asarray(xs, float)])
+        values = np.concatenate([values_extra, np.asarray(raw, float)])
+        x, best = _incumbent(state, xs, values)
+        return {"x": x, "best": best, "es": es_state}, {"x": xs, "values": values, "point": x}
+
+    options = (("sigma", sigma), ("population", population))
+    if guided is not False:
+        options += (("truncate", guided),)
+    return Strategy(name, init, step, options)
+
+
+def cmaes(sigma: float = 0.3, population: int | None = None) -> Strategy:
+    """CMA-ES (``evosax.algorithms.CMA_ES``): mean x0, step ``sigma`` in theta units (0.3 ~
+    30% per log-gain), population ``4 + floor(3 ln n)`` by default; a generation is one
+    jitted call."""
+    return _evosax_strategy("cmaes", "CMA_ES", sigma, population, False)
+
+
+def sep_cmaes(sigma: float = 0.3, population: int | None = None) -> Strategy:
+    """Separable CMA-ES (``evosax.algorithms.Sep_CMA_ES``, a diagonal covariance), else as
+    ``cmaes``."""
+    return _evosax_strategy("sep_cmaes", "Sep_CMA_ES", sigma, population, False)
+
+
+def guided_es(
+    sigma: float = 0.3, population: int | None = None, truncate: float | None = 0.02
+) -> Strategy:
+    """Guided ES (``evosax.algorithms.GuidedES``, Maheswaranathan et al. 2018): antithetic
+    samples from ``N(0, sigma^2 (alpha/n I + (1-alpha)/k U U^T))``, U the span of the last
+    surrogate gradient (reverse mode truncated to ``truncate`` s), the mean moved by the
+    config's Adam or SGD (learning rate, schedule over ``steps``, clip)."""
+    return _evosax_strategy("guided_es", "GuidedES", sigma, population, truncate)
+
+
+# ---------------------------------------------------------------- pycma, random
+
+
+def _import_cma():
+    try:
+        import cma
+    except ImportError:
+        raise ValueError(
+            "the pycma strategy needs the 'cma' package: pip install 'heli-jax[tune]'"
+        ) from None
+    return cma
+
+
+def _pickled(obj) -> np.ndarray:
+    return np.frombuffer(pickle.dumps(obj, protocol=5), np.uint8).copy()
+
+
+def _unpickled(array):
+    return pickle.loads(np.asarray(array, np.uint8).tobytes())
+
+
+def pycma(sigma: float = 0.3, population: int | None = None) -> Strategy:
+    """pycma's CMA-ES (``cma.CMAEvolutionStrategy``), a generation evaluated as one batch;
+    its state (the strategy object and the NumPy random state it draws from, restored
+    around each call so that the caller's is untouched) pickled into the state pytree, so
+    that it resumes bitwise. Its own stopping criteria end the run (``done``)."""
+    _check_positive("pycma", "sigma", sigma)
+    if population is not None:
+        _check_int("pycma", "population", population, 2)
+    cma = _import_cma()
+
+    def init(problem, x0, key):
+        seed = int(jax.random.randint(key, (), 1, 2**31 - 1))
+        opts = {"seed": seed, "verbose": -9}
+        if population is not None:
+            opts["popsize"] = population
+        saved = np.random.get_state()  # noqa: NPY002 (pycma draws from the legacy global)
+        try:
+            es = cma.CMAEvolutionStrategy(np.asarray(x0, float), sigma, opts)
+            rng = np.random.get_state()  # noqa: NPY002
+        finally:
+            np.random.set_state(saved)  # noqa: NPY002
+        return {"x": np.asarray(x0, float), "best": np.asarray(np.inf), "es": _pickled((es, rng))}
+
+    def step(problem, state, key):
+        es, rng = _unpickled(state["es"])
+        saved = np.random.get_state()  # noqa: NPY002 (pycma draws from the legacy global)
+        try:
+            np.random.set_state(rng)  # noqa: NPY002
+            xs = np.asarray(es.ask(), float)
+            values = problem.population(xs)
+            es.tell(list(xs), list(_finite_or_penalty(values)))
+            done = bool(es.stop())
+            rng = np.random.get_state()  # noqa: NPY002
+        finally:
+            np.random.set_state(saved)  # noqa: NPY002
+        x, best = _incumbent(state, xs, values)
+        new = {"x": x, "best": best, "es": _pickled((es, rng))}
+        return new, {"x": xs, "values": values, "point": x, "done": done}
+
+    return Strategy("pycma", init, step, (("sigma", sigma), ("population", population)))
+
+
+def random_search(sigma: float = 0.3, population: int | None = None) -> Strategy:
+    """Random search: each step ``population`` (default ``default_population(n)``)
+    candidates ``x0 + sigma N(0, I)`` from the step's key, the best kept."""
+    _check_positive("random", "sigma", sigma)
+    if population is not None:
+        _check_int("random", "population", population)
+
+    def init(problem, x0, key):
+        x0 = np.asarray(x0, float)
+        return {"x": x0, "best": np.asarray(np.inf), "centre": x0}
+
+    def step(problem, state, key):
+        k = population or default_population(problem.dim)
+        noise = np.asarray(jax.random.normal(key, (k, problem.dim), jnp.float64))
+        xs = np.asarray(state["centre"], float) + sigma * noise
+        values = problem.population(xs)
+        x, best = _incumbent(state, xs, values)
+        return state | {"x": x, "best": best}, {"x": xs, "values": values, "point": x}
+
+    return Strategy("random", init, step, (("sigma", sigma), ("population", population)))
+
+
+STRATEGIES: dict[str, Callable[..., Strategy]] = {
+    "adam": adam,
+    "sgd": sgd,
+    "lbfgs": lbfgs,
+    "switch": switch,
+    "cmaes": cmaes,
+    "sep_cmaes": sep_cmaes,
+    "pycma": pycma,
+    "guided_es": guided_es,
+    "random": random_search,
+}
+"""The built-in strategies by name, each a function of its options returning a
+``Strategy`` (``make_strategy`` builds one from a name and options)."""
+
+
+def make_strategy(name, options: dict | None = None) -> Strategy:
+    """The ``Strategy`` of ``name`` with ``options``: a ``Strategy`` as it is, a name in
+    ``STRATEGIES``, or ``"package.module:attribute"`` (a ``Strategy``, or a function of
+    the options returning one).
+
+    Raises:
+      ValueError: an unknown name, an unimportable attribute, an option the strategy does
+        not take (naming those it does) or a value it refuses.
+    """
+    from heli_jax.protocols import import_attribute
+
+    options = dict(options or {})
+    if isinstance(name, Strategy):
+        target = name
+    elif isinstance(name, str) and name in STRATEGIES:
+        target = STRATEGIES[name]
+    elif isinstance(name, str):
+        target = import_attribute(name, "strategy", list(STRATEGIES))
+    else:
+        raise ValueError(f"strategy={name!r} must be a Strategy or a name")
+    label = getattr(target, "name", name)
+    if isinstance(target, Strategy):
+        if options:
+            raise ValueError(f"strategy {label!r} takes no options, got {sorted(options)}")
+        return target
+    if not callable(target):
+        raise ValueError(f"strategy {name!r} is a {type(target).__name__}, not a Strategy")
+    try:
+        accepted = inspect.signature(target).parameters
+    except (TypeError, ValueError):
+        accepted = {}
+    unknown = [k for k in options if k not in accepted]
+    if unknown:
+        raise ValueError(
+            f"strategy {name!r} has no option {unknown[0]!r}; its options: {list(accepted)}"
+        )
+    try:
+        strategy = target(**options)
+    except TypeError as err:
+        raise ValueError(f"strategy {name!r}: {err}") from None
+    if not isinstance(strategy, Strategy):
+        raise ValueError(f"strategy {name!r} returned a {type(strategy).__name__}, not a Strategy")
+    return strategy
+
+
+def _as_strategy(field: str, value) -> Strategy:
+    if isinstance(value, Strategy):
+        return value
+    if isinstance(value, str) and value in STRATEGIES and value != "switch":
+        return STRATEGIES[value]()
+    raise ValueError(
+        f"switch: {field}={value!r} must be a Strategy or one of "
+        f"{[n for n in STRATEGIES if n != 'switch']}"
+    )
+
+
+def _check_int(strategy: str, field: str, value, least: int = 1) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+        raise ValueError(f"{strategy}: {field}={value!r} must be an integer >= {least}")
+
+
+def _check_positive(strategy: str, field: str, value) -> None:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or value <= 0
+    ):
+        raise ValueError(f"{strategy}: {field}={value!r} must be a positive number")
