@@ -11,6 +11,7 @@ writes anything. Progress goes to stderr (``heli_jax.progress``), results to std
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -218,6 +219,16 @@ def _parser() -> argparse.ArgumentParser:
     tune.add_argument("--config", required=True, type=Path, help="tuning TOML file")
     tune.add_argument("--out", required=True, type=path_arg, help="output folder (created)")
     tune.add_argument("--resume", action="store_true", help="continue an interrupted tuning run")
+    tune.add_argument(
+        "--strategy",
+        default=None,
+        metavar="NAME",
+        help="the tuning strategy, replacing [optimiser] name (and its options, unless the "
+        "same): a name in heli_jax.STRATEGIES or package.module:attribute",
+    )
+    tune.add_argument(
+        "--steps", type=int, default=None, help="strategy steps, replacing [optimiser] steps"
+    )
     tune.add_argument("--quiet", action="store_true", help="no progress lines")
     return parser
 
@@ -335,6 +346,17 @@ def _run_tune(args) -> None:
     from heli_jax.tuning import load_tune_config, tune, tuning_report
 
     config = load_tune_config(args.config)
+    changes = {}
+    if args.strategy is not None and args.strategy != config.optimiser:
+        changes |= {"optimiser": args.strategy, "strategy_options": ()}
+    if args.steps is not None:
+        changes["steps"] = args.steps
+    if changes:
+        try:
+            config = dataclasses.replace(config, **changes)
+        except ValueError as err:
+            option = "--strategy" if "optimiser" in str(err) else "--steps"
+            raise ValueError(f"{option}: {err}") from None
     claim_output(args.out, "tune", config, resume=args.resume)
     result = tune(config, args.out, resume=args.resume, progress=not args.quiet)
     summary = tuning_report(result, config, args.out)

@@ -9,6 +9,7 @@ import json
 import shutil
 import zipfile
 
+import jax
 import numpy as np
 import pytest
 
@@ -19,8 +20,8 @@ from heli_jax.montecarlo import monte_carlo
 from heli_jax.objective import CostWeights
 from heli_jax.outputs import to_jsonable
 from heli_jax.tuning import Parametrisation, TuneConfig, tune
-from heli_jax.tuning.loop import _optimiser
-from heli_jax.tuning.state import _load_state
+from heli_jax.tuning import Problem
+from heli_jax.tuning.state import load_state
 
 SEED, N_RUNS, CHUNK = 3, 48, 16  # 3 chunks of 16 runs
 CFG = hj.SimConfig(t_final=0.05)
@@ -349,9 +350,9 @@ def test_bad_state_is_named_and_the_previous_state_used(tuned, tmp_path, capsys,
     else:
         with np.load(state) as data:
             arrays = {k: data[k] for k in data.files}
-        theta = arrays["theta"].copy()
+        theta = arrays["best_theta"].copy()
         theta[0] = np.nextafter(theta[0], np.inf)  # the last bit of one parameter
-        arrays["theta"] = theta
+        arrays["best_theta"] = theta
         np.savez_compressed(state, **arrays)
     capsys.readouterr()
     if case in ("truncated", "another_config"):
@@ -362,13 +363,10 @@ def test_bad_state_is_named_and_the_previous_state_used(tuned, tmp_path, capsys,
         assert "; resuming from state.prev.npz (before step 1)" in err[0]
         _assert_same_results(folder, full)
     else:
-        loaded = _load_state(
-            state,
-            _optimiser(TUNE).init(TUNE.parametrisation.init(TUNE.initial)),
-            TUNE.parametrisation,
-            to_jsonable(TUNE),
-        )
-        assert loaded[-1] == 1  # the step of state.prev.npz
+        problem = Problem(TUNE)
+        template = TUNE.strategy().init(problem, problem.x0, jax.random.key(0))
+        loaded = load_state(state, template, to_jsonable(TUNE))
+        assert loaded.next_step == 1  # the step of state.prev.npz
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and f"state.npz: {reason}" in err[0]
         assert "; resuming from state.prev.npz (before step 1)" in err[0]

@@ -106,7 +106,8 @@ def tune(
     state_file = None if out is None else out / "state.npz"
     saved = None
     if state_file is not None and resume and has_state(state_file):
-        template = strategy.init(problem.at(0), problem.x0, jax.random.split(key)[0])
+        k_init, _ = jax.random.split(key)  # minimise's
+        template = strategy.init(problem.at(0), problem.x0, k_init)
         saved = load_state(state_file, template, spec)
     if saved is None:
         saved = Saved(None, {"validation": math.inf, "x": problem.x0, "step": -1}, [], 0, 0, False)

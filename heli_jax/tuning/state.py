@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 
@@ -110,7 +109,7 @@ def load_state(path: Path, template: dict, spec: dict) -> Saved:
             ) from None
         note(f"[tune] {path}: {err.reason}; resuming from {prev.name} (before step {len(history)})")
     restored = [
-        jnp.asarray(data[f"state_{i}"]) if isinstance(leaf, jax.Array) else data[f"state_{i}"]
+        jax.device_put(data[f"state_{i}"]) if isinstance(leaf, jax.Array) else data[f"state_{i}"]
         for i, leaf in enumerate(leaves)
     ]
     best = {

@@ -1,0 +1,159 @@
+"""Every built-in strategy through one contract (``heli_jax.tuning.strategies``): a few
+steps of ``tune`` with records monotone in run-steps, a run cut after a checkpoint and
+resumed ending with the files of the uninterrupted run bitwise, a second run of the same
+configuration compiling nothing, and a run-step budget honoured; and a user's strategy
+that breaks the contract named at the boundary."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+import heli_jax as hj
+from heli_jax.compilation_cache import Compilations
+from heli_jax.objective import CostWeights
+from heli_jax.tuning import Budget, Parametrisation, Problem, Strategy, TuneConfig, minimise
+from heli_jax.tuning import problem as problem_module
+
+BASE = TuneConfig(
+    sim=hj.SimConfig(t_final=0.3, u_max=24.0),
+    parametrisation=Parametrisation(("k", "K2", "Gamma_w")),
+    weights=CostWeights(aggregate="mean"),
+    n_train=3,
+    n_validation=3,
+    steps=3,
+    validate_every=2,
+    fresh=False,
+)
+OPTIONS = {"switch": {"probe_every": 1, "first": "random"}, "lbfgs": {"memory": 3}}
+
+
+def _config(name, **changes):
+    return dataclasses.replace(
+        BASE, optimiser=name, strategy_options=OPTIONS.get(name, {}), **changes
+    )
+
+
+def _numbers(folder):
+    lines = (folder / "history.csv").read_text().splitlines()
+    wall = lines[0].split(",").index("wall_s")
+    return [[v for i, v in enumerate(line.split(",")) if i != wall] for line in lines]
+
+
+@pytest.mark.parametrize("name", list(hj.STRATEGIES))
+def test_every_strategy_runs_resumes_compiles_once_and_keeps_its_budget(
+    name, tmp_path, monkeypatch
+):
+    config = _config(name)
+    full = hj.tune(config, tmp_path / "full", progress=False)
+    steps = [row for row in full.history if "objective" in row]
+    assert [row["step"] for row in full.history] == list(range(config.steps + 1))
+    assert len(steps) == config.steps
+    spent = [row["run_steps"] for row in steps]
+    assert all(b > a for a, b in zip([0, *spent], spent, strict=False)), spent
+    assert all(np.isfinite(row["validation"]) for row in full.history if "validation" in row)
+
+    # cut: the process dies before step 2 starts (after step 1's checkpoint)
+    real_at = problem_module.Problem.at
+
+    def dying_at(self, step):
+        if step == 2:
+            raise KeyboardInterrupt
+        return real_at(self, step)
+
+    monkeypatch.setattr(problem_module.Problem, "at", dying_at)
+    with pytest.raises(KeyboardInterrupt):
+        hj.tune(config, tmp_path / "cut", progress=False)
+    monkeypatch.setattr(problem_module.Problem, "at", real_at)
+    with Compilations() as again:
+        hj.tune(config, tmp_path / "cut", resume=True, progress=False)
+    assert again.lowered == 0, f"{name}: the resumed run compiled {again.lowered} programs"
+    for file in ("gains.json", "final_gains.json"):
+        assert (tmp_path / "cut" / file).read_bytes() == (tmp_path / "full" / file).read_bytes()
+    assert _numbers(tmp_path / "cut") == _numbers(tmp_path / "full")
+
+    # a run-step budget: no step starts once the previous step's cost would pass it
+    budget = spent[1] + 1
+    cut = hj.tune(_config(name, budget_run_steps=budget), progress=False).history
+    done = [row["run_steps"] for row in cut if "objective" in row]
+    assert done == spent[: len(done)] and len(done) < config.steps
+    costs = np.diff([0, *done])
+    # step i started because the spent run-steps plus step i-1's cost fitted; the next not
+    assert all(done[i - 1] + costs[i - 1] <= budget for i in range(1, len(done)))
+    assert done[-1] + costs[-1] > budget
+
+
+def _tiny_strategy(init=None, step=None):
+    def good_init(problem, x0, key):
+        return {"x": np.asarray(x0, float)}
+
+    def good_step(problem, state, key):
+        return state, {"x": state["x"][None], "values": np.array([problem.value(state["x"])])}
+
+    return Strategy("mine", init or good_init, step or good_step)
+
+
+@pytest.mark.parametrize(
+    ("init", "step", "match"),
+    [
+        (lambda p, x0, k: x0, None, "its state must be a dict with an .x."),
+        (lambda p, x0, k: {"x": x0[:2]}, None, r"state\[.x.\] must be \(5,\)"),
+        (None, lambda p, s, k: s, r"step must return \(state, info\)"),
+        (
+            None,
+            lambda p, s, k: ({"x": s["x"], "extra": 1.0}, {}),
+            "step changed the state.s structure",
+        ),
+        (
+            None,
+            lambda p, s, k: (s, {"x": s["x"][None]}),
+            "info must be a dict with 'x' and 'values'",
+        ),
+        (
+            None,
+            lambda p, s, k: (s, {"x": s["x"], "values": [1.0]}),
+            r"info\['x'\] must be \(k, 5\)",
+        ),
+    ],
+)
+def test_a_strategy_that_breaks_the_contract_is_named(init, step, match):
+    problem = Problem(BASE)
+    with pytest.raises(ValueError, match="strategy 'mine': " + match):
+        minimise(problem, _tiny_strategy(init, step), Budget(steps=1))
+
+
+def test_minimise_runs_a_user_strategy_and_counts_its_runs():
+    problem = Problem(BASE)
+    done = minimise(problem, _tiny_strategy(), Budget(steps=2), jax.random.key(1))
+    assert done.next_step == 2 and done.stop == "steps"
+    assert done.run_steps == 2 * BASE.n_train * (BASE.sim.n_steps + 1)
+
+
+@pytest.mark.parametrize(
+    ("changes", "match"),
+    [
+        ({"optimiser": "nope"}, "optimiser: strategy='nope' is unknown"),
+        ({"optimiser": "cmaes", "strategy_options": {"sigmaa": 1}}, "has no option 'sigmaa'"),
+        ({"optimiser": "cmaes", "strategy_options": {"sigma": -1}}, "sigma=-1 must be a positive"),
+        ({"optimiser": "adam", "strategy_options": {"sigma": 1}}, "has no option 'sigma'"),
+        ({"optimiser": "switch", "strategy_options": {"first": "x"}}, "first='x' must be"),
+        ({"optimiser": "nomodule:x"}, "cannot import 'nomodule'"),
+        ({"budget_run_steps": 0}, "budget_run_steps=0"),
+        ({"budget_wall_s": -1.0}, "budget_wall_s=-1.0"),
+    ],
+)
+def test_bad_strategies_and_budgets_are_refused_by_name(changes, match):
+    with pytest.raises(ValueError, match=match):
+        dataclasses.replace(BASE, **changes)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [({"steps": 0}, "steps=0"), ({"wall_s": 0}, "wall_s=0"), ({}, "at least one of")],
+)
+def test_bad_budgets_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        Budget(**kwargs)
