@@ -19,8 +19,7 @@ from heli_jax import integrity, tuning
 from heli_jax.montecarlo import monte_carlo
 from heli_jax.objective import CostWeights
 from heli_jax.outputs import to_jsonable
-from heli_jax.tuning import Parametrisation, TuneConfig, tune
-from heli_jax.tuning import Problem
+from heli_jax.tuning import Parametrisation, Problem, TuneConfig, tune
 from heli_jax.tuning.state import load_state
 
 SEED, N_RUNS, CHUNK = 3, 48, 16  # 3 chunks of 16 runs

@@ -77,36 +77,22 @@ import csv
 import dataclasses
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from compare_tuners import (  # noqa: E402
-    BASELINES,
-    LBFGS_BACKTRACKING,
-    PENALTY,
-    _slug_of_strategy,
-    default_population,
-    evosax_es,
-    first_reaching,
-    gradient_descent,
-    lbfgs_descent,
-    random_search,
-    upper_median,
-)
-
-import heli_jax as hj  # noqa: E402
-from heli_jax.gains_io import save_gains  # noqa: E402
-from heli_jax.outputs import atomic_write_text, check_out_dir, to_jsonable, write_metadata  # noqa: E402
-from heli_jax.plotting import save_figure  # noqa: E402
-from heli_jax.progress import note  # noqa: E402
-from heli_jax.scripting import ArgumentParser, path_arg, script  # noqa: E402
-from heli_jax.tuning import Objective, Parametrisation, load_tune_config  # noqa: E402
+import heli_jax as hj
+from heli_jax.gains_io import save_gains
+from heli_jax.outputs import atomic_write_text, check_out_dir, to_jsonable, write_metadata
+from heli_jax.plotting import save_figure
+from heli_jax.progress import note
+from heli_jax.scripting import ArgumentParser, path_arg, script
+from heli_jax.tuning import Budget, Parametrisation, Problem, load_tune_config
+from heli_jax.tuning import strategies as st
+from heli_jax.tuning.records import first_reaching, record_run, upper_median
+from heli_jax.tuning.strategies import PENALTY
 
 ROOT = Path(__file__).resolve().parent
 CONFIG = ROOT / "configs" / "robust.toml"
@@ -127,11 +113,6 @@ FULL_CMA_MAX = 100
 """Largest n run with full-covariance CMA-ES; Sep-CMA-ES above."""
 
 
-def cma_strategy(n: int) -> str:
-    """The evosax strategy of the ``cma`` tuner at n parameters (``FULL_CMA_MAX``)."""
-    return "CMA_ES" if n <= FULL_CMA_MAX else "Sep_CMA_ES"
-
-
 CSV_FIELDS = ("problem", "n", "tuner", "seed", "evaluation", "run_steps", "wall_s", "objective")
 CSV_FIELDS += ("best",)
 
@@ -141,7 +122,7 @@ def label(problem: str, n: int, tuner: str) -> str:
     if tuner == "gradient":
         return "blend" if PROBLEMS[problem][1] == "blend" else "exact reverse"
     if tuner == "cma":
-        return BASELINES[_slug_of_strategy(cma_strategy(n))]
+        return "evosax CMA-ES" if n <= FULL_CMA_MAX else "evosax Sep-CMA-ES"
     if tuner == "lbfgs":
         return "exact reverse + L-BFGS"
     return {"smoothing": "smoothing", "random": "random search"}[tuner]
@@ -188,82 +169,37 @@ def deterministic(tuner: str, config) -> bool:
     return tuner == "lbfgs" or (tuner == "gradient" and config.grad_mode == "reverse")
 
 
-def run_tuner(tuner, objective, config, theta0, seed, budget, args, compiled):
-    """One (tuner, seed) run: ``(records, stop)``."""
-    indices = np.arange(config.n_train)
-    common = (budget, args.budget_wall_s)
+def strategy(tuner: str, n: int, args):
+    """The ``heli_jax.STRATEGIES`` strategy a tuner runs at n parameters: Adam on the
+    config's estimator, each iterate scored (``gradient``, ``smoothing``); L-BFGS; CMA-ES
+    (Sep-CMA-ES above ``FULL_CMA_MAX``); random search."""
     if tuner == "lbfgs":
-        return lbfgs_descent(objective, config, theta0, indices, *common, compiled=compiled)
+        return st.lbfgs()
     if tuner in ("gradient", "smoothing"):
-        return gradient_descent(
-            objective, config, theta0, indices, *common, direction_seed=seed, compiled=compiled
-        )
+        return st.scored(st.adam())
     if tuner == "cma":
-        strategy = cma_strategy(theta0.size)
-        return evosax_es(
-            objective,
-            theta0,
-            config.parametrisation,
-            config.seed,
-            indices,
-            *common,
-            strategy=strategy,
-            sigma=args.sigma,
-            rng_seed=seed,
-            compiled=compiled,
-        )
-    return random_search(
-        objective,
-        theta0,
-        config.parametrisation,
-        config.seed,
-        indices,
-        *common,
-        sigma=args.sigma,
-        rng_seed=seed,
+        return st.cmaes(sigma=args.sigma) if n <= FULL_CMA_MAX else st.sep_cmaes(sigma=args.sigma)
+    return st.random_search(sigma=args.sigma)
+
+
+def run_tuner(tuner, config, seed, budget, args):
+    """One (tuner, seed) run through the library's loop: ``(records, stop)``."""
+    problem = Problem(config)
+    steps = config.steps if tuner in ("gradient", "smoothing") else None
+    run = record_run(
+        problem,
+        strategy(tuner, problem.dim, args),
+        Budget(steps, budget, args.budget_wall_s),
+        seed,
     )
+    return run.records, run.stop
 
 
-def warm_up(tuner, objective, config, theta0, args, compiled) -> float:
-    """Compile what ``tuner`` runs (one step, generation or evaluation); its wall time."""
+def warm_up(tuner, config, args) -> float:
+    """Compile what ``tuner`` runs (two steps: the first iterate's and the updated one's
+    types); its wall time."""
     started = time.perf_counter()
-    indices = np.arange(config.n_train)
-    if tuner == "cma":
-        pop = default_population(theta0.size)
-        one = pop * objective.run_steps(config.n_train)
-        strategy = cma_strategy(theta0.size)
-        evosax_es(
-            objective,
-            theta0,
-            config.parametrisation,
-            config.seed,
-            indices,
-            one,
-            strategy=strategy,
-            sigma=args.sigma,
-            compiled=compiled,
-        )
-    else:
-        if tuner == "random":
-            theta = config.parametrisation.unflatten(theta0)
-            jax.block_until_ready(objective.value(theta, config.seed, indices))
-        elif tuner == "lbfgs":
-            two = 2 * objective.gradient_run_steps(config.n_train)
-            two += LBFGS_BACKTRACKING * objective.run_steps(config.n_train)
-            lbfgs_descent(objective, config, theta0, indices, two, math.inf, compiled=compiled)
-        else:  # two steps: the first iterate's and the updated one's types
-            per_step = objective.gradient_run_steps(config.n_train)
-            per_step += objective.run_steps(config.n_train)
-            gradient_descent(
-                objective,
-                config,
-                theta0,
-                indices,
-                2 * per_step,
-                math.inf,
-                direction_seed=0,
-                compiled=compiled,
-            )
+    record_run(Problem(config), strategy(tuner, config.parametrisation.size, args), Budget(2), 0)
     return time.perf_counter() - started
 
 
@@ -534,22 +470,18 @@ def main(argv=None) -> int:
     write_metadata(out, spec, extra={"rungs": {n: list(RUNGS[n]) for n in args.rungs}})
     enabled = not args.quiet
     for (problem, n), config in configs.items():
-        theta0 = config.parametrisation.flatten(config.parametrisation.init(config.initial))
         for tuner in [t for t in TUNERS if t in args.tuners]:
             key = f"{problem}/{n}/{tuner}"
             config_t = tuner_config(config, tuner)
-            objective, compiled = Objective(config_t), {}
             seeds = args.seeds
             once = deterministic(tuner, config_t)
             todo = [s for s in (seeds[:1] if once else seeds) if f"{key}/{s}" not in state["runs"]]
             if not todo:
                 continue
-            compile_s = warm_up(tuner, objective, config_t, theta0, args, compiled)
+            compile_s = warm_up(tuner, config_t, args)
             state["compile_s"].setdefault(key, compile_s)
             for seed in todo:
-                records, stop = run_tuner(
-                    tuner, objective, config_t, theta0, seed, args.budget_run_steps, args, compiled
-                )
+                records, stop = run_tuner(tuner, config_t, seed, args.budget_run_steps, args)
                 rows = [
                     {
                         "problem": problem,

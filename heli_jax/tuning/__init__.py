@@ -38,21 +38,17 @@ Submodules: ``config`` (``TuneConfig``, ``load_tune_config``), ``parametrisation
 ``validation`` (the held-out validation pipeline of ``tuning/validate*.py``).
 """
 
+from heli_jax.tuning.budget import Budget
 from heli_jax.tuning.config import TuneConfig, load_tune_config
 from heli_jax.tuning.estimators import (
-    ESTIMATORS,
-    Estimator,
     Objective,
-    blend,
     combine_run_gradients,
-    forward,
-    reverse,
     smoothed_run_gradients,
-    smoothing,
     smoothing_directions,
 )
 from heli_jax.tuning.loop import TuneResult, tune
-from heli_jax.tuning.minimise import Budget, Minimised, Report, minimise
+from heli_jax.tuning.minimise import Minimised, Report, minimise
+from heli_jax.tuning.modes import ESTIMATORS, Estimator, blend, forward, reverse, smoothing
 from heli_jax.tuning.parametrisation import (
     DEFAULT_TUNABLE,
     POSITIVITY,  # noqa: F401 (public, not in __all__)

@@ -248,7 +248,7 @@ class TuneConfig:
 
     def budget(self):
         """The run's ``Budget``: ``steps``, ``budget_run_steps``, ``budget_wall_s``."""
-        from heli_jax.tuning.minimise import Budget
+        from heli_jax.tuning.budget import Budget
 
         return Budget(self.steps, self.budget_run_steps, self.budget_wall_s)
 

@@ -13,7 +13,8 @@ import dataclasses
 import numpy as np
 
 from heli_jax.tuning.config import TuneConfig
-from heli_jax.tuning.estimators import Estimator, Objective
+from heli_jax.tuning.estimators import Objective
+from heli_jax.tuning.modes import Estimator
 
 
 class _Meter:

@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from heli_jax.tuning.estimators import ESTIMATORS, reverse
+from heli_jax.tuning.modes import ESTIMATORS, reverse
 
 PENALTY = 1e6
 """The objective told to a population strategy for a non-finite value."""
@@ -170,6 +170,24 @@ def adam() -> Strategy:
 def sgd() -> Strategy:
     """SGD with momentum 0.9, otherwise as ``adam``."""
     return from_optax("sgd", lambda config: config_optimiser(config, "sgd"))
+
+
+def scored(strategy: Strategy) -> Strategy:
+    """``strategy`` with each step's point scored by the objective itself: one more forward
+    batch on the step's scenarios (``n_train`` runs, counted and timed in the step), its
+    value the step's only evaluation. For comparing a gradient strategy whose values are
+    its estimator's (the antithetic pairs' means of smoothing and blend) with others by
+    the objective at their points. Where the estimator's value already is the objective
+    (reverse, forward), the step is returned as it is, at no cost."""
+
+    def step(problem, state, key):
+        state, info = strategy.step(problem, state, key)
+        if problem.exact_value:
+            return state, info
+        point = np.asarray(info.get("point", _best_of(info)), float)
+        return state, info | {"x": point[None], "values": np.array([problem.value(point)])}
+
+    return Strategy(strategy.name, strategy.init, step, strategy.options)
 
 
 # ---------------------------------------------------------------- L-BFGS
@@ -496,10 +514,10 @@ def _unpickled(array):
 
 
 def pycma(sigma: float = 0.3, population: int | None = None) -> Strategy:
-    """pycma's CMA-ES (``cma.CMAEvolutionStrategy``), a generation evaluated as one batch;
-    its state (the strategy object and the NumPy random state it draws from, restored
-    around each call so that the caller's is untouched) pickled into the state pytree, so
-    that it resumes bitwise. Its own stopping criteria end the run (``done``)."""
+    """pycma's CMA-ES (``cma.CMAEvolutionStrategy``), a generation evaluated as one batch.
+    It samples from its own ``numpy.random.RandomState`` (seeded from the key; NumPy's
+    global state is not touched), pickled with it into the state pytree, so that it
+    resumes bitwise. Its own stopping criteria end the run (``done``)."""
     _check_positive("pycma", "sigma", sigma)
     if population is not None:
         _check_int("pycma", "population", population, 2)
@@ -507,32 +525,20 @@ def pycma(sigma: float = 0.3, population: int | None = None) -> Strategy:
 
     def init(problem, x0, key):
         seed = int(jax.random.randint(key, (), 1, 2**31 - 1))
-        opts = {"seed": seed, "verbose": -9}
+        opts = {"randn": np.random.RandomState(seed).randn, "seed": np.nan, "verbose": -9}
         if population is not None:
             opts["popsize"] = population
-        saved = np.random.get_state()  # noqa: NPY002 (pycma draws from the legacy global)
-        try:
-            es = cma.CMAEvolutionStrategy(np.asarray(x0, float), sigma, opts)
-            rng = np.random.get_state()  # noqa: NPY002
-        finally:
-            np.random.set_state(saved)  # noqa: NPY002
-        return {"x": np.asarray(x0, float), "best": np.asarray(np.inf), "es": _pickled((es, rng))}
+        es = cma.CMAEvolutionStrategy(np.asarray(x0, float), sigma, opts)
+        return {"x": np.asarray(x0, float), "best": np.asarray(np.inf), "es": _pickled(es)}
 
     def step(problem, state, key):
-        es, rng = _unpickled(state["es"])
-        saved = np.random.get_state()  # noqa: NPY002 (pycma draws from the legacy global)
-        try:
-            np.random.set_state(rng)  # noqa: NPY002
-            xs = np.asarray(es.ask(), float)
-            values = problem.population(xs)
-            es.tell(list(xs), list(_finite_or_penalty(values)))
-            done = bool(es.stop())
-            rng = np.random.get_state()  # noqa: NPY002
-        finally:
-            np.random.set_state(saved)  # noqa: NPY002
+        es = _unpickled(state["es"])
+        xs = np.asarray(es.ask(), float)
+        values = problem.population(xs)
+        es.tell(list(xs), list(_finite_or_penalty(values)))
         x, best = _incumbent(state, xs, values)
-        new = {"x": x, "best": best, "es": _pickled((es, rng))}
-        return new, {"x": xs, "values": values, "point": x, "done": done}
+        new = {"x": x, "best": best, "es": _pickled(es)}
+        return new, {"x": xs, "values": values, "point": x, "done": bool(es.stop())}
 
     return Strategy("pycma", init, step, (("sigma", sigma), ("population", population)))
 
