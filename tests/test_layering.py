@@ -80,7 +80,7 @@ def test_the_cycle_finder_finds_a_cycle():
 
 def test_the_walk_sees_the_package_modules_and_their_imports():
     assert "heli_jax.rollout" in MODULES and "heli_jax.tuning.loop" in MODULES
-    assert "heli_jax.tuning.estimators" in GRAPH["heli_jax.tuning.loop"]
+    assert "heli_jax.tuning.estimators" in GRAPH["heli_jax.tuning.problem"]
     assert "heli_jax.plant" in GRAPH["heli_jax"]
 
 

@@ -28,7 +28,11 @@ BASE = TuneConfig(
     validate_every=2,
     fresh=False,
 )
-OPTIONS = {"switch": {"probe_every": 1, "first": "random"}, "lbfgs": {"memory": 3}}
+OPTIONS = {
+    "switch": {"probe_every": 1, "first": "random"},
+    "lbfgs": {"memory": 3},
+    "examples.nelder_mead:nelder_mead": {"step": 0.3},
+}
 
 
 def _config(name, **changes):
@@ -43,7 +47,7 @@ def _numbers(folder):
     return [[v for i, v in enumerate(line.split(",")) if i != wall] for line in lines]
 
 
-@pytest.mark.parametrize("name", list(hj.STRATEGIES))
+@pytest.mark.parametrize("name", [*hj.STRATEGIES, "examples.nelder_mead:nelder_mead"])
 def test_every_strategy_runs_resumes_compiles_once_and_keeps_its_budget(
     name, tmp_path, monkeypatch
 ):
@@ -55,6 +59,11 @@ def test_every_strategy_runs_resumes_compiles_once_and_keeps_its_budget(
     spent = [row["run_steps"] for row in steps]
     assert all(b > a for a, b in zip([0, *spent], spent, strict=False)), spent
     assert all(np.isfinite(row["validation"]) for row in full.history if "validation" in row)
+    if name in ("examples.nelder_mead:nelder_mead", "pycma", "cmaes", "random"):
+        # it descends (L-BFGS's line search on this rough 24 V objective does not always:
+        # test_lbfgs_descends_the_smooth_loop)
+        best = np.minimum.accumulate([row["objective"] for row in steps])
+        assert best[-1] < steps[0]["objective"], (name, best)
 
     # cut: the process dies before step 2 starts (after step 1's checkpoint)
     real_at = problem_module.Problem.at
@@ -84,6 +93,14 @@ def test_every_strategy_runs_resumes_compiles_once_and_keeps_its_budget(
     # step i started because the spent run-steps plus step i-1's cost fitted; the next not
     assert all(done[i - 1] + costs[i - 1] <= budget for i in range(1, len(done)))
     assert done[-1] + costs[-1] > budget
+
+
+def test_lbfgs_descends_the_smooth_loop():
+    """In the loop without a voltage limit the objective is smooth: every L-BFGS step (its
+    line search satisfied) lowers it."""
+    config = _config("lbfgs", sim=hj.SimConfig(t_final=0.3), steps=4)
+    values = [row["objective"] for row in hj.tune(config, progress=False).history[:-1]]
+    assert all(b < a for a, b in zip(values, values[1:], strict=False)), values
 
 
 def _tiny_strategy(init=None, step=None):
