@@ -17,6 +17,7 @@ from heli_jax.compilation_cache import Compilations
 from heli_jax.objective import CostWeights
 from heli_jax.tuning import Budget, Parametrisation, Problem, Strategy, TuneConfig, minimise
 from heli_jax.tuning import problem as problem_module
+from heli_jax.tuning import strategies as st
 
 BASE = TuneConfig(
     sim=hj.SimConfig(t_final=0.3, u_max=24.0),
@@ -174,3 +175,93 @@ def test_bad_strategies_and_budgets_are_refused_by_name(changes, match):
 def test_bad_budgets_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         Budget(**kwargs)
+
+
+def test_population_is_the_value_of_each_row():
+    """One compiled call over k parameter sets equals k single evaluations (vmap against
+    the plain batch), and counts k batches. In the smooth loop: in the 24 V loop the
+    chattering between the limits amplifies the last-bit differences of the two programs
+    to ~4% in 0.3 s (measured), as any change of floating-point order would."""
+    problem = Problem(dataclasses.replace(BASE, sim=hj.SimConfig(t_final=0.3)))
+    xs = problem.x0 + 0.2 * np.random.default_rng(0).standard_normal((3, problem.dim))
+    batch = problem.population(xs)
+    assert problem.run_steps == 3 * BASE.n_train * (BASE.sim.n_steps + 1)
+    np.testing.assert_allclose(batch, [problem.value(x) for x in xs], rtol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["cmaes", "pycma", "random"])
+def test_a_non_finite_objective_is_told_as_a_finite_penalty(name, monkeypatch):
+    """A candidate whose objective is NaN (a diverged run) is recorded as not finite and
+    never becomes the incumbent; the strategy goes on."""
+    real = Problem.population
+
+    def first_nan(self, xs):
+        values = np.array(real(self, xs))
+        values[0] = np.nan
+        return values
+
+    monkeypatch.setattr(Problem, "population", first_nan)
+    if name == "cmaes":  # its generation is one compiled call: poison the traced objective
+        real_function = Problem.population_function
+
+        def poisoned(self):
+            evaluate = real_function(self)
+            return lambda xs, scenarios: evaluate(xs, scenarios).at[0].set(np.nan)
+
+        monkeypatch.setattr(Problem, "population_function", poisoned)
+        monkeypatch.setattr(st, "_COMPILED", {})  # built afresh with the poisoned objective
+    seen = []
+    problem = Problem(BASE)
+    bests = []
+
+    def keep(report):
+        seen.append(report.info["values"])
+        bests.append(report.state["best"])
+
+    done = minimise(problem, hj.STRATEGIES[name](), Budget(steps=2), jax.random.key(0), [keep])
+    assert done.stop == "steps" and np.all(np.isfinite(bests))
+    assert all(np.isnan(values[0]) for values in seen)  # the poisoned candidate was seen
+
+
+def test_wall_time_budget_stops_before_the_next_step():
+    done = minimise(Problem(BASE), _tiny_strategy(), Budget(wall_s=1e-9), jax.random.key(0))
+    assert done.stop == "wall-time budget" and done.next_step == 0  # none starts past it
+
+
+def test_a_callback_can_stop_the_run_and_the_own_criterion_ends_it():
+    problem = Problem(BASE)
+    done = minimise(problem, _tiny_strategy(), Budget(steps=5), callbacks=[lambda r: True])
+    assert done.stop == "callback" and done.next_step == 1
+
+    def finishing(problem, state, key):
+        return state, {"x": state["x"][None], "values": np.array([1.0]), "done": True}
+
+    done = minimise(problem, _tiny_strategy(step=finishing), Budget(steps=5))
+    assert done.stop == "own criterion" and done.next_step == 1
+
+
+def test_missing_packages_name_the_extra(monkeypatch):
+    import builtins
+
+    real = builtins.__import__
+
+    def without(name, *args, **kwargs):
+        if name in ("cma", "evosax"):
+            raise ImportError(name)
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", without)
+    for name in ("pycma", "cmaes", "guided_es"):
+        with pytest.raises(ValueError, match=r"pip install 'heli-jax\[tune\]'"):
+            hj.STRATEGIES[name]()
+
+
+def test_scored_replaces_an_estimators_value_by_the_objective():
+    """Adam on the smoothing estimator reports the pairs' mean; scored, the objective at the
+    iterate itself, one more batch (counted)."""
+    problem = Problem(dataclasses.replace(BASE, grad_mode="smoothing"))
+    strategy = st.scored(st.adam())
+    state = strategy.init(problem, problem.x0, jax.random.key(0))
+    _, info = strategy.step(problem.at(0), state, jax.random.key(1))
+    assert info["values"][0] == Problem(BASE).value(problem.x0)
+    assert problem.run_steps == 3 * BASE.n_train * (BASE.sim.n_steps + 1)  # pairs + score

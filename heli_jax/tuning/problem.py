@@ -134,7 +134,7 @@ class Problem:
         thetas = self.param.split(xs)
         values = self.objective.population(thetas, self.config.seed, self.indices())
         self.charge(len(xs) * self.n_train)
-        return np.asarray(values, float)
+        return np.array(values, float)
 
     def population_function(self):
         """``(xs (k, n), scenarios) -> (k,)``, traceable: ``population`` for a caller's own
