@@ -251,3 +251,59 @@ def test_tune_killed_and_resumed_equals_an_uninterrupted_run(tmp_path):
         for name in ("gains.json", "final_gains.json"):
             assert (out / name).read_bytes() == (ref / name).read_bytes(), (seed, name)
         assert _history_numbers(out / "history.csv") == _history_numbers(ref / "history.csv")
+
+
+STRATEGY_NAMES = (
+    "adam",
+    "sgd",
+    "lbfgs",
+    "switch",
+    "cmaes",
+    "sep_cmaes",
+    "pycma",
+    "guided_es",
+    "random",
+)
+"""heli_jax.STRATEGIES (checked below), spelled out for the test ids."""
+
+
+def test_the_names_are_the_built_in_strategies():
+    import heli_jax as hj
+
+    assert set(STRATEGY_NAMES) == set(hj.STRATEGIES)
+
+
+@pytest.mark.parametrize("strategy", STRATEGY_NAMES)
+def test_every_strategy_on_the_hardware_problem_killed_and_resumed(tmp_path, strategy):
+    """``heli-jax tune --strategy NAME`` on ``tuning/configs/hardware.toml`` (a 0.4 s
+    horizon, 4 training and 4 validation scenarios: the problem's loop, gains, cost and
+    uncertainty), killed with SIGKILL twice and resumed, ends with the files of an
+    uninterrupted run."""
+    text = (Path(__file__).resolve().parents[1] / "tuning/configs/hardware.toml").read_text()
+    for old, new in (
+        ("t_final = 20.0", "t_final = 0.4"),
+        ("n_train = 32", "n_train = 4"),
+        ("n_validation = 256", "n_validation = 4"),
+        ("validate_every = 10", "validate_every = 2"),
+    ):
+        assert old in text
+        text = text.replace(old, new)
+    config = tmp_path / "hardware.toml"
+    config.write_text(text)
+    argv = ["tune", "--config", str(config), "--strategy", strategy, "--steps", "6"]
+    ref = tmp_path / "reference"
+    windows = _measure(argv, ref, _state_written, tmp_path / "reference.log")
+
+    def done(out):
+        try:
+            with np.load(out / "state.npz") as data:
+                return f"state before step {int(data['next_step'])} of 6"
+        except Exception:
+            return "no state"
+
+    out = _crash_and_resume(
+        argv, tmp_path, 0, windows, _state_written, lambda: True, lambda out, k: [], done
+    )
+    for name in ("gains.json", "final_gains.json"):
+        assert (out / name).read_bytes() == (ref / name).read_bytes(), (strategy, name)
+    assert _history_numbers(out / "history.csv") == _history_numbers(ref / "history.csv")
