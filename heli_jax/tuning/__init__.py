@@ -15,7 +15,8 @@ of the gains of ``sim.controller`` (``Parametrisation``; any ``Controller``). On
 4. the gradient sum_i w_i clip(g_i), where ``clip`` rescales a run's gradient to at
    most ``per_run_clip`` times the batch's median run-gradient norm and drops a
    non-finite one (both counted);
-5. an optax update (Adam by default, global-norm clipping, constant or cosine schedule).
+5. an optax update (Adam by default, global-norm clipping, constant or cosine schedule),
+   or any other strategy's step (``strategies``: L-BFGS, CMA-ES, a switch between them...).
 
 Estimators (measured, see the README's "Tuning the gains"): where the 24 V limit is
 active the paper's loop can fall into a period-2 oscillation between the limits; its
@@ -33,8 +34,11 @@ Every iterate satisfies the theorem's condition (51) (``k_i > 0``, ``K2_i > 1/2`
 positive adaptation rates and leakages) by construction of the parametrisation.
 
 Submodules: ``config`` (``TuneConfig``, ``load_tune_config``), ``parametrisation``
-(``Parametrisation``), ``estimators`` (``Objective`` and the gradient estimators),
-``loop`` (``tune``), ``state`` (the resumable state), ``report`` (``tuning_report``) and
+(``Parametrisation``), ``estimators`` (``Objective`` and the gradient estimators), ``modes``
+(the estimators as values), ``problem`` (``Problem``, what a strategy sees), ``strategies``
+(``Strategy``, ``STRATEGIES``), ``budget`` (``Budget``), ``minimise`` (the one loop),
+``loop`` (``tune``: the loop and its callbacks), ``state`` (the resumable state),
+``records`` (evaluation records for comparisons), ``report`` (``tuning_report``) and
 ``validation`` (the held-out validation pipeline of ``tuning/validate*.py``).
 """
 

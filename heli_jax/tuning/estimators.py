@@ -266,23 +266,6 @@ class Objective:
         pairs = 2 if self.config.grad_mode in ("smoothing", "blend") else 1
         return self.run_steps(pairs * n_scenarios)
 
-    def fixed(self, seed: int, indices):
-        """The aggregate on scenarios ``indices`` of ``seed`` as a pure function of theta.
-
-        The scenarios are drawn and prepared once, here (``scenarios``); the returned
-        ``theta -> aggregate`` (a scalar array) closes over them and computes what
-        ``value(theta, seed, indices)[0]`` does. It is traceable: it can be ``jax.vmap``-ed
-        over a population of theta (leaves with a leading axis) and ``jax.jit``-ed inside a
-        caller's own step (the JAX-native evolution strategies of
-        ``tuning/compare_tuners.py``, a whole generation in one compiled call).
-        """
-        scenarios = self.scenarios(seed, indices)
-
-        def aggregate_at(theta):
-            return self._value(theta, *scenarios)[0]
-
-        return aggregate_at
-
 
 _PROGRAM_CACHE: dict = {}
 _PROGRAM_CACHE_SIZE = 16
