@@ -10,9 +10,9 @@ every tuner and seed; a seed (``--seeds``) is a tuner's own randomness (the key 
 (``TUNERS``; this script holds no tuner code):
 
 * ``switch``: ``switch(first=cmaes, second=lbfgs)``, CMA-ES until the exact gradient at its
-  best point is informative (probed every 4th generation), then L-BFGS on it;
-* ``smoothing_lbfgs``: ``switch(first=adam, first_estimator="smoothing")``, "smoothing,
-  then L-BFGS", the hardware study's first winner;
+  best point is informative (probed every 2nd generation), then L-BFGS on it;
+* ``smoothing_lbfgs``: ``switch(first=adam, probe_every=4, first_estimator="smoothing")``,
+  "smoothing, then L-BFGS", the hardware study's first winner;
 * ``blend``, ``smoothing``: Adam on that estimator (the config's learning rate and schedule,
   the schedule over the steps that fit the run-step budget), each iterate scored by one more
   forward batch (``strategies.scored``: the estimator's value is the pairs' mean);
@@ -111,7 +111,7 @@ TUNERS = {
     "switch": Tuner("CMA-ES, then L-BFGS", lambda a: _switch(a)),
     "smoothing_lbfgs": Tuner(
         "smoothing, then L-BFGS",
-        lambda a: st.switch(first=st.scored(st.adam()), first_estimator="smoothing"),
+        lambda a: st.switch(first=st.scored(st.adam()), probe_every=4, first_estimator="smoothing"),
         scheduled=True,
     ),
     "blend": Tuner("blend (Adam)", lambda a: st.scored(st.adam()), "blend", True),

@@ -283,7 +283,7 @@ def informative(grad_norms, per_run_clip) -> bool:
 
 
 def switch(
-    first="cmaes", second="lbfgs", probe_every: int = 4, first_estimator: str | None = None
+    first="cmaes", second="lbfgs", probe_every: int = 2, first_estimator: str | None = None
 ) -> Strategy:
     """``first`` until the exact gradient is informative, then ``second``.
 
@@ -297,7 +297,8 @@ def switch(
 
     Args:
       first, second: strategies or names in ``STRATEGIES`` (made with their defaults).
-      probe_every: phase-1 steps between probes (>= 1).
+      probe_every: phase-1 steps between probes (>= 1; 2: a probe costs ``n_train`` runs,
+        a twelfth of a CMA-ES generation of 12, and its backward pass).
       first_estimator: the estimator of phase 1's gradient steps (a name in
         ``ESTIMATORS``; None: the config's), e.g. ``"smoothing"`` for "smoothing, then
         L-BFGS".
