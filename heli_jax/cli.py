@@ -256,6 +256,10 @@ def _run_montecarlo(args) -> None:
     from heli_jax.robustness import robustness_study
     from heli_jax.uncertainty import Uncertainty
 
+    if args.coordinator is None and (args.num_processes, args.process_id) != (None, None):
+        raise ValueError("--num-processes and --process-id need --coordinator HOST:PORT")
+    if args.sweep is None and args.sweep_runs is not None:
+        raise ValueError("--sweep-runs needs --sweep L1,L2,...")
     if args.coordinator is not None:
         if args.num_processes is None or args.process_id is None:
             raise ValueError("--coordinator needs --num-processes and --process-id")

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import os
 import re
+import sys
 
 import jax
 import numpy as np
@@ -59,11 +60,45 @@ def _available_cores() -> int:
     return max(1, count or 1)
 
 
+environment_error: str | None = None
+"""Why ``HELI_JAX_DEVICES`` was refused at import (None: it was not). In ``heli-jax`` and
+the project's scripts the import goes on and the command reports it as its one-line error
+before any work (``heli_jax.scripting``); elsewhere the import raises it."""
+
+
+def _own_entry_point() -> bool:
+    """Whether this process is ``heli-jax`` or one of the project's scripts (``tuning/``,
+    ``experiments/``, ``benchmarks/``, ``examples/`` beside the package)."""
+    from pathlib import Path
+
+    program = Path(sys.argv[0]) if sys.argv and sys.argv[0] else Path()
+    # "-m": while ``python -m heli_jax.cli`` imports the package, argv[0] is still "-m"
+    if sys.argv[:1] == ["-m"] or program.name == "heli-jax":
+        return True
+    root = Path(__file__).resolve().parent.parent
+    try:
+        folder = program.resolve().parent
+    except OSError:
+        return False
+    return folder.parent == root and folder.name in (
+        "tuning",
+        "experiments",
+        "benchmarks",
+        "examples",
+    )
+
+
+def max_device_count() -> int:
+    """The largest ``HELI_JAX_DEVICES`` accepted: 16 per available core, at least 64 (XLA
+    makes each device up front: a million of them hangs the process)."""
+    return max(64, 16 * _available_cores())
+
+
 def default_device_count() -> int:
     """``HELI_JAX_DEVICES`` if set, else the number of cores this process may run on.
 
     Raises:
-      ValueError: ``HELI_JAX_DEVICES`` is not a positive integer.
+      ValueError: ``HELI_JAX_DEVICES`` is not an integer in [1, ``max_device_count()``].
     """
     value = os.environ.get(DEVICES_ENV, "").strip()
     if not value:
@@ -72,8 +107,12 @@ def default_device_count() -> int:
         count = int(value)
     except ValueError:
         count = 0
-    if count < 1:
-        raise ValueError(f"{DEVICES_ENV}={value!r} must be a positive integer (1 opts out)")
+    limit = max_device_count()
+    if not 1 <= count <= limit:
+        raise ValueError(
+            f"{DEVICES_ENV}={value!r} must be an integer from 1 (one device) to {limit} "
+            f"(16 per core of this machine's {_available_cores()})"
+        )
     return count
 
 
@@ -95,8 +134,14 @@ def configure_host_devices() -> int | None:
     Returns:
       The device count requested, or ``None`` when the setting was left alone.
     """
-    global host_device_setup
-    count = default_device_count()
+    global host_device_setup, environment_error
+    try:
+        count = default_device_count()
+    except ValueError as err:
+        if not _own_entry_point():
+            raise
+        environment_error = str(err)  # the command's one-line error (heli_jax.scripting)
+        count = _available_cores()
     flags = os.environ.get("XLA_FLAGS", "")
     if re.search(rf"(^|\s)--?{_FLAG}\b", flags):
         host_device_setup = f"left alone: XLA_FLAGS already sets --{_FLAG}"

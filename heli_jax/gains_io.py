@@ -49,20 +49,32 @@ def save_gains(
         module-level object of an importable module).
 
     Raises:
-      ValueError: ``gains`` is not of the controller's gains type.
+      ValueError: ``gains`` is not of the controller's gains type, or would not load
+        (``load_gains``'s checks, run before writing: a non-finite value, a wrong shape, a
+        value outside the controller's rules); ``info`` is not JSON-able; the file cannot
+        be written (naming it).
     """
     if info is not None and not isinstance(info, dict):
         raise ValueError(f"info must be a dict or None, got {type(info).__name__}")
     obj = resolve_controller(controller)
     obj.check_gains(gains)
+    values = gains_to_dict(gains)
+    gains_from_dict(values, source=f"gains to save to {str(path)!r}", controller=obj)
     doc = {
         "controller": controller if isinstance(controller, str) else spec_of(obj),
         "type": type(gains).__name__,
-        "gains": gains_to_dict(gains),
+        "gains": values,
     }
-    if info is not None:
-        doc["info"] = to_jsonable(info)
-    atomic_write_text(path, json.dumps(doc, indent=2) + "\n")
+    try:
+        if info is not None:
+            doc["info"] = to_jsonable(info)
+        text = json.dumps(doc, indent=2) + "\n"
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"info is not JSON-able ({type(err).__name__}: {err})") from None
+    try:
+        atomic_write_text(path, text)
+    except OSError as err:
+        raise ValueError(f"cannot write gains file {str(path)!r}: {err}") from None
 
 
 def _is_number(v) -> bool:
@@ -96,11 +108,11 @@ def gains_from_dict(values: dict, source: str = "gains", controller="proposed"):
     fields = defaults._fields
     if not isinstance(values, dict):
         raise ValueError(f"{source} must be a mapping of gain names to values")
-    unknown = sorted(repr(k) for k in values if k not in fields)
+    unknown = sorted((k for k in values if k not in fields), key=repr)
     if unknown:
         raise ValueError(
-            f"{source}: unknown gain {unknown[0]} for controller {obj.name!r}; "
-            f"choose from {', '.join(fields)}"
+            f"{source}: unknown gain {unknown[0]!r} for controller {obj.name!r}"
+            f"{_nearest(unknown[0], fields)}; choose from {', '.join(fields)}"
         )
     shapes = obj.shapes
     updates = {}
@@ -131,6 +143,18 @@ def gains_from_dict(values: dict, source: str = "gains", controller="proposed"):
     return gains
 
 
+_KEYS = ("controller", "type", "gains", "info")
+"""The top-level keys of a gains file."""
+
+
+def _nearest(name, choices) -> str:
+    """``" (did you mean 'x'?)"`` for the closest of ``choices``, or ``""``."""
+    import difflib
+
+    close = difflib.get_close_matches(str(name), list(choices), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
 def _read(path: Path) -> dict:
     where = f"gains file {str(path)!r}"
     try:
@@ -141,7 +165,15 @@ def _read(path: Path) -> dict:
         raise ValueError(f"{where} cannot be read: {err}") from None
     except (ValueError, RecursionError) as err:  # JSONDecodeError, too many digits, nesting
         raise ValueError(f"{where} is not valid JSON: {err}") from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("gains"), dict):
+    if not isinstance(doc, dict):
+        raise ValueError(f'{where} must be a JSON object with a "gains" mapping')
+    unknown = [k for k in doc if k not in _KEYS]
+    if unknown:
+        raise ValueError(
+            f"{where}: unknown key {unknown[0]!r}{_nearest(unknown[0], _KEYS)}; a gains file "
+            f"holds {', '.join(map(repr, _KEYS))}"
+        )
+    if not isinstance(doc.get("gains"), dict):
         raise ValueError(f'{where} must be a JSON object with a "gains" mapping')
     named = doc.get("controller", "proposed")
     if not isinstance(named, str):

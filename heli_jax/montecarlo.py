@@ -26,6 +26,7 @@ from __future__ import annotations
 import collections
 import functools
 import os
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
@@ -468,5 +469,15 @@ def load_study(out_dir: str | os.PathLike) -> MonteCarloResult:
     path = Path(out_dir) / "results.npz"
     if not path.exists():
         raise ValueError(f"out_dir={str(out_dir)!r} holds no results.npz")
-    with np.load(path) as data:
-        return _unflatten({k: data[k] for k in data.files}, Path(out_dir))
+    try:
+        with np.load(path) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        raise ValueError(
+            f"{str(path)!r} cannot be read (truncated or corrupt: {type(err).__name__}: "
+            f"{err}); rerun the study with --resume to rebuild it"
+        ) from None
+    try:
+        return _unflatten(arrays, Path(out_dir))
+    except (KeyError, ValueError, TypeError) as err:
+        raise ValueError(f"{str(path)!r} is not a study's results ({err})") from None

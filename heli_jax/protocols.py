@@ -246,10 +246,21 @@ def import_attribute(spec: str, field: str, builtins: list):
             f"{field}={spec!r} is unknown; choose one of {builtins} or give "
             "'package.module:attribute'"
         )
+    if module_name.startswith("."):
+        raise ValueError(
+            f"{field}={spec!r}: a relative module name; give it from the working directory "
+            "or sys.path ('package.module:attribute')"
+        )
     try:
         module = importlib.import_module(module_name)
     except ImportError as err:
         raise ValueError(f"{field}={spec!r}: cannot import {module_name!r} ({err})") from None
+    except KeyboardInterrupt:
+        raise
+    except BaseException as err:  # the user's module failed on import (SyntaxError, exit...)
+        raise ValueError(
+            f"{field}={spec!r}: importing {module_name!r} failed: {type(err).__name__}: {err}"
+        ) from None
     value = getattr(module, attribute, None)
     if value is None:
         raise ValueError(f"{field}={spec!r}: {module_name}.{attribute} is missing")

@@ -82,10 +82,12 @@ def run(
     Returns:
       ``body``'s status; 2 for an error of the input or the file system; 130 if interrupted.
     """
-    from heli_jax import compilation_cache, progress
+    from heli_jax import compilation_cache, devices, progress
 
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
+        if devices.environment_error is not None:
+            raise ValueError(devices.environment_error)
         compilation_cache.enable()
         status = body(argv)
     except KeyboardInterrupt:

@@ -1,0 +1,127 @@
+"""Second hardening round: a bad ``HELI_JAX_DEVICES``, a user's module that fails on import,
+an option given without the one it needs, a misspelt key in a gains file, ``save_gains``
+refusing what ``load_gains`` would refuse, and a corrupt study file: each a one-line
+error naming the culprit (exit 2 on the command line), nothing written."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import heli_jax as hj
+from heli_jax import cli
+from heli_jax.montecarlo import load_study
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _one_line_error(capsys, name="heli-jax"):
+    err = capsys.readouterr().err
+    assert err.startswith(f"{name}: error: ") and err.count("\n") == 1, err
+    return err
+
+
+@pytest.mark.parametrize("value", ["abc", "0", "999999"])
+def test_a_bad_device_count_is_one_line_in_the_cli_and_a_script_and_an_error_at_import(
+    tmp_path, value
+):
+    env = {**os.environ, "HELI_JAX_DEVICES": value}
+    for program in (
+        [sys.executable, "-m", "heli_jax.cli", "simulate", "--out", str(tmp_path / "o")],
+        [sys.executable, str(ROOT / "tuning" / "validate.py"), "--out", str(tmp_path / "v")],
+    ):
+        done = subprocess.run(program, env=env, capture_output=True, text=True, timeout=120)
+        assert done.returncode == 2, done.stderr
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and f"HELI_JAX_DEVICES='{value}'" in lines[0], lines
+    assert not (tmp_path / "o").exists() and not (tmp_path / "v").exists()
+    done = subprocess.run(
+        [sys.executable, "-c", "import heli_jax"], env=env, capture_output=True, text=True
+    )
+    assert done.returncode == 1 and "ValueError: HELI_JAX_DEVICES" in done.stderr
+
+
+@pytest.mark.parametrize(
+    ("source", "says"),
+    [
+        ('raise RuntimeError("boom")\n', "importing 'mine' failed: RuntimeError: boom"),
+        ("def f(:\n", "importing 'mine' failed: SyntaxError"),
+        ("import sys\nsys.exit(7)\n", "importing 'mine' failed: SystemExit: 7"),
+    ],
+)
+def test_a_user_module_that_fails_on_import_is_one_line(
+    tmp_path, monkeypatch, capsys, source, says
+):
+    (tmp_path / "mine.py").write_text(source)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delitem(sys.modules, "mine", raising=False)
+    for option in ("--controller", "--plant"):
+        assert cli.main(["simulate", option, "mine:THING", "--out", "o"]) == 2
+        err = _one_line_error(capsys)
+        assert says in err and "='mine:THING'" in err, err
+        assert not (tmp_path / "o").exists()
+    with pytest.raises(ValueError, match="relative module name"):
+        hj.TuneConfig(optimiser=".mine:strategy")
+
+
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        (["--sweep-runs", "4"], "--sweep-runs needs --sweep"),
+        (["--num-processes", "2"], "--num-processes and --process-id need --coordinator"),
+        (["--process-id", "0"], "--num-processes and --process-id need --coordinator"),
+    ],
+)
+def test_an_option_without_the_one_it_needs_is_refused(tmp_path, capsys, argv, says):
+    assert cli.main(["montecarlo", "--out", str(tmp_path / "o"), "--runs", "8", *argv]) == 2
+    assert says in _one_line_error(capsys)
+    assert not (tmp_path / "o").exists()
+
+
+def test_misspelt_keys_of_a_gains_file_are_named_with_the_nearest_one(tmp_path):
+    hj.save_gains(tmp_path / "g.json", hj.Gains())
+    doc = json.loads((tmp_path / "g.json").read_text())
+    doc["controler"] = doc.pop("controller")
+    (tmp_path / "a.json").write_text(json.dumps(doc))
+    with pytest.raises(
+        ValueError, match=r"unknown key 'controler' \(did you mean 'controller'\?\)"
+    ):
+        hj.load_gains(tmp_path / "a.json")
+    doc = json.loads((tmp_path / "g.json").read_text())
+    doc["gains"]["Gamma_W"] = 1.0
+    (tmp_path / "b.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match=r"unknown gain 'Gamma_W'.*did you mean 'Gamma_w'"):
+        hj.load_gains(tmp_path / "b.json")
+
+
+@pytest.mark.parametrize(
+    ("gains", "info", "says"),
+    [
+        (hj.Gains()._replace(gamma=np.nan), None, "gamma=nan must be a finite number"),
+        (hj.Gains()._replace(k=np.ones(3)), None, r"k=.* has shape \(3,\)"),
+        (hj.Gains()._replace(k=np.array([-1.0, 1.0])), None, "k"),
+        (hj.Gains(), {"x": object()}, "info is not JSON-able"),
+    ],
+)
+def test_save_gains_refuses_what_load_gains_would_and_writes_nothing(tmp_path, gains, info, says):
+    with pytest.raises(ValueError, match=says):
+        hj.save_gains(tmp_path / "g.json", gains, info)
+    assert not (tmp_path / "g.json").exists()
+
+
+def test_save_gains_under_a_file_is_a_value_error_naming_it(tmp_path):
+    (tmp_path / "file").write_text("")
+    with pytest.raises(ValueError, match="cannot write gains file .*file/g.json"):
+        hj.save_gains(tmp_path / "file" / "g.json", hj.Gains())
+
+
+def test_a_truncated_study_file_is_a_value_error_naming_it(tmp_path):
+    (tmp_path / "results.npz").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(ValueError, match="results.npz' cannot be read"):
+        load_study(tmp_path)
