@@ -447,6 +447,73 @@ def scan_periods(
     return carry, ys
 
 
+def _describe(value) -> str:
+    if isinstance(value, (int, float, complex)):
+        return f"a Python {type(value).__name__}"
+    return (
+        f"{jnp.result_type(value)} {jnp.shape(value)}"
+        if hasattr(value, "shape")
+        else (f"a {type(value).__name__}")
+    )
+
+
+def _leaf_types(tree):
+    return [(jnp.shape(a), jnp.result_type(a)) for a in jax.tree.leaves(tree)]
+
+
+def _checked_init(controller, state):
+    """``controller.init``'s state, checked: a pytree of arrays (at trace time)."""
+    for leaf in jax.tree.leaves(state):
+        if not hasattr(leaf, "shape") or not hasattr(leaf, "dtype"):
+            raise ValueError(
+                f"controller {controller.name!r}: init must return a pytree of arrays, got "
+                f"a leaf that is {_describe(leaf)}"
+            )
+    return state
+
+
+def _checked_law(controller, out, state, dtype):
+    """``(u, state_next)`` of ``controller.law``'s output, checked at trace time (before any
+    compilation): ``u`` (2,) of the loop's dtype, ``state_next`` of the structure, shapes
+    and dtypes of ``state``. Nothing of a user's output is broadcast or cast."""
+    name = controller.name
+    if not isinstance(out, (tuple, list)) or len(out) not in (2, 3):
+        raise ValueError(
+            f"controller {name!r}: law must return (u, state_next) or (u, state_next, "
+            f"signals), got {_describe(out)}"
+            + (f" of length {len(out)}" if isinstance(out, (tuple, list)) else "")
+        )
+    u, state_next = out[0], out[1]
+    if not hasattr(u, "shape") or jnp.shape(u) != (2,) or jnp.result_type(u) != dtype:
+        raise ValueError(
+            f"controller {name!r}: law's u must be a ({dtype.name}) array of shape (2,), the "
+            f"[pitch, yaw] voltages in the loop's dtype; got {_describe(u)}"
+        )
+    if jax.tree.structure(state_next) != jax.tree.structure(state) or _leaf_types(
+        state_next
+    ) != _leaf_types(state):
+        raise ValueError(
+            f"controller {name!r}: law's state_next must have init's structure, shapes and "
+            f"dtypes {_leaf_types(state)} ({jax.tree.structure(state)}), got "
+            f"{_leaf_types(state_next)} ({jax.tree.structure(state_next)})"
+        )
+    return u, state_next
+
+
+def _checked_rhs(plant_model, x_dot, x):
+    """``plant_model.rhs``'s output, checked at trace time: the state's shape and dtype."""
+    if (
+        not hasattr(x_dot, "shape")
+        or jnp.shape(x_dot) != jnp.shape(x)
+        or (jnp.result_type(x_dot) != jnp.result_type(x))
+    ):
+        raise ValueError(
+            f"plant {plant_model.name!r}: rhs must return x_dot of the state's shape and dtype "
+            f"({jnp.result_type(x).name} {jnp.shape(x)}), got {_describe(x_dot)}"
+        )
+    return x_dot
+
+
 def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, noise_key=None):
     """The closed loop as pure functions for ``lax.scan`` (through ``scan_periods``).
 
@@ -485,7 +552,7 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
             x0,
             zeros2,
             zeros2,
-            controller.init(gains, dtype),
+            _checked_init(controller, controller.init(gains, dtype)),
             jnp.zeros((), jnp.int32),
             jnp.asarray(jnp.inf, dtype),
             hw0,
@@ -503,7 +570,7 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
         """Command, recorded rate error, next controller state, values to check, records."""
         args = (x_meas, ref, ctrl, gains, model, dt)
         out = controller.law(*args) if controller.shared is None else controller.law(*args, shared)
-        u, ctrl_next = out[0], out[1]
+        u, ctrl_next = _checked_law(controller, out, ctrl, dtype)
         signals = out[2] if len(out) == 3 else {}
         z2 = signals.get("z2", x_meas[2:] - ref[1])
         checked = signals.get("checked", (u, *jax.tree.leaves(ctrl_next)))
@@ -518,8 +585,8 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
         """The true plant's right-hand side over the period, ``x -> x_dot``."""
         if hw.disturbed:
             torque = disturbance_torque(hw, t)
-            return lambda s: plant_model.rhs(s, u_act, plant, torque)
-        return lambda s: plant_model.rhs(s, u_act, plant)
+            return lambda s: _checked_rhs(plant_model, plant_model.rhs(s, u_act, plant, torque), s)
+        return lambda s: _checked_rhs(plant_model, plant_model.rhs(s, u_act, plant), s)
 
     def step(state: LoopState, shared: PeriodInputs):
         x, u_act_prev, u_prev, ctrl, status, t_fail, hw_state = state
