@@ -43,6 +43,7 @@ from heli_jax.rbf import rbf_activation, rbf_centres, rbf_sq_distance  # noqa: E
 from heli_jax.reference import SetpointReference, SineReference  # noqa: E402
 from heli_jax.robustness import robustness_study  # noqa: E402
 from heli_jax.rollout import STATUS, Trajectory, simulate  # noqa: E402
+from heli_jax.specs import SPECS, Spec  # noqa: E402
 from heli_jax.tuning import (  # noqa: E402
     STRATEGIES,
     Budget,
@@ -55,10 +56,15 @@ from heli_jax.tuning import (  # noqa: E402
     tune,
 )
 from heli_jax.uncertainty import Dist, Scenarios, Uncertainty, sample_scenarios  # noqa: E402
+from heli_jax.worst_case import WorstCase, worst_case  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "worst_case",
+    "WorstCase",
+    "Spec",
+    "SPECS",
     "tune",
     "minimise",
     "Problem",

@@ -1,0 +1,115 @@
+"""Worst-case search (``heli_jax.worst_case``): the box against its closed form, the
+robustness gradient against central differences, a search that finds a violation that the
+same budget of uniform draws misses and that ``hj.simulate`` confirms (margin from the
+replayed trajectory), the budget honoured, and bad input refused by name."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import heli_jax as hj
+from heli_jax.batch import summary_rollout
+from heli_jax.hysteresis import HysteresisParams
+from heli_jax.rollout import prepare_inputs
+from heli_jax.specs import SPECS, Spec
+from heli_jax.worst_case import REVERSE_COST, scenario_box, worst_case
+
+Q = np.asarray(hj.Gains().q)
+SAT = hj.SimConfig(t_final=2.0, u_max=24.0)
+
+
+def test_the_box_is_the_support_of_the_sampler():
+    unc = hj.Uncertainty(plant={"Jp": 0.1, "Ma": 0.3}, hysteresis={"k_l": 0.2}, x0_fraction=0.5)
+    box = scenario_box(unc, hj.SimConfig(), Q, (0.0, 0.0))
+    assert box.names == (
+        "plant.Jp",
+        "plant.Ma",
+        "hysteresis.k_l[0]",
+        "hysteresis.k_l[1]",
+        "x0.theta",
+        "x0.phi",
+    )
+    xi = jnp.array([1.0, -1.0, 0.5, -0.5, 1.0, -0.2])
+    plant, hyst, x0 = box.scenario(xi)
+    nominal, h = hj.PlantParams(), HysteresisParams()
+    np.testing.assert_allclose(plant.Jp, nominal.Jp * 1.1, rtol=1e-15)
+    np.testing.assert_allclose(plant.Ma, nominal.Ma * 0.7, rtol=1e-15)
+    np.testing.assert_allclose(plant.Dp, nominal.Dp, rtol=0)
+    np.testing.assert_allclose(hyst.k_l, [h.k_l * 1.1, h.k_l * 0.9], rtol=1e-15)
+    np.testing.assert_allclose(hyst.p_d, [h.p_d, h.p_d], rtol=0)
+    np.testing.assert_allclose(x0, [0.5 * Q[0], -0.1 * Q[1], 0.0, 0.0], rtol=1e-15)
+
+
+def test_the_robustness_gradient_matches_central_differences():
+    """In the loop without a voltage limit, over 1 s: the gradient of the bound margin with
+    respect to three box coordinates, against central differences."""
+    cfg = hj.SimConfig(t_final=1.0)
+    gains, _, model, _, _, ref = prepare_inputs(
+        None, cfg, None, None, None, None, None, record=False
+    )
+    box = scenario_box(hj.Uncertainty(), cfg, Q, (0.0, 0.0))
+
+    def margin(xi):
+        plant, hyst, x0 = box.scenario(xi)
+        s = summary_rollout(cfg, gains, plant, model, hyst, x0, ref, None, checkpoint_every=32)
+        return SPECS["bound"](s, jnp.asarray(Q), cfg)
+
+    xi = jnp.asarray(np.random.default_rng(0).uniform(-0.8, 0.8, len(box.names)))
+    grad = jax.grad(margin)(xi)
+    h = 1e-6
+    for j in (0, len(box.names) - 2, len(box.names) - 1):
+        e = jnp.zeros_like(xi).at[j].set(h)
+        fd = (margin(xi + e) - margin(xi - e)) / (2 * h)
+        np.testing.assert_allclose(grad[j], fd, rtol=1e-4, atol=1e-8)
+
+
+def test_the_search_finds_a_violation_that_sampling_misses_and_simulate_confirms():
+    """Paper's gains, 24 V, +-20%, 2 s: the search's budget of uniform draws finds no
+    violation (their lowest margin is positive); the search finds one, and the replayed
+    trajectory's own margin agrees with the reported robustness."""
+    budget = 600
+    found = worst_case(
+        None, SAT, hj.Uncertainty(), budget_runs=budget, starts=4, sample=64, learning_rate=0.2
+    )
+    assert found.runs <= budget and found.history[-1]["runs"] == found.runs
+    assert found.history[0]["runs"] == 64
+    steps = len(found.history) - 1
+    assert found.runs == 64 + steps * 4 * REVERSE_COST
+    box = scenario_box(hj.Uncertainty(), SAT, Q, (0.0, 0.0))
+    xi = jax.random.uniform(jax.random.key(7), (budget, len(box.names)), minval=-1.0, maxval=1.0)
+    plants, hysts, x0s = jax.vmap(box.scenario)(xi)
+    summary = hj.simulate_batch(hj.Gains(), SAT, plant=plants, hysteresis=hysts, x0=x0s)
+    sampled = np.min(1 - np.asarray(summary.max_abs_z1) / Q, axis=1)
+    assert sampled.min() > 0  # the budget spent on uniform draws: no violation
+    assert found.robustness < 0
+    s = found.scenario
+    traj = hj.simulate(hj.Gains(), SAT, plant=s.plant, hysteresis=s.hysteresis, x0=s.x0)
+    margin = float(np.min(1 - np.abs(np.asarray(traj.z1)).max(axis=0) / Q))
+    assert margin < 0 and int(traj.status) == 1
+    np.testing.assert_allclose(found.robustness, margin, rtol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "says"),
+    [
+        ({"spec": "nope"}, "spec='nope' is unknown"),
+        (
+            {"spec": Spec("vec", lambda s, q, c: s.max_abs_z1)},
+            "spec 'vec': robustness must return a real scalar",
+        ),
+        ({"budget_runs": 40, "sample": 32}, "below the first sample"),
+        ({"uncertainty": hj.Uncertainty(plant=0.0, hysteresis=0.0, x0_fraction=0.0)}, "zero width"),
+        (
+            {"uncertainty": hj.Uncertainty(distribution="normal")},
+            "a normal distribution has no box",
+        ),
+        ({"starts": 0}, "starts=0"),
+        ({"sample": 2, "starts": 4}, "sample=2"),
+    ],
+)
+def test_bad_input_is_refused_by_name(kwargs, says):
+    with pytest.raises(ValueError, match=says):
+        worst_case(None, hj.SimConfig(t_final=0.05, u_max=24.0), **kwargs)
