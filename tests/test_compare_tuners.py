@@ -44,8 +44,10 @@ def test_main_writes_the_comparison_and_resumes(tmp_path):
         for t in tuners
         for s in (0, 1)
     }
-    for mine in by.values():
-        assert mine and int(mine[-1]["run_steps"]) <= BUDGET
+    for (t, _), mine in by.items():
+        # a step starts while the previous step's cost still fits: switch's probing steps
+        # cost one batch (2 runs x 51 samples) more than the generation before them
+        assert mine and int(mine[-1]["run_steps"]) <= BUDGET + (102 if t == "switch" else 0)
         spent = [int(r["run_steps"]) for r in mine]
         assert spent == sorted(spent)
     assert len(by["cmaes", 0]) == 22 and len(by["pycma", 0]) == 22  # whole generations

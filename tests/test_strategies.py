@@ -36,7 +36,13 @@ OPTIONS = {
 }
 
 
+SMOOTH = {"lbfgs": hj.SimConfig(t_final=0.3)}
+"""L-BFGS stops at its first uphill step (monotone), which the rough 24 V objective of BASE
+gives it at once: its contract run is in the smooth loop."""
+
+
 def _config(name, **changes):
+    changes = {"sim": SMOOTH[name]} | changes if name in SMOOTH else changes
     return dataclasses.replace(
         BASE, optimiser=name, strategy_options=OPTIONS.get(name, {}), **changes
     )
@@ -96,12 +102,18 @@ def test_every_strategy_runs_resumes_compiles_once_and_keeps_its_budget(
     assert done[-1] + costs[-1] > budget
 
 
-def test_lbfgs_descends_the_smooth_loop():
+def test_lbfgs_descends_the_smooth_loop_and_undoes_an_uphill_step():
     """In the loop without a voltage limit the objective is smooth: every L-BFGS step (its
-    line search satisfied) lowers it."""
-    config = _config("lbfgs", sim=hj.SimConfig(t_final=0.3), steps=4)
+    line search satisfied) lowers it. On the rough 24 V objective its first step goes uphill
+    (measured: 1.4488 -> 1.4767): the run stops there, its final point the best one."""
+    config = _config("lbfgs", steps=4)
     values = [row["objective"] for row in hj.tune(config, progress=False).history[:-1]]
-    assert all(b < a for a, b in zip(values, values[1:], strict=False)), values
+    assert len(values) == 4 and all(b < a for a, b in zip(values, values[1:], strict=False))
+    rough = dataclasses.replace(config, sim=BASE.sim)
+    problem = Problem(rough)
+    done = minimise(problem, rough.strategy(), rough.budget(), jax.random.key(0))
+    assert done.stop == "own criterion" and done.next_step == 2
+    np.testing.assert_array_equal(done.state["x"], problem.x0)  # the uphill step undone
 
 
 def _tiny_strategy(init=None, step=None):

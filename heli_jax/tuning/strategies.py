@@ -209,8 +209,11 @@ def lbfgs(memory: int = 10, linesearch_steps: int = 15) -> Strategy:
     """L-BFGS (``optax.lbfgs``, ``memory`` pairs) on the exact reverse-mode gradient of the
     whole horizon, with optax's backtracking (Armijo) line search on the objective (at most
     ``linesearch_steps`` forward batches a step, counted). The update and its line search
-    are one jitted call, compiled once per problem spec. A non-finite gradient stops it
-    (``done``): the loop is chaotic there (``switch`` starts it where it is not)."""
+    are one jitted call, compiled once per problem spec. It is monotone: a step whose
+    objective exceeds the best one before it (a line search that ran out on a cliff of the
+    objective, seen on the hardware problem: 8.0 -> 2024) is undone, the state's x back at
+    the best point, and the run stopped (``done``), as it is by a non-finite gradient: the
+    loop is chaotic there (``switch`` then returns to its first strategy)."""
     _check_int("lbfgs", "memory", memory)
     _check_int("lbfgs", "linesearch_steps", linesearch_steps)
 
@@ -239,15 +242,19 @@ def lbfgs(memory: int = 10, linesearch_steps: int = 15) -> Strategy:
 
     def init(problem, x0, key):
         opt, _ = program(problem.with_estimator(reverse()))
-        return {"x": np.asarray(x0, float), "opt": opt.init(problem.param.unflatten(x0))}
+        x0 = np.asarray(x0, float)
+        opt_state = opt.init(problem.param.unflatten(x0))
+        return {"x": x0, "opt": opt_state, "best_x": x0, "best_value": np.asarray(np.inf)}
 
     def step(problem, state, key):
         exact = problem.with_estimator(reverse())
         _, update = program(exact)
         value, grad, info = exact.value_and_grad(state["x"])
         out = _gradient_info(state["x"], value, grad, info)
-        if not (np.all(np.isfinite(grad)) and math.isfinite(value)):
-            return state, out | {"done": True}
+        finite = np.all(np.isfinite(grad)) and math.isfinite(value)
+        if not finite or value > float(state["best_value"]):
+            return state | {"x": np.asarray(state["best_x"], float)}, out | {"done": True}
+        state = state | {"best_x": np.asarray(state["x"], float), "best_value": np.asarray(value)}
         param = problem.param
         opt_state, theta, searched = update(
             param.unflatten(grad),
@@ -257,7 +264,7 @@ def lbfgs(memory: int = 10, linesearch_steps: int = 15) -> Strategy:
             exact.scenarios(),
         )
         exact.charge(int(searched) * exact.n_train)
-        return {"x": param.flatten(theta), "opt": opt_state}, out
+        return state | {"x": param.flatten(theta), "opt": opt_state}, out
 
     return Strategy(
         "lbfgs", init, step, (("memory", memory), ("linesearch_steps", linesearch_steps))
@@ -291,7 +298,9 @@ def switch(
     horizon at ``first``'s point (its ``info["point"]``) is computed (``n_train`` runs,
     counted, its value recorded as an evaluation); once its per-run gradients are
     ``informative``, phase 2 starts there: ``second.init`` at that point, ``second``'s
-    steps from then on. The hardware study's finding: the objective has a plateau where
+    steps from then on. If phase 2 stops (``done``: L-BFGS undoing an uphill step), phase 1
+    resumes where it left off, and switches again only at a point lower than the best that
+    phase 2 reached. The hardware study's finding: the objective has a plateau where
     the loop chatters between the limits and a basin out of it; a global or derivative-free
     phase crosses the cliff, the exact gradient then descends the basin.
 
@@ -326,12 +335,19 @@ def switch(
             "count": np.asarray(0),
             "first": first.init(phase1(problem), x0, k1),
             "second": second.init(problem, x0, k2),
+            "floor": np.asarray(np.inf),
         }
 
     def step(problem, state, key):
         if int(state["phase"]) == 2:
             inner, info = second.step(problem, state["second"], key)
-            return state | {"x": inner["x"], "second": inner}, info | {"phase": 2}
+            new = state | {"x": np.asarray(inner["x"], float), "second": inner}
+            values = np.asarray(info["values"], float)
+            best = np.min(np.where(np.isfinite(values), values, np.inf))
+            new["floor"] = np.asarray(min(float(state["floor"]), best))
+            if info.get("done"):  # phase 2 stalled: back to phase 1, where it left off
+                new |= {"phase": np.asarray(1)}
+            return new, (info | {"phase": 2, "done": False})
         k_step, k_init = jax.random.split(key)
         inner, info = first.step(phase1(problem), state["first"], k_step)
         point = np.asarray(info.get("point", _best_of(info)), float)
@@ -350,7 +366,8 @@ def switch(
             "x": np.concatenate([np.asarray(info["x"], float), point[None]]),
             "values": np.concatenate([np.asarray(info["values"], float), [value]]),
         }
-        if math.isfinite(value) and informative(probe["grad_norms"], problem.config.per_run_clip):
+        below = value < float(state["floor"])  # after a stalled phase 2: only lower again
+        if below and informative(probe["grad_norms"], problem.config.per_run_clip):
             second_state = second.init(problem, point, k_init)
             new = new | {"x": point, "phase": np.asarray(2), "second": second_state}
         return new, info
