@@ -277,3 +277,29 @@ def test_scored_replaces_an_estimators_value_by_the_objective():
     _, info = strategy.step(problem.at(0), state, jax.random.key(1))
     assert info["values"][0] == Problem(BASE).value(problem.x0)
     assert problem.run_steps == 3 * BASE.n_train * (BASE.sim.n_steps + 1)  # pairs + score
+
+
+def test_a_run_killed_after_its_strategy_stopped_resumes_to_the_same_end(tmp_path, monkeypatch):
+    """L-BFGS on the rough 24 V objective stops at step 1 (an uphill step undone). Killed
+    right after that step's checkpoint, before the final row, the resumed run writes the
+    final row of the stopped state instead of stepping on: the files of an uninterrupted
+    run."""
+    from heli_jax.tuning import loop
+
+    config = dataclasses.replace(_config("lbfgs", steps=4), sim=BASE.sim)
+    hj.tune(config, tmp_path / "full", progress=False)
+    real = loop.save_state
+
+    def dying(path, saved, spec):
+        real(path, saved, spec)
+        if saved.stopped and not saved.finished:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(loop, "save_state", dying)
+    with pytest.raises(KeyboardInterrupt):
+        hj.tune(config, tmp_path / "cut", progress=False)
+    monkeypatch.setattr(loop, "save_state", real)
+    hj.tune(config, tmp_path / "cut", resume=True, progress=False)
+    for file in ("gains.json", "final_gains.json"):
+        assert (tmp_path / "cut" / file).read_bytes() == (tmp_path / "full" / file).read_bytes()
+    assert _numbers(tmp_path / "cut") == _numbers(tmp_path / "full")

@@ -25,7 +25,7 @@ from heli_jax.outputs import (
 )
 from heli_jax.progress import note
 from heli_jax.tuning.config import TuneConfig
-from heli_jax.tuning.minimise import minimise
+from heli_jax.tuning.minimise import Minimised, minimise
 from heli_jax.tuning.parametrisation import Parametrisation
 from heli_jax.tuning.problem import Problem
 from heli_jax.tuning.state import Saved, has_state, load_state, save_state
@@ -56,6 +56,7 @@ _HISTORY_FIELDS = (
     "run_steps",
     "wall_s",
 )
+_SPENT = ("run_steps", "wall_s")
 _INFO_FIELDS = ("grad_norm", "n_clipped", "n_dropped", "alpha", "phase")
 
 
@@ -128,10 +129,10 @@ def tune(
                 best.update(validation=row["validation"], x=np.asarray(x, float), step=row["step"])
         row.pop("final", None)
 
-    def record(row, state, step_cost, finished):
+    def record(row, state, step_cost, finished, stopped=False):
         history.append(row)
         if out is not None:
-            current = Saved(state, dict(best), history, len(history), step_cost, finished)
+            current = Saved(state, dict(best), history, len(history), step_cost, finished, stopped)
             save_state(state_file, current, spec)
             _write_history(out / "history.csv", history, param)
         if progress:
@@ -147,21 +148,26 @@ def tune(
         row |= {"evaluations": len(values), "run_steps": report.run_steps, "wall_s": report.wall_s}
         row |= natural(report.info["point"])
         cost = report.run_steps - (history[-1]["run_steps"] if history else 0)
-        record(row, report.state, cost, False)
+        record(row, report.state, cost, False, bool(report.info.get("done")))
 
     state = saved.state
     if not saved.finished:
-        done = minimise(
-            problem,
-            strategy,
-            config.budget(),
-            key,
-            (on_step,),
-            state=state,
-            start=saved.next_step,
-            wall_s=history[-1]["wall_s"] if history else 0.0,
-            step_cost=saved.step_cost,
-        )
+        if saved.stopped:  # killed after the strategy's last step, before its final row
+            done = Minimised(
+                state, saved.next_step, "own criterion", *(history[-1][k] for k in _SPENT)
+            )
+        else:
+            done = minimise(
+                problem,
+                strategy,
+                config.budget(),
+                key,
+                (on_step,),
+                state=state,
+                start=saved.next_step,
+                wall_s=history[-1]["wall_s"] if history else 0.0,
+                step_cost=saved.step_cost,
+            )
         state = done.state
         # the final row: the final point validated, no step
         row = {"step": done.next_step, "final": True}

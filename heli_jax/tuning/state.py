@@ -28,6 +28,9 @@ class Saved(NamedTuple):
     """The run-steps of the last step done (``minimise``'s run-step rule)."""
     finished: bool
     """Whether the run ended (its final row written)."""
+    stopped: bool = False
+    """Whether the strategy stopped on its own criterion at the last step (``done``): a
+    resume then writes the final row instead of stepping on."""
 
 
 def save_state(path: Path, saved: Saved, spec: dict) -> None:
@@ -47,6 +50,7 @@ def save_state(path: Path, saved: Saved, spec: dict) -> None:
         "next_step": saved.next_step,
         "step_cost": saved.step_cost,
         "finished": saved.finished,
+        "stopped": saved.stopped,
         "history": json.dumps(saved.history),
         **{f"state_{i}": np.asarray(leaf) for i, leaf in enumerate(leaves)},
     }
@@ -124,4 +128,5 @@ def load_state(path: Path, template: dict, spec: dict) -> Saved:
         int(data["next_step"]),
         int(data["step_cost"]),
         bool(data["finished"]),
+        bool(data["stopped"]),
     )
