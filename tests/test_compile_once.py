@@ -59,7 +59,7 @@ def test_a_shared_program_computes_with_its_own_constants(config):
     indices = np.arange(4)
     shared = Objective(config)  # warms the cache for config
     value = float(Objective(changed).value(theta, 0, indices)[0])
-    estimators._PROGRAM_CACHE.clear()
+    estimators._PROGRAMS.clear()
     fresh = float(Objective(changed).value(theta, 0, indices)[0])
     assert value == fresh
     assert value != float(shared.value(theta, 0, indices)[0])

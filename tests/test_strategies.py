@@ -221,7 +221,9 @@ def test_a_non_finite_objective_is_told_as_a_finite_penalty(name, monkeypatch):
             return lambda xs, scenarios: evaluate(xs, scenarios).at[0].set(np.nan)
 
         monkeypatch.setattr(Problem, "population_function", poisoned)
-        monkeypatch.setattr(st, "_COMPILED", {})  # built afresh with the poisoned objective
+        monkeypatch.setattr(
+            st, "_COMPILED", st.Recent(32)
+        )  # built afresh with the poisoned objective
     seen = []
     problem = Problem(BASE)
     bests = []

@@ -136,7 +136,7 @@ DEFAULT_TUNERS = ("switch", "smoothing_lbfgs", "blend", "lbfgs", "cmaes", "pycma
 def _cold() -> None:
     """No compiled program left in this process: the next run compiles (or loads from the
     persistent cache) what it needs, as a fresh process."""
-    estimators._PROGRAM_CACHE.clear()
+    estimators._PROGRAMS.clear()
     st._COMPILED.clear()
     jax.clear_caches()
 

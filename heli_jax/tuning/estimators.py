@@ -17,6 +17,7 @@ from heli_jax.plant import AERO
 from heli_jax.reference import SineReference
 from heli_jax.rollout import output_bound, prepare_inputs
 from heli_jax.tuning.config import TuneConfig
+from heli_jax.tuning.recent import Recent
 from heli_jax.uncertainty import sample_scenarios, scenario_noise_keys
 
 
@@ -192,6 +193,7 @@ class Objective:
         self._q = output_bound(base)
         self._plant = model if cfg.plant_model is AERO else cfg.plant_model.params
         self._uncertainty = config.uncertainty.for_plant(cfg.plant_model)
+        self._scenarios = Recent(4)
         self.spec, self._programs = _programs(config, base, model_p, ref_p, self._q)
         (
             self._value,
@@ -203,7 +205,14 @@ class Objective:
 
     def scenarios(self, seed: int, indices):
         """Prepared ``(plant, hysteresis, x0, noise keys)`` of scenarios ``indices`` of ``seed``
-        (the keys are None without sensor noise); as ``monte_carlo`` draws them."""
+        (the keys are None without sensor noise); as ``monte_carlo`` draws them. The few
+        drawn last are kept: a step that evaluates its scenarios twice (a gradient, then a
+        line search on them) and every validation draw them once."""
+        indices = np.asarray(indices)
+        key = (int(seed), indices.dtype.str, indices.tobytes())
+        return self._scenarios.get(key, lambda: self._draw(seed, indices))
+
+    def _draw(self, seed: int, indices):
         cfg = self.config
         scen = sample_scenarios(
             seed,
@@ -267,9 +276,8 @@ class Objective:
         return self.run_steps(pairs * n_scenarios)
 
 
-_PROGRAM_CACHE: dict = {}
-_PROGRAM_CACHE_SIZE = 16
-"""Jitted programs of the most recent static specs (``_programs``), oldest dropped first."""
+_PROGRAMS = Recent(16)
+"""Jitted programs of the most recent static specs (``_programs``)."""
 
 
 def _static_spec(config: TuneConfig, *constants) -> tuple:
@@ -303,13 +311,7 @@ def _programs(config: TuneConfig, base, model_p, ref_p, q):
     with the same configuration reuses the programs already compiled instead of tracing
     and compiling them again."""
     key = _static_spec(config, base, model_p, ref_p, q)
-    programs = _PROGRAM_CACHE.pop(key, None)
-    if programs is None:
-        programs = _build_programs(config, base, model_p, ref_p, q)
-    _PROGRAM_CACHE[key] = programs  # most recent last
-    while len(_PROGRAM_CACHE) > _PROGRAM_CACHE_SIZE:
-        del _PROGRAM_CACHE[next(iter(_PROGRAM_CACHE))]
-    return key, programs
+    return key, _PROGRAMS.get(key, lambda: _build_programs(config, base, model_p, ref_p, q))
 
 
 def _build_programs(config: TuneConfig, base, model_p, ref_p, q):

@@ -14,7 +14,7 @@ import numpy as np
 
 from heli_jax.tuning.budget import Budget
 from heli_jax.tuning.problem import Problem
-from heli_jax.tuning.strategies import Strategy
+from heli_jax.tuning.strategies import Strategy, point_of
 
 
 class Report(NamedTuple):
@@ -168,11 +168,7 @@ def _check_step(strategy: Strategy, out, structure, n: int):
             f"strategy {name!r}: info['x'] must be (k, {n}) and info['values'] (k,), k >= 1; "
             f"got {xs.shape} and {values.shape}"
         )
-    point = info.get("point")
-    if point is None:
-        finite = np.where(np.isfinite(values), values, np.inf)
-        point = xs[int(np.argmin(finite))]
-    point = np.asarray(point, float)
+    point = point_of(info | {"x": xs, "values": values})
     if point.shape != (n,):
         raise ValueError(f"strategy {name!r}: info['point'] must be ({n},), got {point.shape}")
     return state, info | {"x": xs, "values": values, "point": point}

@@ -43,6 +43,7 @@ import numpy as np
 import optax
 
 from heli_jax.tuning.modes import ESTIMATORS, reverse
+from heli_jax.tuning.recent import Recent
 
 PENALTY = 1e6
 """The objective told to a population strategy for a non-finite value."""
@@ -184,7 +185,7 @@ def scored(strategy: Strategy) -> Strategy:
         state, info = strategy.step(problem, state, key)
         if problem.exact_value:
             return state, info
-        point = np.asarray(info.get("point", _best_of(info)), float)
+        point = point_of(info)
         return state, info | {"x": point[None], "values": np.array([problem.value(point)])}
 
     return Strategy(strategy.name, strategy.init, step, strategy.options)
@@ -192,17 +193,8 @@ def scored(strategy: Strategy) -> Strategy:
 
 # ---------------------------------------------------------------- L-BFGS
 
-_COMPILED: dict = {}
+_COMPILED = Recent(32)
 """Jitted steps of the strategies, per (problem spec, strategy settings)."""
-_COMPILED_SIZE = 32
-
-
-def _compiled(key, build):
-    if key not in _COMPILED:
-        _COMPILED[key] = build()
-        while len(_COMPILED) > _COMPILED_SIZE:
-            del _COMPILED[next(iter(_COMPILED))]
-    return _COMPILED[key]
 
 
 def lbfgs(memory: int = 10, linesearch_steps: int = 15) -> Strategy:
@@ -238,7 +230,7 @@ def lbfgs(memory: int = 10, linesearch_steps: int = 15) -> Strategy:
 
             return opt, update
 
-        return _compiled(("lbfgs", exact.objective.spec, memory, linesearch_steps), build)
+        return _COMPILED.get(("lbfgs", exact.objective.spec, memory, linesearch_steps), build)
 
     def init(problem, x0, key):
         opt, _ = program(problem.with_estimator(reverse()))
@@ -350,7 +342,7 @@ def switch(
             return new, (info | {"phase": 2, "done": False})
         k_step, k_init = jax.random.split(key)
         inner, info = first.step(phase1(problem), state["first"], k_step)
-        point = np.asarray(info.get("point", _best_of(info)), float)
+        point = point_of(info)
         count = int(state["count"]) + 1
         new = state | {
             "x": np.asarray(inner["x"], float),
@@ -377,7 +369,11 @@ def switch(
     return Strategy("switch", init, step, options)
 
 
-def _best_of(info):
+def point_of(info) -> np.ndarray:
+    """(n,) the point a step's ``info`` reports: its ``"point"``, else the best of its
+    ``"x"`` (a non-finite value counting as ``PENALTY``)."""
+    if info.get("point") is not None:
+        return np.asarray(info["point"], float)
     values = _finite_or_penalty(info["values"])
     return np.asarray(info["x"], float)[int(np.argmin(values))]
 
@@ -458,7 +454,7 @@ def _evosax_strategy(name: str, algorithm: str, sigma: float, population: int | 
         if guided is not False:
             c = problem.config
             settings += (c.learning_rate, c.schedule, c.clip_norm, c.steps)
-        return _compiled(("evosax", problem.objective.spec, *settings), build)
+        return _COMPILED.get(("evosax", problem.objective.spec, *settings), build)
 
     def init(problem, x0, key):
         es, params, _ = program(problem)
