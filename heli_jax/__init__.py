@@ -10,9 +10,13 @@ exists), over which ``simulate_batch`` and ``monte_carlo`` shard their runs; set
 ``heli_jax.devices``).
 """
 
-import jax
+from heli_jax import interrupts as _interrupts
 
-from heli_jax.devices import configure_host_devices
+_interrupts.install()  # a command or script: Ctrl-C is one line and 130, JAX's import included
+
+import jax  # noqa: E402
+
+from heli_jax.devices import configure_host_devices  # noqa: E402
 
 configure_host_devices()  # must precede every JAX computation of the process
 jax.config.update("jax_enable_x64", True)

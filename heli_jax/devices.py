@@ -27,10 +27,11 @@ from __future__ import annotations
 
 import os
 import re
-import sys
 
 import jax
 import numpy as np
+
+from heli_jax.interrupts import entry_point
 
 __all__ = [
     "DEVICES_ENV",
@@ -64,28 +65,6 @@ environment_error: str | None = None
 """Why ``HELI_JAX_DEVICES`` was refused at import (None: it was not). In ``heli-jax`` and
 the project's scripts the import goes on and the command reports it as its one-line error
 before any work (``heli_jax.scripting``); elsewhere the import raises it."""
-
-
-def _own_entry_point() -> bool:
-    """Whether this process is ``heli-jax`` or one of the project's scripts (``tuning/``,
-    ``experiments/``, ``benchmarks/``, ``examples/`` beside the package)."""
-    from pathlib import Path
-
-    program = Path(sys.argv[0]) if sys.argv and sys.argv[0] else Path()
-    # "-m": while ``python -m heli_jax.cli`` imports the package, argv[0] is still "-m"
-    if sys.argv[:1] == ["-m"] or program.name == "heli-jax":
-        return True
-    root = Path(__file__).resolve().parent.parent
-    try:
-        folder = program.resolve().parent
-    except OSError:
-        return False
-    return folder.parent == root and folder.name in (
-        "tuning",
-        "experiments",
-        "benchmarks",
-        "examples",
-    )
 
 
 def max_device_count() -> int:
@@ -138,7 +117,7 @@ def configure_host_devices() -> int | None:
     try:
         count = default_device_count()
     except ValueError as err:
-        if not _own_entry_point():
+        if not entry_point():
             raise
         environment_error = str(err)  # the command's one-line error (heli_jax.scripting)
         count = _available_cores()

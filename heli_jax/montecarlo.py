@@ -35,9 +35,11 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from heli_jax import batch as batch_module  # the program itself, for its fingerprint
 from heli_jax.batch import Summary, _batch_rollout, padded_size
 from heli_jax.chunked import ChunkedJob, run_chunked
 from heli_jax.config import SimConfig, check_int, check_pytree
+from heli_jax.fingerprint import program_fingerprint
 from heli_jax.hysteresis import HysteresisParams
 from heli_jax.outputs import atomic_write_text, save_npz, to_jsonable, write_metadata
 from heli_jax.plant import AERO, PLANT_RULES, PlantParams
@@ -73,12 +75,13 @@ class MonteCarloResult(NamedTuple):
 
 
 def _study_spec(
-    seed, n_runs, gains, cfg, uncertainty, model, plant, reference, chunk_size, n_record
+    seed, n_runs, gains, cfg, uncertainty, model, plant, reference, chunk_size, n_record, program
 ):
     extra = {} if cfg.plant_model is AERO else {"plant": plant}  # AERO: the nominal is model
     return to_jsonable(
         extra
         | {
+            "program": program,
             "seed": seed,
             "n_runs": n_runs,
             "chunk_size": chunk_size,
@@ -214,11 +217,15 @@ def plan_study(
     probe = sample_scenarios(
         seed, np.arange(1), uncertainty, plant=plant, q=q, x_d0=x_d0, plant_model=cfg.plant_model
     )
-    prepare_inputs(
+    probe_inputs = prepare_inputs(
         gains, cfg, probe.plant, model, probe.hysteresis, probe.x0, reference, batch_shape=(1,)
     )
+    keys = scenario_noise_keys(seed, np.arange(1)) if cfg.hardware.noisy else None
+    program = program_fingerprint(
+        functools.partial(batch_module._batch_rollout, cfg, RECORD_EVERY), *probe_inputs, keys
+    )
     spec = _study_spec(
-        seed, n_runs, gains, cfg, uncertainty, model, plant, reference, chunk, n_record
+        seed, n_runs, gains, cfg, uncertainty, model, plant, reference, chunk, n_record, program
     )
     if out_dir is None and jax.process_count() > 1:
         raise ValueError("out_dir is required for a multi-process study (a shared folder)")

@@ -152,6 +152,15 @@ def write_metadata(
     return meta
 
 
+CODE_CHANGED = (
+    "the code of the simulated loop changed since these results were written (an edited "
+    "controller or plant, or another version of heli_jax or JAX: the spec's program "
+    "fingerprint, heli_jax.fingerprint)"
+)
+"""Why ``claim_folder`` refuses a folder whose spec differs from the new one only in its
+``"program"`` entry."""
+
+
 def _fingerprint(spec: dict) -> str:
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -180,6 +189,16 @@ def claim_folder(
                 f"JSON ({err}); use a new folder"
             ) from None
         if _fingerprint(held) != _fingerprint(spec):
+            same_but_code = isinstance(held, dict) and "program" in spec
+            same_but_code = same_but_code and held.get("program") != spec["program"]
+            same_but_code = same_but_code and _fingerprint(
+                {k: v for k, v in held.items() if k != "program"}
+            ) == _fingerprint({k: v for k, v in spec.items() if k != "program"})
+            if same_but_code:
+                raise ValueError(
+                    f"out_dir={str(out_dir)!r}: {CODE_CHANGED}; its results are kept as they "
+                    "are, use a new folder"
+                )
             raise ValueError(
                 f"out_dir={str(out_dir)!r} holds another {what}'s results (different "
                 "configuration, seed or size); use a new folder"

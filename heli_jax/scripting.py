@@ -7,9 +7,10 @@ which gives them all the same boundary:
 * a bad argument, a bad file or a refused output folder (``ValueError``, argparse's
   ``ArgumentTypeError``, ``OverflowError``, ``OSError``, ``MemoryError``) prints one line,
   ``<program>: error: <message>``, on stderr and returns 2, no traceback;
-* Ctrl-C (``KeyboardInterrupt``) closes the progress bars, prints ``<program>:
-  interrupted`` (with the program's resume hint, e.g. ``; run again to resume``) and
-  returns 130;
+* Ctrl-C prints ``<program>: interrupted`` (with the program's resume hint, e.g. ``; run
+  again to resume``) and ends with 130: in a command process at once, whatever it is
+  doing (``heli_jax.interrupts``); called in-process, as a ``KeyboardInterrupt`` that
+  closes the progress bars and returns 130;
 * anything else is a defect and keeps its traceback.
 
 Before the body runs, JAX's persistent compilation cache is turned on
@@ -82,15 +83,17 @@ def run(
     Returns:
       ``body``'s status; 2 for an error of the input or the file system; 130 if interrupted.
     """
-    from heli_jax import compilation_cache, devices, progress
+    from heli_jax import compilation_cache, devices, interrupts, progress
 
     argv = sys.argv[1:] if argv is None else list(argv)
+    hint_of = resume_hint
+    interrupts.running(name, hint_of(argv) if callable(hint_of) else hint_of)
     try:
         if devices.environment_error is not None:
             raise ValueError(devices.environment_error)
         compilation_cache.enable()
         status = body(argv)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # in-process; a command process: heli_jax.interrupts
         progress.close_all()
         hint = resume_hint(argv) if callable(resume_hint) else resume_hint
         print(f"{name}: interrupted{f'; {hint}' if hint else ''}", file=sys.stderr, flush=True)
@@ -101,6 +104,7 @@ def run(
         return 2
     finally:
         progress.close_all()
+        interrupts.done()
     return 0 if status is None else int(status)
 
 

@@ -33,6 +33,7 @@ def test_main_writes_the_comparison_and_resumes(tmp_path):
     out = tmp_path / "cmp"
     tuners = ["switch", "blend", "cmaes", "pycma"]
     argv = ["--out", str(out), *ARGV, "--budget-run-steps", str(BUDGET), "--seeds", "0", "1"]
+    argv.append("--warm")  # programs kept between runs; the cold default: the test below
     assert ct.main([*argv, "--tuners", *tuners, "--quiet"]) == 0
     names = {p.name for p in out.iterdir()}
     expected = {"curves.csv", "comparison.md", "comparison.png", "metadata.json", "runs"}
@@ -82,6 +83,23 @@ def test_main_writes_the_comparison_and_resumes(tmp_path):
     assert ct.main([*argv, "--tuners", *tuners, "--quiet", "--resume"]) == 0
     assert (out / "comparison.md").read_text() == before
     assert ct.main([*argv, "--tuners", *tuners, "--quiet"]) == 2  # without --resume: refused
+
+
+def test_each_run_starts_cold_unless_warm_is_asked(tmp_path, monkeypatch):
+    cleared = []
+    monkeypatch.setattr(ct, "_cold", lambda: cleared.append(1))
+    argv = [*ARGV, "--budget-run-steps", str(BUDGET), "--seeds", "0", "1", "--quiet"]
+    argv += ["--tuners", "random", "cmaes"]
+    assert ct.main(["--out", str(tmp_path / "cold"), *argv]) == 0
+    assert len(cleared) == 4  # before each of the 2 tuners x 2 seeds
+    assert (
+        "every run starts with no program in memory"
+        in (tmp_path / "cold" / "comparison.md").read_text()
+    )
+    assert ct.main(["--out", str(tmp_path / "warm"), *argv, "--warm"]) == 0
+    assert len(cleared) == 4
+    assert "--warm" in (tmp_path / "warm" / "comparison.md").read_text()
+    assert json.loads((tmp_path / "warm" / "compare.json").read_text())["warm"] is True
 
 
 def test_records_helpers():

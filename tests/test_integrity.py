@@ -312,7 +312,7 @@ def _assert_same_results(folder, full):
 def test_tuning_state_is_checked_and_the_previous_one_kept(tuned):
     _, cut = tuned
     assert _state_step(cut / "state.npz") == 2 and _state_step(cut / "state.prev.npz") == 1
-    spec = to_jsonable(TUNE)
+    spec = json.loads((cut / "tune.json").read_text())  # the config and its program
     checked = integrity.read_checked(
         cut / "state.npz",
         study=integrity.study_id(spec),
@@ -364,7 +364,7 @@ def test_bad_state_is_named_and_the_previous_state_used(tuned, tmp_path, capsys,
     else:
         problem = Problem(TUNE)
         template = TUNE.strategy().init(problem, problem.x0, jax.random.key(0))
-        loaded = load_state(state, template, to_jsonable(TUNE))
+        loaded = load_state(state, template, json.loads((folder / "tune.json").read_text()))
         assert loaded.next_step == 1  # the step of state.prev.npz
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and f"state.npz: {reason}" in err[0]

@@ -26,7 +26,8 @@ blend tuner, 3 ``n_train`` runs a step) and ``--budget-wall-s`` seconds (default
 whichever comes first, the same for every tuner (``heli_jax.tuning.Budget``: a step, a
 generation, starts only while the budget holds). Wall time counts each run's compilation:
 before every (tuner, seed) run the in-process program caches are cleared, so that each run
-starts as a fresh process would; JAX's persistent compilation cache (on by default,
+starts as a fresh process would (``--warm`` keeps them: the wall time of programs already
+compiled, as a second ``tune()`` in one process has it); JAX's persistent compilation cache (on by default,
 ``HELI_JAX_CACHE``; ``--compilation-cache DIR`` to choose the folder, ``HELI_JAX_CACHE=off``
 for a cold comparison) then decides whether compiling means loading. A non-finite objective
 counts as ``PENALTY``.
@@ -220,7 +221,8 @@ def run_all(args, config, names, budget, progress: bool) -> dict:
                     curves.add(TUNERS[t].label, seed, record)
                 continue
             cfg = _tuner_config(config, t, budget)
-            _cold()
+            if not args.warm:
+                _cold()
             note(f"[{t}] seed {seed}", progress)
             strategy = TUNERS[t].make(args)
             run = record_run(
@@ -371,7 +373,12 @@ def _table(args, config, names, per, target, reach, budget, initial) -> str:
         f"({' '.join(map(str, args.seeds))}); budgets: {budget} simulated run-steps and "
         + (f"{wall:g} s of wall time" if wall is not None else "no wall-time limit")
         + f" per run, whichever comes first; sigma {args.sigma:g}. Wall time since each "
-        "run's start, its compilation included (every run starts with no program in memory; "
+        + (
+            "run's start, with the programs of earlier runs kept in memory (--warm; "
+            if args.warm
+            else "run's start, its compilation included (every run starts with no program in "
+            "memory; "
+        )
         + (f"persistent compilation cache {cache}" if cache else "no persistent cache")
         + ").",
         "",
@@ -506,6 +513,7 @@ def _spec(args, config, names, budget) -> dict:
         "sigma": args.sigma,
         "guide_truncate": args.guide_truncate,
         "penalty": PENALTY,
+        "warm": args.warm,
     }
 
 
@@ -574,6 +582,12 @@ def main(argv=None) -> int:
         help="JAX's persistent compilation cache folder (default: HELI_JAX_CACHE's)",
     )
     parser.add_argument("--resume", action="store_true", help="keep the runs already done")
+    parser.add_argument(
+        "--warm",
+        action="store_true",
+        help="keep compiled programs from run to run (default: each run compiles, or loads"
+        " from the persistent cache, what it needs, as a fresh process would)",
+    )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     check_out_dir(args.out)

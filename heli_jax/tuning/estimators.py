@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from heli_jax.batch import summary_rollout
+from heli_jax.fingerprint import program_fingerprint
 from heli_jax.objective import CostWeights, aggregate, run_cost
 from heli_jax.plant import AERO
 from heli_jax.reference import SineReference
@@ -255,6 +256,15 @@ class Objective:
         prepared ``scenarios`` as an argument): for a caller's own compiled step that takes
         the scenarios as an input, so that one compiled program serves every sample."""
         return lambda thetas, scenarios: self._population(thetas, *scenarios)
+
+    def fingerprint(self) -> str:
+        """``heli_jax.fingerprint.program_fingerprint`` of the value program (the user's
+        controller and plant traced through it) on one scenario: the code in a tuning
+        run's identity."""
+        param = self.config.parametrisation
+        theta = param.init(self.config.initial)
+        one = self.scenarios(self.config.seed, np.arange(1))
+        return program_fingerprint(self.value_function(), theta, one)
 
     def value_and_grad(self, theta, seed: int, indices, step: int = 0, direction_seed=None):
         """See the class docstring; ``direction_seed`` replaces the config's (one compiled

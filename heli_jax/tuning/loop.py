@@ -97,10 +97,11 @@ def tune(
         raise ValueError(f"config must be a TuneConfig, got {type(config).__name__}")
     strategy = config.strategy()
     out = None if out_dir is None else Path(out_dir)
+    problem = Problem(config, reference=reference)
     spec = to_jsonable(config)
     if out is not None:
+        spec["program"] = problem.objective.fingerprint()
         claim_folder(out, "tune.json", spec, resume, (out / "state.npz").exists(), "tuning run")
-    problem = Problem(config, reference=reference)
     param = config.parametrisation
     own = config.seed if config.direction_seed is None else config.direction_seed
     key = jax.random.key(own)

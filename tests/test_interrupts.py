@@ -1,0 +1,152 @@
+"""Ctrl-C in a command (``heli_jax.interrupts``): SIGINT at any moment of a ``heli-jax``
+process, through JAX's import, tracing, compilation, the run and its writes, ends it with
+exit status 130 and one line on stderr (no traceback, no death by a signal), and the
+resumed command ends with the files of an uninterrupted one, bitwise.
+
+The harness (slow) sends ``INTERRUPTS`` SIGINTs to each of ``simulate``, ``montecarlo``
+and ``tune``, at times drawn from ``numpy.random.default_rng(seed)`` uniformly over the
+measured duration of an uninterrupted process of the command (the import included, the
+interpreter's own first ``STARTUP`` s not); after
+each, the command is started again (``--resume`` where it resumes), and after the last it
+runs to its end. The default tests check the policy's parts in-process and one SIGINT
+during the import."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from heli_jax import interrupts
+
+STARTUP = 0.1
+"""s: the interpreter's own start (``site``, the editable install's path hook, ~20 ms here)
+comes before any line of heli_jax runs; a SIGINT there is Python's (its fatal error)."""
+INTERRUPTS = 17  # per command and seed: 3 commands x 2 seeds x 17 = 102
+SEEDS = (0, 1)
+
+TUNE_TOML = """
+[simulation]
+t_final = 1.0
+
+[tunable]
+names = ["k", "Gamma_w"]
+
+[optimiser]
+name = "adam"
+steps = 6
+learning_rate = 0.05
+
+[gradient]
+mode = "smoothing"
+
+[scenarios]
+n_train = 8
+n_validation = 4
+validate_every = 2
+"""
+
+COMMANDS = {
+    "simulate": (["simulate", "--t-final", "2"], False),
+    "montecarlo": (["montecarlo", "--runs", "96", "--chunk-size", "16", "--t-final", "2"], True),
+    "tune": (["tune", "--config", "{config}"], True),
+}
+
+
+def _start(argv, out: Path, resume: bool, cwd: Path) -> subprocess.Popen:
+    command = [sys.executable, "-m", "heli_jax.cli", *argv, "--out", str(out)]
+    command += [] if argv[0] == "simulate" else ["--quiet"]
+    return subprocess.Popen(
+        command + (["--resume"] if resume else []),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=cwd,
+        env={**os.environ, "HELI_JAX_DEVICES": "1"},
+    )
+
+
+def _results(out: Path) -> dict:
+    """The files of a finished command that an interruption must not change: all but the
+    figures, the metadata (times, the command line) and the wall-time column."""
+    found = {}
+    for path in sorted(out.rglob("*")):
+        if not path.is_file() or path.suffix == ".png" or path.name == "metadata.json":
+            continue
+        if path.name == "history.csv":
+            with path.open() as f:
+                found[path.name] = [
+                    {k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(f)
+                ]
+        elif path.name in ("summary.csv", "results.npz", "gains.json", "final_gains.json"):
+            found[path.name] = path.read_bytes()
+        elif path.suffix in (".csv", ".json", ".npz") and "chunks" not in path.parts:
+            found[path.name] = path.read_bytes()
+    return found
+
+
+def test_a_command_process_handles_sigint_and_a_test_process_does_not():
+    assert not interrupts.entry_point()  # pytest: KeyboardInterrupt stays Python's
+    assert signal.getsignal(signal.SIGINT) is not interrupts._ignore
+    assert interrupts.install() is False
+
+
+def test_sigint_while_jax_imports_is_one_line_and_130(tmp_path):
+    proc = _start(["simulate", "--t-final", "0.1"], tmp_path / "out", False, tmp_path)
+    time.sleep(0.3)  # importing: before any output folder exists
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert stderr == "heli-jax: interrupted\n" and stdout == ""
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(COMMANDS))
+def test_sigint_at_random_times_then_resume_equals_an_uninterrupted_run(name, tmp_path):
+    config = tmp_path / "tune.toml"
+    config.write_text(TUNE_TOML)
+    template, resumable = COMMANDS[name]
+    argv = [a.format(config=config) for a in template]
+    start = time.perf_counter()
+    ref = _start(argv, tmp_path / "reference", False, tmp_path)
+    stdout, stderr = ref.communicate(timeout=600)
+    total = time.perf_counter() - start
+    assert ref.returncode == 0, stderr
+    want = _results(tmp_path / "reference")
+    assert want
+    log, interrupted = [], 0
+    for seed in SEEDS:
+        rng = np.random.default_rng(seed)
+        episode, started, count = 0, False, 0
+        while True:
+            out = tmp_path / f"seed_{seed}_{episode}"
+            proc = _start(argv, out, resumable and started, tmp_path)
+            started = True
+            delay = rng.uniform(STARTUP, total) if count < INTERRUPTS else None
+            if delay is not None:
+                time.sleep(delay)
+                proc.send_signal(signal.SIGINT)
+            stdout, stderr = proc.communicate(timeout=600)
+            if proc.returncode == 0:  # the end, or it ended before the signal
+                assert _results(out) == want, (seed, episode, log)
+                log.append((seed, episode, "ended"))
+                if delay is None:
+                    break
+                episode, started = episode + 1, False
+                continue
+            log.append((seed, episode, f"{delay:.2f} s"))
+            assert proc.returncode == 130, (delay, stderr)
+            assert stderr.count("\n") == 1 and stderr.startswith("heli-jax: interrupted"), stderr
+            assert "Traceback" not in stderr and stdout == ""
+            count += 1
+        interrupted += count
+    assert interrupted == INTERRUPTS * len(SEEDS)
+    print(name, f"uninterrupted {total:.1f} s;", log)
