@@ -317,7 +317,7 @@ def _run_simulate(args) -> None:
     from heli_jax.plotting import plot_case, save_figure
     from heli_jax.progress import announce_run
     from heli_jax.reference import SetpointReference, SineReference
-    from heli_jax.rollout import output_bound, prepare_inputs, simulate
+    from heli_jax.rollout import check_loop, output_bound, prepare_inputs, simulate
 
     gains = _gains(args)
     cfg = _sim_config(args)
@@ -327,6 +327,7 @@ def _run_simulate(args) -> None:
         else SetpointReference(target=args.target, t_rise=args.t_rise)
     )
     prepare_inputs(gains, cfg, None, None, None, args.x0, reference)  # validate before writing
+    check_loop(gains, cfg, x0=args.x0, reference=reference)  # and the user's code
     config = {"sim_config": cfg, "gains": gains, "reference": reference, "x0": args.x0}
     claim_output(args.out, "simulate", config)
     write_metadata(args.out, config)
@@ -347,6 +348,7 @@ def _run_simulate(args) -> None:
 
 def _run_tune(args) -> None:
     from heli_jax.outputs import claim_output
+    from heli_jax.rollout import check_loop
     from heli_jax.tuning import load_tune_config, tune, tuning_report
 
     config = load_tune_config(args.config)
@@ -361,6 +363,7 @@ def _run_tune(args) -> None:
         except ValueError as err:
             option = "--strategy" if "optimiser" in str(err) else "--steps"
             raise ValueError(f"{option}: {err}") from None
+    check_loop(config.initial, config.sim)  # the user's code, before anything is written
     claim_output(args.out, "tune", config, resume=args.resume)
     result = tune(config, args.out, resume=args.resume, progress=not args.quiet)
     summary = tuning_report(result, config, args.out)

@@ -42,21 +42,24 @@ def resolve_controller(spec, field: str = "controller") -> Controller:
 
 def spec_of(obj) -> str:
     """How to name a ``Controller`` (or ``Plant``) in a file: its built-in name, else
-    ``module:attribute`` when it is a module-level attribute of an importable module, else
-    its ``name``."""
+    ``module:attribute`` when it is a module-level attribute of an importable module (the
+    module of one of its functions), else its ``name``."""
     from heli_jax.plant import PLANTS
 
     for name, builtin in (*CONTROLLERS.items(), *PLANTS.items()):
         if builtin is obj:
             return name
-    function = obj.law if isinstance(obj, Controller) else obj.rhs
-    module = getattr(function, "__module__", None)
-    if module:
+    functions = (
+        (obj.law, obj.init, obj.default_gains) if isinstance(obj, Controller) else (obj.rhs,)
+    )
+    for module in dict.fromkeys(getattr(f, "__module__", None) for f in functions):
+        if not module:
+            continue
         try:
             found = importlib.import_module(module)
         except ImportError:
-            found = None
-        for attribute, value in (vars(found) if found is not None else {}).items():
+            continue
+        for attribute, value in vars(found).items():
             if value is obj:
                 return f"{module}:{attribute}"
     return obj.name
@@ -64,4 +67,7 @@ def spec_of(obj) -> str:
 
 def default_gains(controller="proposed"):
     """Documented default gains of a controller (a name, ``module:attribute`` or object)."""
-    return resolve_controller(controller).default_gains()
+    from heli_jax.user_code import user_call
+
+    obj = resolve_controller(controller)
+    return user_call(obj, "default_gains", obj.default_gains)

@@ -26,6 +26,7 @@ import numpy as np
 from heli_jax.config import check_pytree, check_real, show_value
 from heli_jax.controllers import resolve_controller, spec_of
 from heli_jax.outputs import atomic_write_text, to_jsonable
+from heli_jax.user_code import user_call
 
 __all__ = ["save_gains", "load_gains", "gains_from_dict", "gains_to_dict", "file_controller"]
 
@@ -104,7 +105,7 @@ def gains_from_dict(values: dict, source: str = "gains", controller="proposed"):
       ValueError: naming ``source`` and the offending field.
     """
     obj = resolve_controller(controller)
-    defaults = obj.default_gains()
+    defaults = user_call(obj, "default_gains", obj.default_gains)
     fields = defaults._fields
     if not isinstance(values, dict):
         raise ValueError(f"{source} must be a mapping of gain names to values")

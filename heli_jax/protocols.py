@@ -115,7 +115,9 @@ class Controller:
     @functools.cached_property
     def gains_type(self) -> type:
         """The type of this controller's gains (that of ``default_gains()``)."""
-        return type(self.default_gains())
+        from heli_jax.user_code import user_call
+
+        return type(user_call(self, "default_gains", self.default_gains))
 
     def check_gains(self, gains) -> None:
         """Raise ``ValueError`` unless ``gains`` is of this controller's gains type."""

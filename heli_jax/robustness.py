@@ -38,7 +38,7 @@ from heli_jax.plotting import (
 from heli_jax.progress import note
 from heli_jax.reference import SineReference
 from heli_jax.report import SUMMARY_COLUMNS, report_markdown, study_statistics
-from heli_jax.rollout import output_bound, prepare_inputs
+from heli_jax.rollout import check_loop, output_bound, prepare_inputs
 from heli_jax.uncertainty import Uncertainty, sample_scenarios
 
 __all__ = ["robustness_study"]
@@ -101,6 +101,7 @@ def _check_study(seed: int, n_runs: int, gains, cfg: SimConfig, uncertainty, chu
     prepare_inputs(
         gains, cfg, probe.plant, model, probe.hysteresis, probe.x0, reference, batch_shape=(1,)
     )
+    check_loop(gains, cfg)  # the controller's and plant's code, traced abstractly
 
 
 def _cell(stats: dict, key: str, level: int, fmt: str) -> str:

@@ -51,6 +51,7 @@ from heli_jax.integrator import rk4
 from heli_jax.plant import PLANT_RULES, PlantParams
 from heli_jax.protocols import DEFAULT_BOUND
 from heli_jax.reference import SetpointReference, SineReference
+from heli_jax.user_code import user_call
 
 __all__ = [
     "Trajectory",
@@ -150,7 +151,8 @@ def prepare_inputs(
     if record if record is not None else not batch_shape:
         _check_record(cfg)
     controller, plant_model = cfg.controller, cfg.plant_model
-    gains = controller.default_gains() if gains is None else gains
+    if gains is None:
+        gains = user_call(controller, "default_gains", controller.default_gains)
     plant = plant_model.params if plant is None else plant
     model = PlantParams() if model is None else model
     hysteresis = HysteresisParams() if hysteresis is None else hysteresis
@@ -294,6 +296,19 @@ def simulate(
     """
     inputs = prepare_inputs(gains, cfg, plant, model, hysteresis, x0, reference)
     return _rollout(cfg, *inputs, noise_keys(cfg, noise_key))
+
+
+def check_loop(gains, cfg: SimConfig, *, x0=None, reference=None) -> None:
+    """Trace one run of the loop abstractly (``jax.eval_shape``: nothing is compiled or
+    run; the trace is the one ``simulate`` then compiles): the inputs, the controller's and
+    the plant's contracts are checked, and a user's function that raises is named
+    (``user_code.UserCodeError``), before a command writes anything.
+
+    Raises:
+      ValueError: naming the input, the contract broken, or the user's code that failed.
+    """
+    inputs = prepare_inputs(gains, cfg, None, None, None, x0, reference, record=False)
+    jax.eval_shape(functools.partial(_rollout, cfg), *inputs, noise_keys(cfg, None))
 
 
 def noise_keys(cfg: SimConfig, noise_key, n: int | None = None):
@@ -552,7 +567,7 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
             x0,
             zeros2,
             zeros2,
-            _checked_init(controller, controller.init(gains, dtype)),
+            _checked_init(controller, user_call(controller, "init", controller.init, gains, dtype)),
             jnp.zeros((), jnp.int32),
             jnp.asarray(jnp.inf, dtype),
             hw0,
@@ -563,13 +578,16 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
         x_d_next = jax.vmap(reference)((ks + 1).astype(dtype) * dt)[0]
         shared = None
         if controller.shared is not None:
-            shared = jax.vmap(lambda r: controller.shared(r, gains))(ref)
+            shared = jax.vmap(
+                lambda r: user_call(controller, "shared", controller.shared, r, gains)
+            )(ref)
         return PeriodInputs(k=ks, ref=ref, x_d_next=x_d_next, shared=shared)
 
     def control(x_meas, ref, shared, ctrl):
         """Command, recorded rate error, next controller state, values to check, records."""
         args = (x_meas, ref, ctrl, gains, model, dt)
-        out = controller.law(*args) if controller.shared is None else controller.law(*args, shared)
+        args = args if controller.shared is None else (*args, shared)
+        out = user_call(controller, "law", controller.law, *args)
         u, ctrl_next = _checked_law(controller, out, ctrl, dtype)
         signals = out[2] if len(out) == 3 else {}
         z2 = signals.get("z2", x_meas[2:] - ref[1])
@@ -578,15 +596,15 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
             zero = jnp.zeros((), dtype)
             records = (zero, zero, zero)
         else:
-            records = controller.records(ctrl)
+            records = user_call(controller, "records", controller.records, ctrl)
         return u, z2, ctrl_next, checked, records
 
     def dynamics(x, u_act, t):
         """The true plant's right-hand side over the period, ``x -> x_dot``."""
-        if hw.disturbed:
-            torque = disturbance_torque(hw, t)
-            return lambda s: _checked_rhs(plant_model, plant_model.rhs(s, u_act, plant, torque), s)
-        return lambda s: _checked_rhs(plant_model, plant_model.rhs(s, u_act, plant), s)
+        extra = (disturbance_torque(hw, t),) if hw.disturbed else ()
+        return lambda s: _checked_rhs(
+            plant_model, user_call(plant_model, "rhs", plant_model.rhs, s, u_act, plant, *extra), s
+        )
 
     def step(state: LoopState, shared: PeriodInputs):
         x, u_act_prev, u_prev, ctrl, status, t_fail, hw_state = state

@@ -13,6 +13,10 @@ which gives them all the same boundary:
   closes the progress bars and returns 130;
 * anything else is a defect and keeps its traceback.
 
+``--traceback`` anywhere in the arguments (or ``HELI_JAX_TRACEBACK=1``) prints, above the
+one line, the frames of the user's own code that failed (``user_frames``: a controller,
+plant or strategy module of theirs; ``heli_jax.user_code``).
+
 Before the body runs, JAX's persistent compilation cache is turned on
 (``heli_jax.compilation_cache``: ``HELI_JAX_CACHE`` moves or disables it).
 
@@ -29,7 +33,16 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-__all__ = ["ArgumentParser", "ERRORS", "one_line", "path_arg", "run", "script"]
+__all__ = [
+    "ArgumentParser",
+    "ERRORS",
+    "TRACEBACK_ENV",
+    "one_line",
+    "path_arg",
+    "run",
+    "script",
+    "user_frames",
+]
 
 ERRORS = (ValueError, argparse.ArgumentTypeError, OverflowError, OSError, MemoryError)
 """The exceptions a program answers with one line and exit status 2."""
@@ -64,6 +77,35 @@ def one_line(err: BaseException) -> str:
     return "; ".join(line.strip() for line in text.splitlines() if line.strip())
 
 
+TRACEBACK_ENV = "HELI_JAX_TRACEBACK"
+"""Environment variable: set (not ``0``), an error prints the frames of the user's code
+above its one line, as ``--traceback`` does."""
+
+_PACKAGE = str(Path(__file__).resolve().parent)
+
+
+def _in_library(filename: str) -> bool:
+    return filename.startswith((_PACKAGE, "<frozen ")) or "site-packages" in filename
+
+
+def user_frames(err: BaseException) -> str:
+    """The traceback of ``err`` (and of its causes) without the frames of heli_jax, JAX and
+    the other installed packages: the frames of the user's own files, where their code
+    failed; empty when none is left."""
+    import traceback
+
+    parts = []
+    while err is not None:
+        frames = [f for f in traceback.extract_tb(err.__traceback__) if not _in_library(f.filename)]
+        if frames:
+            lines = traceback.format_list(frames)
+            parts.append("".join(lines) + f"{type(err).__name__}: {err}\n")
+        err = err.__cause__
+    if not parts:
+        return ""
+    return "Traceback (the user's frames, most recent call last):\n" + "".join(reversed(parts))
+
+
 def run(
     name: str,
     body: Callable[[list[str]], int | None],
@@ -86,6 +128,8 @@ def run(
     from heli_jax import compilation_cache, devices, interrupts, progress
 
     argv = sys.argv[1:] if argv is None else list(argv)
+    show_frames = "--traceback" in argv or os.environ.get(TRACEBACK_ENV, "") not in ("", "0")
+    argv = [a for a in argv if a != "--traceback"]
     hint_of = resume_hint
     interrupts.running(name, hint_of(argv) if callable(hint_of) else hint_of)
     try:
@@ -100,6 +144,8 @@ def run(
         return 130
     except ERRORS as err:
         progress.close_all()
+        if show_frames:
+            print(user_frames(err), end="", file=sys.stderr)
         print(f"{name}: error: {one_line(err)}", file=sys.stderr, flush=True)
         return 2
     finally:

@@ -28,6 +28,7 @@ from heli_jax.config import SimConfig, check_int, check_real
 from heli_jax.hysteresis import HysteresisParams
 from heli_jax.specs import Spec, resolve_spec
 from heli_jax.uncertainty import Scenarios, Uncertainty, in_assumptions, scenario_noise_keys
+from heli_jax.user_code import user_call
 
 REVERSE_COST = 7.0
 """Forward-run equivalents of one reverse pass (value and gradient of one run): measured,
@@ -221,7 +222,8 @@ def worst_case(
             cfg, gains_p, plant, model_p, hyst, x0, ref_p, key, checkpoint_every=blocks
         )
         valid = in_assumptions(plant, hyst, cfg.plant_model)
-        return jnp.where(valid, spec(summary, q, cfg), jnp.inf)
+        value = user_call(spec, "robustness", spec, summary, q, cfg)
+        return jnp.where(valid, value, jnp.inf)
 
     noisy = cfg.hardware.noisy
     axes = (0, 0 if noisy else None)
@@ -269,7 +271,7 @@ def worst_case(
         noise_key=keys(1),
     )
     summary = jax.tree.map(lambda a: a[0], replay)
-    replayed = float(spec(summary, q, cfg))
+    replayed = float(user_call(spec, "robustness", spec, summary, q, cfg))
     scenario = Scenarios(index=-1, plant=plant, hysteresis=hyst, x0=x0, in_assumptions=True)
     tight = [
         n for n, v, w in zip(box.names, best_xi, box.half_width, strict=True) if abs(v) >= 0.99 * w

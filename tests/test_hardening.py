@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -27,10 +28,33 @@ def _one_line_error(capsys, name="heli-jax"):
     return err
 
 
-@pytest.mark.parametrize("value", ["abc", "0", "999999"])
+@pytest.mark.parametrize("value", ["abc", "0", "-3", "2.5", "999999"])
+def test_a_bad_device_count_is_refused_by_name(monkeypatch, value):
+    """The rule itself, in-process: every process (the command, the script and a plain
+    import of the subprocess test below) applies it when heli_jax is imported."""
+    from heli_jax import devices
+
+    monkeypatch.setenv("HELI_JAX_DEVICES", value)
+    with pytest.raises(ValueError, match=re.escape(f"HELI_JAX_DEVICES='{value}' must be")):
+        devices.default_device_count()
+    monkeypatch.setenv("HELI_JAX_DEVICES", "3")
+    assert devices.default_device_count() == 3
+
+
+@pytest.mark.parametrize(
+    "value",
+    [
+        "abc",
+        pytest.param("0", marks=pytest.mark.slow),
+        pytest.param("999999", marks=pytest.mark.slow),
+    ],
+)
 def test_a_bad_device_count_is_one_line_in_the_cli_and_a_script_and_an_error_at_import(
     tmp_path, value
 ):
+    """Slow for "0" and "999999": three processes each; their default counterparts are
+    the "abc" case (the same boundary) and ``test_a_bad_device_count_is_refused_by_name``
+    (the same rule for every value)."""
     env = {**os.environ, "HELI_JAX_DEVICES": value}
     for program in (
         [sys.executable, "-m", "heli_jax.cli", "simulate", "--out", str(tmp_path / "o")],
@@ -125,3 +149,74 @@ def test_a_truncated_study_file_is_a_value_error_naming_it(tmp_path):
     (tmp_path / "results.npz").write_bytes(b"PK\x03\x04 truncated")
     with pytest.raises(ValueError, match="results.npz' cannot be read"):
         load_study(tmp_path)
+
+
+USER_FAILURES = """
+import jax.numpy as jnp
+import heli_jax as hj
+from heli_jax.controllers import CONTROLLERS
+
+_P = CONTROLLERS["proposed"]
+
+
+def _raise(*args):
+    raise RuntimeError("boom")
+
+
+LAW = hj.Controller("bad_law", _P.init, _raise, default_gains=hj.Gains)
+INIT = hj.Controller("bad_init", _raise, _P.law, default_gains=hj.Gains)
+DEFAULTS = hj.Controller("bad_defaults", _P.init, _P.law, default_gains=_raise)
+RHS = hj.Plant("bad_rhs", _raise, params=hj.PlantParams())
+"""
+
+
+@pytest.mark.parametrize(
+    ("option", "says"),
+    [
+        (
+            ["--controller", "failing:LAW"],
+            "controller 'failing:LAW': law raised RuntimeError: boom",
+        ),
+        (
+            ["--controller", "failing:INIT"],
+            "controller 'failing:INIT': init raised RuntimeError: boom",
+        ),
+        (
+            ["--controller", "failing:DEFAULTS"],
+            "controller 'failing:DEFAULTS': default_gains raised RuntimeError: boom",
+        ),
+        (["--plant", "failing:RHS"], "plant 'failing:RHS': rhs raised RuntimeError: boom"),
+    ],
+)
+def test_user_code_that_raises_is_one_line_naming_it_before_anything_is_written(
+    tmp_path, monkeypatch, capsys, option, says
+):
+    """simulate and montecarlo (and tune, through the same check_loop) with a controller
+    or plant whose function raises: exit 2, one line naming the module:attribute, the
+    function and the error; no output folder; --traceback adds the user's frames only."""
+    (tmp_path / "failing.py").write_text(USER_FAILURES)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "failing", raising=False)
+    for command in (["simulate"], ["montecarlo", "--runs", "2", "--quiet"]):
+        argv = [*command, *option, "--t-final", "0.05", "--out", "o"]
+        assert cli.main(argv) == 2
+        err = _one_line_error(capsys)
+        assert err == f"heli-jax: error: {says}\n"
+        assert not (tmp_path / "o").exists()
+    assert cli.main([*argv, "--traceback"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("Traceback (the user's frames") and err.endswith(f"error: {says}\n")
+    assert 'failing.py", line' in err and "heli_jax" not in err.split("\n")[-3]
+    assert "site-packages" not in err and "/heli_jax/" not in err
+
+
+def test_a_user_controller_that_raises_in_python_is_named_by_the_library_api():
+    from heli_jax.user_code import UserCodeError
+
+    def law(*args):
+        raise ZeroDivisionError("division by zero")
+
+    bad = hj.Controller("mine", hj.CONTROLLERS["proposed"].init, law, default_gains=hj.Gains)
+    with pytest.raises(UserCodeError, match="law raised ZeroDivisionError: division by zero"):
+        hj.simulate(None, hj.SimConfig(t_final=0.01, controller=bad))

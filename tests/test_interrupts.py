@@ -75,11 +75,14 @@ def _start(argv, out: Path, resume: bool, cwd: Path) -> subprocess.Popen:
 
 def _results(out: Path) -> dict:
     """The files of a finished command that an interruption must not change: all but the
-    figures, the metadata (times, the command line) and the wall-time column."""
+    figures, the metadata (times, the command line), the tuning state (its history holds
+    the wall times) and the wall-time column."""
     found = {}
     for path in sorted(out.rglob("*")):
         if not path.is_file() or path.suffix == ".png" or path.name == "metadata.json":
             continue
+        if path.name.startswith("state"):  # its history holds wall times; its results:
+            continue  # gains.json, final_gains.json, history.csv
         if path.name == "history.csv":
             with path.open() as f:
                 found[path.name] = [
@@ -143,6 +146,8 @@ def test_sigint_at_random_times_then_resume_equals_an_uninterrupted_run(name, tm
                 episode, started = episode + 1, False
                 continue
             log.append((seed, episode, f"{delay:.2f} s"))
+            if proc.returncode != 130:
+                print(f"after {delay:.2f} s, exit status {proc.returncode}:\n{stderr}")
             assert proc.returncode == 130, (delay, stderr)
             assert stderr.count("\n") == 1 and stderr.startswith("heli-jax: interrupted"), stderr
             assert "Traceback" not in stderr and stdout == ""

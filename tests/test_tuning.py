@@ -260,7 +260,7 @@ def test_truncation_cuts_the_gradient_through_the_state():
             s = summary_rollout(cfg, g._replace(omega_hat0=w0), p, m, h, x0, ref, **options)
             return jnp.sum(s.rms_u**2) * (cfg.n_steps + 1)
 
-        return float(jax.grad(cost)(jnp.asarray(1.3)))
+        return float(jax.jit(jax.grad(cost))(jnp.asarray(1.3)))  # one program, not op by op
 
     traj = hj.simulate(g._replace(omega_hat0=1.3), cfg, plant=p, hysteresis=h, x0=x0)
     u0 = np.asarray(traj.u[0])

@@ -29,6 +29,7 @@ from heli_jax.tuning.minimise import Minimised, minimise
 from heli_jax.tuning.parametrisation import Parametrisation
 from heli_jax.tuning.problem import Problem
 from heli_jax.tuning.state import Saved, has_state, load_state, save_state
+from heli_jax.user_code import user_call
 
 
 class TuneResult(NamedTuple):
@@ -109,7 +110,7 @@ def tune(
     saved = None
     if state_file is not None and resume and has_state(state_file):
         k_init, _ = jax.random.split(key)  # minimise's
-        template = strategy.init(problem.at(0), problem.x0, k_init)
+        template = user_call(strategy, "init", strategy.init, problem.at(0), problem.x0, k_init)
         saved = load_state(state_file, template, spec)
     if saved is None:
         saved = Saved(None, {"validation": math.inf, "x": problem.x0, "step": -1}, [], 0, 0, False)

@@ -15,6 +15,7 @@ import numpy as np
 from heli_jax.tuning.budget import Budget
 from heli_jax.tuning.problem import Problem
 from heli_jax.tuning.strategies import Strategy, point_of
+from heli_jax.user_code import user_call
 
 
 class Report(NamedTuple):
@@ -97,7 +98,11 @@ def minimise(
         start_x = problem.x0 if x0 is None else np.asarray(x0, float)
         if start_x.shape != (problem.dim,) or not np.all(np.isfinite(start_x)):
             raise ValueError(f"x0 must be {problem.dim} finite numbers, got shape {start_x.shape}")
-        state = check_state(strategy, strategy.init(problem.at(0), start_x, k_init), problem.dim)
+        state = check_state(
+            strategy,
+            user_call(strategy, "init", strategy.init, problem.at(0), start_x, k_init),
+            problem.dim,
+        )
     else:
         state = check_state(strategy, state, problem.dim)
     structure = jax.tree.structure(state)
@@ -114,7 +119,8 @@ def minimise(
             stop = "wall-time budget"
             break
         before = problem.run_steps
-        out = strategy.step(problem.at(step), state, jax.random.fold_in(k_steps, step))
+        key = jax.random.fold_in(k_steps, step)
+        out = user_call(strategy, "step", strategy.step, problem.at(step), state, key)
         state, info = _check_step(strategy, out, structure, problem.dim)
         step_cost = problem.run_steps - before
         report = Report(step, state, info, problem.run_steps, time.perf_counter() - clock - paused)
