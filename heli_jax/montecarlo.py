@@ -52,6 +52,12 @@ __all__ = ["MonteCarloResult", "monte_carlo", "load_study"]
 RECORD_EVERY = 20
 """Decimation of the recorded z1 trajectories (every 20 periods = 50 Hz at 1 kHz)."""
 
+N_RECORD = 256
+"""Default count of runs whose decimated trajectory a study keeps (``n_record``)."""
+
+MAX_CHUNK = 2**20
+"""The largest ``chunk_size``: its batch is simulated, and held, at once."""
+
 _STUDY = ChunkedJob("[monte carlo]", "study.json", "study", "runs")
 """A study as a chunked job (``heli_jax.chunked``): ``study.json``, ``chunks/``."""
 
@@ -103,8 +109,11 @@ def _check_args(seed, n_runs, chunk_size, n_record, gains, cfg, devices=None):
     check_int("seed", seed, rule, 0, 2**63 - 1)
     check_int("n_runs", n_runs, f"must be a positive integer, at most {max_runs}", 1, max_runs)
     if chunk_size is not None:
-        rule = f"must be None or a positive integer, at most {max_runs}"
-        check_int("chunk_size", chunk_size, rule, 1, max_runs)
+        rule = (
+            f"must be None or a positive integer, at most {MAX_CHUNK} (a chunk's runs are "
+            "in memory at once; use more chunks)"
+        )
+        check_int("chunk_size", chunk_size, rule, 1, MAX_CHUNK)
     check_int("n_record", n_record, "must be a non-negative integer", 0)
     given = devices
     if devices is None:
@@ -209,7 +218,7 @@ def plan_study(
     reference = SineReference() if reference is None else reference
     # The default chunk does not depend on the device count (it is part of the study's
     # spec), so a study started on one machine resumes on another.
-    chunk = min(n_runs, 1024) if chunk_size is None else int(chunk_size)
+    chunk = min(n_runs, 1024 if chunk_size is None else int(chunk_size))  # at most the study
     batch = padded_size(chunk, len(devices))  # the chunk padded to whole SIMD groups
     # Validate everything (gains, model, reference, initial-state range) before any work.
     q = np.asarray(output_bound(gains))
@@ -304,7 +313,7 @@ def monte_carlo(
     reference=None,
     out_dir: str | os.PathLike | None = None,
     resume: bool = False,
-    n_record: int = 256,
+    n_record: int = N_RECORD,
     progress: bool = True,
     devices=None,
 ) -> MonteCarloResult:
@@ -319,9 +328,10 @@ def monte_carlo(
         Sensor noise of scenario i is seeded by ``uncertainty.scenario_noise_keys(seed, [i])``,
         a key of its own scenario key, so it too is independent of the chunking.
       uncertainty: scenario distribution, ``Uncertainty()`` (+-20%) by default.
-      chunk_size: runs per chunk (default ``min(n_runs, 1024)`` whatever the device
-        count, so that a study resumes on any number of devices; with many
-        cores, a larger chunk keeps every device's share large). The compiled
+      chunk_size: runs per chunk, at most ``MAX_CHUNK`` (default 1024 whatever the device
+        count, so that a study resumes on any number of devices; with many cores, a
+        larger chunk keeps every device's share large; never more than ``n_runs``). The
+        compiled
         batch is the chunk padded to ``batch.padded_size`` (whole groups of 16 runs per
         device, which makes results bitwise independent of the chunk size and of the
         device count); padding runs are dropped.

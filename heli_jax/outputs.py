@@ -166,13 +166,21 @@ def _fingerprint(spec: dict) -> str:
 
 
 def claim_folder(
-    out_dir: Path, spec_name: str, spec: dict, resume: bool, started: bool, what: str
+    out_dir: Path,
+    spec_name: str,
+    spec: dict,
+    resume: bool,
+    started: bool,
+    what: str,
+    *,
+    write: bool = True,
 ) -> None:
     """Make ``out_dir`` the home of the job described by ``spec`` (a JSON-able dict).
 
     A new or empty folder gets ``spec_name`` written into it. A folder already holding
     ``spec_name`` is accepted only for the same spec (compared by content), and, when
-    the job has ``started`` writing results there, only with ``resume``.
+    the job has ``started`` writing results there, only with ``resume``. With ``write``
+    False the folder is only checked (a job of several folders checks them all first).
 
     Raises:
       ValueError: another job's folder, results present without ``resume``, or a
@@ -210,6 +218,8 @@ def claim_folder(
             )
     elif out_dir.exists() and any(p.name != MARKER for p in out_dir.iterdir()):
         raise ValueError(f"out_dir={str(out_dir)!r} is not empty and holds no {spec_name}")
+    if not write:
+        return
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(spec_file, json.dumps(spec, indent=2, sort_keys=True) + "\n")
 

@@ -18,6 +18,7 @@ import json
 import math
 import os
 from collections.abc import Sequence
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -25,8 +26,8 @@ import numpy as np
 from heli_jax.config import SimConfig, check_int
 from heli_jax.controller import Gains
 from heli_jax.controllers import CONTROLLERS, PAPER_CONTROLLERS
-from heli_jax.montecarlo import _check_args, monte_carlo
-from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
+from heli_jax.montecarlo import N_RECORD, _check_args, monte_carlo, plan_study
+from heli_jax.outputs import atomic_write_text, claim_folder, claim_output, write_metadata
 from heli_jax.plant import AERO, PlantParams
 from heli_jax.plotting import (
     plot_controller_comparison,
@@ -104,6 +105,29 @@ def _check_study(seed: int, n_runs: int, gains, cfg: SimConfig, uncertainty, chu
     check_loop(gains, cfg)  # the controller's and plant's code, traced abstractly
 
 
+def _check_folder(folder: Path, seed, n_runs, gains, cfg, uncertainty, chunk_size, resume):
+    """Refuse now (``outputs.claim_folder`` without writing) a study folder that its
+    ``monte_carlo`` would refuse later, after other studies of the run were written."""
+    if not (folder / "study.json").exists():
+        return
+    plan = plan_study(
+        seed,
+        n_runs,
+        gains,
+        cfg,
+        uncertainty,
+        chunk_size,
+        model=None,
+        plant=None,
+        reference=None,
+        out_dir=folder,
+        n_record=N_RECORD,
+        devices=None,
+    )
+    started = any((folder / "chunks").glob("chunk_*.npz"))
+    claim_folder(folder, "study.json", plan.spec, resume, started, "study", write=False)
+
+
 def _cell(stats: dict, key: str, level: int, fmt: str) -> str:
     """One quantile row ``[pitch, yaw]`` of ``study_statistics`` as a table cell; ``-`` when
     no run stayed ok."""
@@ -152,16 +176,20 @@ def robustness_study(
     uncertainty = Uncertainty() if uncertainty is None else uncertainty
     _check_study(seed, n_runs, gains, cfg, uncertainty, chunk_size)
     sweep_levels = _check_sweep(sweep_levels, sweep_runs)
+    # every study of the run: (folder under out_dir, configuration, uncertainty, runs)
+    studies = [("study", cfg, uncertainty, n_runs)]
     if sweep_levels is not None:
         base = max(d.scale for _, d in (*uncertainty.plant, *uncertainty.hysteresis)) or 1.0
         runs = n_runs if sweep_runs is None else sweep_runs
         _check_args(seed, runs, chunk_size, 0, gains, cfg)
         levels = {level: uncertainty.scaled(level / base) for level in sweep_levels}
+        studies += [(_level_folder(v), cfg, levels[v], runs) for v in sweep_levels]
     if compare:
         for name in PAPER_CONTROLLERS:
             if CONTROLLERS[name] is not cfg.controller:
                 other = dataclasses.replace(cfg, controller=name)
                 _check_study(seed, n_runs, gains, other, uncertainty, chunk_size)
+                studies.append((f"controllers/{name}", other, uncertainty, n_runs))
     main_study = {
         "seed": seed,
         "n_runs": n_runs,
@@ -170,6 +198,9 @@ def robustness_study(
         "gains": gains,
         "uncertainty": uncertainty.describe(),
     }
+    out = Path(out_dir)
+    for sub, config, unc, runs in studies:  # a study that would be refused: before any write
+        _check_folder(out / sub, seed, runs, gains, config, unc, chunk_size, resume)
     out = claim_output(out_dir, "montecarlo", main_study, resume=resume, what="study")
 
     def study(sub: str, config: SimConfig, unc: Uncertainty, runs: int):

@@ -220,3 +220,45 @@ def test_a_user_controller_that_raises_in_python_is_named_by_the_library_api():
     bad = hj.Controller("mine", hj.CONTROLLERS["proposed"].init, law, default_gains=hj.Gains)
     with pytest.raises(UserCodeError, match="law raised ZeroDivisionError: division by zero"):
         hj.simulate(None, hj.SimConfig(t_final=0.01, controller=bad))
+
+
+def _files(folder: Path) -> dict:
+    return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+TINY_TUNE = """
+[simulation]
+t_final = 0.05
+[tunable]
+names = ["k"]
+[optimiser]
+name = "adam"
+steps = {steps}
+[scenarios]
+n_train = 2
+n_validation = 2
+"""
+
+
+def test_a_refused_resume_of_a_tuning_run_or_a_sweep_changes_no_byte(tmp_path, capsys):
+    """A tuning run resumed with another configuration, and a robustness sweep resumed
+    with other sweep settings (its main study the same: that one was already rewritten
+    before the sweep's level was refused), leave every file as it was."""
+    one, two = tmp_path / "one.toml", tmp_path / "two.toml"
+    one.write_text(TINY_TUNE.format(steps=1))
+    two.write_text(TINY_TUNE.format(steps=2))
+    tune_out = tmp_path / "tune"
+    assert cli.main(["tune", "--config", str(one), "--out", str(tune_out), "--quiet"]) == 0
+    sweep_out = tmp_path / "sweep"
+    mc = ["montecarlo", "--runs", "2", "--t-final", "0.05", "--quiet", "--out", str(sweep_out)]
+    assert cli.main([*mc, "--sweep", "0.1", "--sweep-runs", "2"]) == 0
+    capsys.readouterr()
+    for folder, argv in (
+        (tune_out, ["tune", "--config", str(two), "--out", str(tune_out), "--resume"]),
+        (tune_out, ["tune", "--config", str(one), "--out", str(tune_out)]),  # no --resume
+        (sweep_out, [*mc, "--sweep", "0.1", "--sweep-runs", "4", "--resume"]),
+    ):
+        before = _files(folder)
+        assert cli.main([*argv, "--quiet"] if "--quiet" not in argv else argv) == 2, argv
+        _one_line_error(capsys)
+        assert _files(folder) == before, argv
