@@ -60,13 +60,15 @@ from heli_jax.tuning import (  # noqa: E402
     tune,
 )
 from heli_jax.uncertainty import Dist, Scenarios, Uncertainty, sample_scenarios  # noqa: E402
-from heli_jax.worst_case import WorstCase, worst_case  # noqa: E402
+from heli_jax.worst_case import WorstCase, load_scenario, save_scenario, worst_case  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = [
     "worst_case",
     "WorstCase",
+    "load_scenario",
+    "save_scenario",
     "Spec",
     "SPECS",
     "tune",

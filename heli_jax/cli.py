@@ -215,6 +215,54 @@ def _parser() -> argparse.ArgumentParser:
     mc.add_argument("--num-processes", type=int, default=None)
     mc.add_argument("--process-id", type=int, default=None)
 
+    fal = sub.add_parser(
+        "falsify",
+        help="worst-case search: the scenario inside the uncertainty box that comes closest "
+        "to violating (or violates) a specification, by gradient through the simulator",
+    )
+    common(fal)
+    fal.add_argument("--controller", default=None, help=_CONTROLLER_HELP)
+    fal.add_argument("--plant", default="aero", help=_PLANT_HELP)
+    fal.add_argument(
+        "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
+    )
+    fal.add_argument(
+        "--spec",
+        default="bound",
+        help="a specification of heli_jax.SPECS (bound, voltage) or package.module:attribute "
+        "naming a heli_jax.Spec (default bound)",
+    )
+    fal.add_argument(
+        "--uncertainty",
+        type=float,
+        default=0.2,
+        help="relative level on every plant and hysteresis parameter (default 0.2)",
+    )
+    fal.add_argument("--distribution", default="uniform", choices=["uniform", "truncnormal"])
+    fal.add_argument(
+        "--x0-fraction",
+        type=float,
+        default=0.5,
+        help="initial angles in x_d(0) +- fraction * q (default 0.5)",
+    )
+    fal.add_argument(
+        "--budget-runs",
+        type=int,
+        default=2048,
+        help="forward-run equivalents to spend (a reverse pass counts 7; default 2048)",
+    )
+    fal.add_argument("--starts", type=int, default=8, help="searches run at once (default 8)")
+    fal.add_argument(
+        "--sample", type=int, default=None, help="first sample of the box (default budget / 4)"
+    )
+    fal.add_argument(
+        "--learning-rate", type=float, default=0.1, help="Adam's step in box units (default 0.1)"
+    )
+    fal.add_argument("--seed", type=int, default=0, help="the sample's seed (default 0)")
+    fal.add_argument(
+        "--stop-at-violation", action="store_true", help="stop at the first violation found"
+    )
+
     tune = sub.add_parser("tune", help="robust gain tuning by gradient through the simulator")
     tune.add_argument("--config", required=True, type=Path, help="tuning TOML file")
     tune.add_argument("--out", required=True, type=path_arg, help="output folder (created)")
@@ -346,6 +394,59 @@ def _run_simulate(args) -> None:
     )
 
 
+def _run_falsify(args) -> None:
+    from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
+    from heli_jax.plotting import plot_worst_case, save_figure
+    from heli_jax.rollout import check_loop, output_bound, simulate
+    from heli_jax.specs import resolve_spec
+    from heli_jax.uncertainty import Uncertainty
+    from heli_jax.worst_case import save_scenario, worst_case
+
+    gains = _gains(args)
+    cfg = _sim_config(args)
+    spec = resolve_spec(args.spec)
+    uncertainty = Uncertainty(
+        plant=args.uncertainty,
+        hysteresis=args.uncertainty,
+        x0_fraction=args.x0_fraction,
+        distribution=args.distribution,
+    )
+    check_loop(gains, cfg)  # the user's code, before anything is written
+    search = {
+        "spec": args.spec,
+        "budget_runs": args.budget_runs,
+        "starts": args.starts,
+        "sample": args.sample,
+        "learning_rate": args.learning_rate,
+        "seed": args.seed,
+        "stop_at_violation": args.stop_at_violation,
+    }
+    options = {k: v for k, v in search.items() if k != "spec"}
+    worst_case(gains, cfg, uncertainty, spec, **options, dry_run=True)  # every check
+    config = {"sim_config": cfg, "gains": gains, "uncertainty": uncertainty.describe()}
+    config |= {"search": search}
+    claim_output(args.out, "falsify", config)
+    write_metadata(args.out, config, seed=args.seed)
+    found = worst_case(gains, cfg, uncertainty, spec, **options)
+    info = {"gains_file": None if args.gains is None else str(args.gains), "search": search}
+    save_scenario(args.out / "worst_scenario.json", found, cfg, args.spec, info)
+    rows = ["step,runs,best"] + [f"{h['step']},{h['runs']:g},{h['best']!r}" for h in found.history]
+    atomic_write_text(args.out / "history.csv", "\n".join(rows) + "\n")
+    s = found.scenario
+    worst = simulate(gains, cfg, plant=s.plant, hysteresis=s.hysteresis, x0=s.x0)
+    nominal = simulate(gains, cfg)
+    verdict = "violated" if found.robustness < 0 else "satisfied"
+    title = f"{spec.name}: worst robustness {found.robustness:.4g} ({verdict}), {found.runs:g} runs"
+    save_figure(
+        plot_worst_case(worst, nominal, output_bound(gains), found.history, title),
+        args.out / "worst_case.png",
+    )
+    print(
+        f"worst robustness of {spec.name}: {found.robustness:.4g} ({verdict}) after "
+        f"{found.runs:g} forward-run equivalents; scenario: {args.out / 'worst_scenario.json'}"
+    )
+
+
 def _run_tune(args) -> None:
     from heli_jax.outputs import claim_output
     from heli_jax.rollout import check_loop
@@ -398,6 +499,7 @@ def _main(argv: list[str]) -> None:
     commands = {
         "paper": _run_paper,
         "simulate": _run_simulate,
+        "falsify": _run_falsify,
         "montecarlo": _run_montecarlo,
         "tune": _run_tune,
     }

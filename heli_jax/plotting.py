@@ -26,6 +26,7 @@ __all__ = [
     "plot_gain_trajectories",
     "plot_tuner_comparison",
     "plot_lyapunov",
+    "plot_worst_case",
     "save_figure",
 ]
 
@@ -390,5 +391,40 @@ def plot_lyapunov(results: dict, growth_limit: float, n_curves: int, title: str)
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
+    fig.suptitle(title)
+    return fig
+
+
+def plot_worst_case(worst: Trajectory, nominal: Trajectory, q, history: list[dict], title: str):
+    """``heli-jax falsify``'s figure: (a, b) the tracking errors z11, z12 of the worst
+    scenario found beside the nominal one, with +-q; (c) the lowest robustness found so far
+    against the forward-run equivalents spent (``worst_case``'s history), 0 marked.
+
+    Args:
+      worst, nominal: single-run trajectories.
+      q: (2,) output bounds (rad).
+      history: ``WorstCase.history``.
+      title: figure title.
+    """
+    q = np.asarray(q)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
+    for i, (name, _, idx) in enumerate(_AXES):
+        ax = axes[i]
+        ax.plot(np.asarray(nominal.t), np.asarray(nominal.z1)[:, i], lw=1.0, label="nominal")
+        ax.plot(np.asarray(worst.t), np.asarray(worst.z1)[:, i], lw=1.0, label="worst found")
+        for sign in (1, -1):
+            ax.axhline(sign * q[i], color="r", ls=":", lw=1.0)
+        ax.set_title(rf"({'ab'[i]}) $z_{{{idx}}}$ ({name}), bound $\pm${q[i]:g} rad")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("rad")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    ax = axes[2]
+    ax.step([h["runs"] for h in history], [h["best"] for h in history], where="post")
+    ax.axhline(0.0, color="r", ls=":", lw=1.0)
+    ax.set_title("(c) lowest robustness found")
+    ax.set_xlabel("forward-run equivalents")
+    ax.set_ylabel("robustness (< 0: violated)")
+    ax.grid(alpha=0.3)
     fig.suptitle(title)
     return fig

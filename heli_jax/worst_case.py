@@ -156,7 +156,8 @@ def worst_case(
     stop_at_violation: bool = False,
     reference=None,
     model=None,
-) -> WorstCase:
+    dry_run: bool = False,
+) -> WorstCase | None:
     """The scenario of ``uncertainty``'s box with the lowest robustness of ``spec`` for
     ``gains`` in the loop ``cfg`` (module docstring).
 
@@ -174,6 +175,8 @@ def worst_case(
         [-1, 1]).
       seed: the sample's and the sensor noise's seed.
       stop_at_violation: stop once a robustness below 0 is found.
+      dry_run: make every check of the arguments and return None, simulating nothing (a
+        command checks before it writes).
 
     Raises:
       ValueError: a bad argument (named), a budget below the sample and one step, an
@@ -210,6 +213,8 @@ def worst_case(
     )
     q = output_bound(gains_p)
     box = scenario_box(uncertainty, cfg, q, np.asarray(reference(0.0)[0]))
+    if dry_run:
+        return None
     width = jnp.asarray(box.half_width, cfg.dtype)
     blocks = math.isqrt(cfg.n_steps) + 1
 
@@ -279,4 +284,78 @@ def worst_case(
     return WorstCase(scenario, replayed, best_xi, box.names, runs, history, tight)
 
 
-__all__ = ["REVERSE_COST", "Box", "Spec", "WorstCase", "scenario_box", "worst_case"]
+SCENARIO_FORMAT = "heli_jax.scenario/1"
+"""The ``format`` of a scenario file (``save_scenario``)."""
+
+
+def save_scenario(path, found: WorstCase, cfg: SimConfig, spec: str, info=None) -> None:
+    """Write ``found``'s scenario as a replayable JSON file (atomically): its true plant,
+    hysteresis and initial state, with the robustness, the plant model that reads it, the
+    box coordinates and ``info`` (a JSON-able dict, e.g. the gains file) beside them.
+
+    ``load_scenario(path)`` reads it back; ``hj.simulate(gains, cfg, plant=s.plant,
+    hysteresis=s.hysteresis, x0=s.x0)`` replays it."""
+    import json
+
+    from heli_jax.controllers import spec_of
+    from heli_jax.outputs import atomic_write_text, to_jsonable
+
+    s = found.scenario
+    doc = {
+        "format": SCENARIO_FORMAT,
+        "plant_model": spec_of(cfg.plant_model),
+        "plant": {k: np.asarray(v).tolist() for k, v in s.plant._asdict().items()},
+        "hysteresis": {k: np.asarray(v).tolist() for k, v in s.hysteresis._asdict().items()},
+        "x0": np.asarray(s.x0).tolist(),
+        "spec": spec,
+        "robustness": found.robustness,
+        "box": dict(zip(found.names, np.asarray(found.xi).tolist(), strict=True)),
+        "tightest": list(found.tightest),
+        "info": to_jsonable(info or {}),
+    }
+    atomic_write_text(path, json.dumps(doc, indent=2) + "\n")
+
+
+def load_scenario(path) -> Scenarios:
+    """The scenario of a file of ``save_scenario`` (``heli-jax falsify``'s
+    ``worst_scenario.json``), one run: ``plant`` (the params type of the plant model the file
+    names), ``hysteresis``, ``x0`` (4,), ready for ``hj.simulate``.
+
+    Raises:
+      ValueError: naming the path, for a file that is missing, not JSON, or not a scenario.
+    """
+    import json
+    from pathlib import Path
+
+    from heli_jax.plant import resolve_plant
+
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{str(path)!r} is not a readable scenario file: {err}") from None
+    if not isinstance(doc, dict) or doc.get("format") != SCENARIO_FORMAT:
+        raise ValueError(f"{str(path)!r} is not a scenario file (format {SCENARIO_FORMAT!r})")
+    try:
+        params = type(resolve_plant(doc["plant_model"]).params)
+        plant = params(**{k: np.asarray(v, float) for k, v in doc["plant"].items()})
+        hysteresis = HysteresisParams(
+            **{k: np.asarray(v, float) for k, v in doc["hysteresis"].items()}
+        )
+        x0 = np.asarray(doc["x0"], float)
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"{str(path)!r}: a scenario field is missing or wrong ({err})") from None
+    return Scenarios(index=-1, plant=plant, hysteresis=hysteresis, x0=x0, in_assumptions=True)
+
+
+__all__ = [
+    "REVERSE_COST",
+    "SCENARIO_FORMAT",
+    "Box",
+    "Spec",
+    "WorstCase",
+    "load_scenario",
+    "save_scenario",
+    "scenario_box",
+    "worst_case",
+]

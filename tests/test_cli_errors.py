@@ -266,6 +266,7 @@ REFUSED = {
     "simulate": ["simulate", "--t-final", "0.01"],
     "paper": ["paper", "--t-final", "0.4"],
     "tune": ["tune", "--config", str(ROOT / "tuning" / "configs" / "robust.toml")],
+    "falsify": ["falsify", "--t-final", "0.05", "--budget-runs", "40", "--starts", "2"],
 }
 
 

@@ -113,3 +113,42 @@ def test_the_search_finds_a_violation_that_sampling_misses_and_simulate_confirms
 def test_bad_input_is_refused_by_name(kwargs, says):
     with pytest.raises(ValueError, match=says):
         worst_case(None, hj.SimConfig(t_final=0.05, u_max=24.0), **kwargs)
+
+
+def test_the_falsify_command_writes_a_scenario_that_replays_to_its_robustness(tmp_path, capsys):
+    """``heli-jax falsify``: the worst scenario's file, read by ``hj.load_scenario`` and
+    replayed by ``hj.simulate``, gives the reported robustness (from the trajectory); the
+    history, figure and metadata are written; a bad spec is refused before the folder.
+    Without a voltage limit: the saturated loop is chaotic, and ``simulate`` and the batched
+    replay, whose last bits differ, part after ~150 periods (by 2e-5 rad here at 24 V)."""
+    from heli_jax import cli
+
+    out = tmp_path / "fal"
+    argv = ["falsify", "--t-final", "0.3", "--budget-runs", "40"]
+    argv += ["--starts", "2", "--sample", "8", "--seed", "3", "--out", str(out)]
+    assert cli.main(argv) == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith("worst robustness of bound: ")
+    assert {p.name for p in out.iterdir()} >= {
+        "worst_scenario.json",
+        "history.csv",
+        "worst_case.png",
+        "metadata.json",
+    }
+    s = hj.load_scenario(out / "worst_scenario.json")
+    cfg = hj.SimConfig(t_final=0.3)
+    traj = hj.simulate(hj.Gains(), cfg, plant=s.plant, hysteresis=s.hysteresis, x0=s.x0)
+    margin = float(np.min(1 - np.abs(np.asarray(traj.z1)).max(axis=0) / Q))
+    doc = __import__("json").loads((out / "worst_scenario.json").read_text())
+    np.testing.assert_allclose(doc["robustness"], margin, rtol=1e-9)
+    rows = (out / "history.csv").read_text().splitlines()
+    assert rows[0] == "step,runs,best" and rows[1].startswith("0,8,")
+    best = [float(r.split(",")[2]) for r in rows[1:]]
+    assert best == sorted(best, reverse=True) and best[-1] == pytest.approx(doc["robustness"])
+    bad = tmp_path / "bad"
+    assert cli.main([*argv[:-1], str(bad), "--spec", "nope"]) == 2
+    assert "spec='nope' is unknown" in capsys.readouterr().err and not bad.exists()
+    with pytest.raises(ValueError, match="history.csv' is not a readable scenario file"):
+        hj.load_scenario(out / "history.csv")
+    with pytest.raises(ValueError, match="metadata.json' is not a scenario file"):
+        hj.load_scenario(out / "metadata.json")

@@ -27,10 +27,10 @@ whichever comes first, the same for every tuner (``heli_jax.tuning.Budget``: a s
 generation, starts only while the budget holds). Wall time counts each run's compilation:
 before every (tuner, seed) run the in-process program caches are cleared, so that each run
 starts as a fresh process would (``--warm`` keeps them: the wall time of programs already
-compiled, as a second ``tune()`` in one process has it); JAX's persistent compilation cache (on by default,
-``HELI_JAX_CACHE``; ``--compilation-cache DIR`` to choose the folder, ``HELI_JAX_CACHE=off``
-for a cold comparison) then decides whether compiling means loading. A non-finite objective
-counts as ``PENALTY``.
+compiled, as a second ``tune()`` in one process has it); JAX's persistent compilation cache
+(on by default, ``HELI_JAX_CACHE``; ``--compilation-cache DIR`` to choose the folder,
+``HELI_JAX_CACHE=off`` for a cold comparison) then decides whether compiling means loading.
+A non-finite objective counts as ``PENALTY``.
 
 Results (``comparison.md``, per tuner, median [min, max] over seeds): the best objective
 within the budgets, the validation objective (``n_validation`` held-out scenarios of
