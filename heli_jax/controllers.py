@@ -67,7 +67,4 @@ def spec_of(obj) -> str:
 
 def default_gains(controller="proposed"):
     """Documented default gains of a controller (a name, ``module:attribute`` or object)."""
-    from heli_jax.user_code import user_call
-
-    obj = resolve_controller(controller)
-    return user_call(obj, "default_gains", obj.default_gains)
+    return resolve_controller(controller).defaults("default_gains()")

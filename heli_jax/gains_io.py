@@ -26,7 +26,6 @@ import numpy as np
 from heli_jax.config import check_pytree, check_real, show_value
 from heli_jax.controllers import resolve_controller, spec_of
 from heli_jax.outputs import atomic_write_text, to_jsonable
-from heli_jax.user_code import user_call
 
 __all__ = ["save_gains", "load_gains", "gains_from_dict", "gains_to_dict", "file_controller"]
 
@@ -105,7 +104,7 @@ def gains_from_dict(values: dict, source: str = "gains", controller="proposed"):
       ValueError: naming ``source`` and the offending field.
     """
     obj = resolve_controller(controller)
-    defaults = user_call(obj, "default_gains", obj.default_gains)
+    defaults = obj.defaults(f"{source}")
     fields = defaults._fields
     if not isinstance(values, dict):
         raise ValueError(f"{source} must be a mapping of gain names to values")
@@ -210,7 +209,7 @@ def load_gains(path: str | os.PathLike, controller=None):
     wanted = None if controller is None else resolve_controller(controller)
     if wanted is not None and wanted is not obj:
         raise ValueError(f"{where} holds gains of controller {named!r}, not of {wanted.name!r}")
-    kind = obj.gains_type.__name__
+    kind = obj.defaults(where).__class__.__name__
     if doc.get("type", kind) != kind:
         raise ValueError(
             f'{where}: "type" is {doc.get("type")!r}; controller {named!r} takes {kind}'

@@ -47,9 +47,12 @@ class Controller:
         ``Trajectory.z2`` (default ``x_meas[2:] - x_d_dot``) and ``"checked"``, a tuple of
         arrays whose finiteness is checked every period (default ``u`` and the leaves of
         ``state_next``).
-      default_gains: ``() -> gains``, the documented defaults (often the NamedTuple type).
 
     Optional:
+      default_gains: ``() -> gains``, the documented defaults (often the NamedTuple type).
+        Without it the controller runs on the gains it is given (``simulate``,
+        ``simulate_batch``, ``monte_carlo``, ``jax.grad``); what needs defaults (gains
+        files, ``--gain``, a tuner's parametrisation) says so in one line.
       shapes: gains field -> allowed shapes, a field not listed must be a scalar;
         ``((), (2,))`` marks a per-axis field (a scalar is broadcast to both axes).
         ``None`` (default): any shape.
@@ -79,7 +82,7 @@ class Controller:
     name: str
     init: Callable
     law: Callable
-    default_gains: Callable
+    default_gains: Callable | None = None
     shapes: Mapping | None = None
     rules: Mapping = dataclasses.field(default_factory=dict)
     shared: Callable | None = None
@@ -99,10 +102,10 @@ class Controller:
                     f"Controller {self.name!r}: group {group!r}={spec!r} must be "
                     "(field name, shape)"
                 )
-        for field in ("init", "law", "default_gains"):
+        for field in ("init", "law"):
             if not callable(getattr(self, field)):
                 raise ValueError(f"Controller {self.name!r}: {field} must be callable")
-        for field in ("shared", "records"):
+        for field in ("default_gains", "shared", "records"):
             value = getattr(self, field)
             if value is not None and not callable(value):
                 raise ValueError(f"Controller {self.name!r}: {field} must be callable or None")
@@ -112,16 +115,32 @@ class Controller:
         """The per-axis gains fields (``shapes`` ``((), (2,))``), broadcast to (2,)."""
         return tuple(f for f, allowed in (self.shapes or {}).items() if allowed == ((), (2,)))
 
-    @functools.cached_property
-    def gains_type(self) -> type:
-        """The type of this controller's gains (that of ``default_gains()``)."""
+    def defaults(self, needed_by: str = "this"):
+        """The documented default gains, ``default_gains()``.
+
+        Raises:
+          ValueError: the controller has none (saying what ``needed_by`` them and how to
+            give gains instead), or its ``default_gains`` raised (``user_code``).
+        """
+        if self.default_gains is None:
+            raise ValueError(
+                f"controller {self.name!r} has no default_gains, which {needed_by} needs: give "
+                "its gains (gains= in Python, initial= in a TuneConfig), or give the "
+                "Controller a default_gains"
+            )
         from heli_jax.user_code import user_call
 
-        return type(user_call(self, "default_gains", self.default_gains))
+        return user_call(self, "default_gains", self.default_gains)
+
+    @functools.cached_property
+    def gains_type(self) -> type | None:
+        """The type of this controller's gains (that of ``default_gains()``); None without
+        defaults (any pytree is then accepted, the loop checks its use)."""
+        return None if self.default_gains is None else type(self.defaults())
 
     def check_gains(self, gains) -> None:
         """Raise ``ValueError`` unless ``gains`` is of this controller's gains type."""
-        if not isinstance(gains, self.gains_type):
+        if self.gains_type is not None and not isinstance(gains, self.gains_type):
             raise ValueError(
                 f"gains must be a {self.gains_type.__name__} for controller {self.name!r}, "
                 f"got {type(gains).__name__}"

@@ -152,7 +152,7 @@ def prepare_inputs(
         _check_record(cfg)
     controller, plant_model = cfg.controller, cfg.plant_model
     if gains is None:
-        gains = user_call(controller, "default_gains", controller.default_gains)
+        gains = controller.defaults("a run without gains")
     plant = plant_model.params if plant is None else plant
     model = PlantParams() if model is None else model
     hysteresis = HysteresisParams() if hysteresis is None else hysteresis

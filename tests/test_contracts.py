@@ -7,8 +7,10 @@ a (1,) or scalar u drove both channels, an int32 u was truncated)."""
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import heli_jax as hj
@@ -65,3 +67,53 @@ def test_an_init_that_is_not_arrays_is_named():
     bad = dataclasses.replace(PID, name="mine", init=lambda gains, dtype: "state")
     with pytest.raises(ValueError, match="controller 'mine': init must return a pytree of arrays"):
         hj.simulate(PIDGains(), hj.SimConfig(controller=bad, **SIM))
+
+
+class BareGains(NamedTuple):
+    kp: jnp.ndarray
+    kd: jnp.ndarray
+
+
+def test_a_controller_of_name_init_and_law_alone_runs_and_says_what_needs_defaults():
+    """``hj.Controller(name, init, law)``: simulate, simulate_batch and jax.grad run on the
+    gains given, against a NumPy loop of the same law; what needs default gains (a run
+    without gains, a gains file, a tuner's parametrisation) says so in one line."""
+    import jax
+
+    def law(x_meas, ref, state, gains, model, dt):
+        u = -gains.kp * (x_meas[:2] - ref[0]) - gains.kd * (x_meas[2:] - ref[1])
+        return u, state
+
+    pd = hj.Controller("bare_pd", lambda gains, dtype: (), law)
+    gains = BareGains(jnp.array([40.0, 60.0]), jnp.array([4.0, 6.0]))
+    cfg = hj.SimConfig(t_final=0.1, controller=pd)
+    traj = hj.simulate(gains, cfg)
+    assert int(traj.status) == 0
+    x, want = np.zeros(4), []
+    ref = hj.SineReference()
+    for k in range(cfg.n_steps):  # the same law in NumPy on the recorded states
+        x = np.asarray(traj.x[k])
+        x_d, x_d_dot, _ = (np.asarray(a) for a in ref(k * cfg.dt))
+        want.append(
+            -np.array([40.0, 60.0]) * (x[:2] - x_d) - np.array([4.0, 6.0]) * (x[2:] - x_d_dot)
+        )
+    np.testing.assert_allclose(
+        np.asarray(traj.u[: cfg.n_steps]), np.array(want), rtol=1e-12, atol=1e-12
+    )
+    batch = hj.simulate_batch(
+        gains,
+        cfg,
+        plant=jax.tree.map(lambda a: jnp.stack([a, a]), hj.PlantParams()),
+        hysteresis=jax.tree.map(lambda a: jnp.stack([a, a]), hj.HysteresisParams()),
+        x0=jnp.zeros((2, 4)),
+    )
+    np.testing.assert_allclose(batch.rms_z1[0], np.sqrt(np.mean(np.asarray(traj.z1) ** 2, 0)))
+    grad = jax.grad(lambda g: jnp.sum(hj.simulate(g, cfg).z1 ** 2))(gains)
+    assert np.all(np.isfinite(np.asarray(grad.kp))) and np.any(np.asarray(grad.kp) != 0)
+    for call in (
+        lambda: hj.simulate(None, cfg),
+        lambda: hj.default_gains(pd),
+        lambda: hj.TuneConfig(sim=cfg),
+    ):
+        with pytest.raises(ValueError, match="controller 'bare_pd' has no default_gains, which"):
+            call()

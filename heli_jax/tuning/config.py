@@ -133,7 +133,7 @@ class TuneConfig:
             raise ValueError("sim must be a SimConfig")
         controller = self.sim.controller
         if self.initial is None:
-            object.__setattr__(self, "initial", controller.default_gains())
+            object.__setattr__(self, "initial", controller.defaults("a TuneConfig without initial"))
         if self.parametrisation is None:
             object.__setattr__(self, "parametrisation", Parametrisation(controller=controller))
         for name, kind in (
@@ -142,7 +142,7 @@ class TuneConfig:
             ("parametrisation", Parametrisation),
             ("weights", CostWeights),
         ):
-            if not isinstance(getattr(self, name), kind):
+            if kind is not None and not isinstance(getattr(self, name), kind):
                 raise ValueError(
                     f"{name} must be a {kind.__name__}"
                     + (f" (controller {controller.name!r})" if name == "initial" else "")

@@ -42,7 +42,8 @@ def tunable(controller) -> tuple[str, ...]:
     """Gains fields of ``controller`` a tuner may change: all but its ``fixed`` ones (the
     output bound ``q`` by default: it is the specification)."""
     obj = resolve_controller(controller)
-    return tuple(f for f in obj.gains_type._fields if f not in obj.fixed)
+    fields = obj.defaults("a tuner's parametrisation")._fields
+    return tuple(f for f in fields if f not in obj.fixed)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,7 +140,7 @@ class Parametrisation:
                 )
         if self.positivity not in POSITIVITY:
             raise ValueError(f"positivity={self.positivity!r} must be one of {POSITIVITY}")
-        defaults = obj.default_gains()  # once: the LQR's default is a Riccati solve
+        defaults = obj.defaults()  # once: the LQR's default is a Riccati solve
         shapes = {n: (2,) if n in obj.per_axis else np.shape(getattr(defaults, n)) for n in names}
         shapes |= group_shapes
         object.__setattr__(self, "_shapes", shapes)  # derived, not a field (eq, hash, repr)
