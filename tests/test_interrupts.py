@@ -5,8 +5,9 @@ resumed command ends with the files of an uninterrupted one, bitwise.
 
 The harness (slow) sends ``INTERRUPTS`` SIGINTs to each of ``simulate``, ``montecarlo``
 and ``tune``, at times drawn from ``numpy.random.default_rng(seed)`` uniformly over the
-measured duration of an uninterrupted process of the command (the import included, the
-interpreter's own first ``STARTUP`` s not); after
+measured duration of an uninterrupted process of the command with its programs in the
+compilation cache, as every interrupted one but the first finds them (the import included,
+the interpreter's own first ``STARTUP`` s not); after
 each, the command is started again (``--resume`` where it resumes), and after the last it
 runs to its end. The default tests check the policy's parts in-process and one SIGINT
 during the import."""
@@ -118,13 +119,17 @@ def test_sigint_at_random_times_then_resume_equals_an_uninterrupted_run(name, tm
     config.write_text(TUNE_TOML)
     template, resumable = COMMANDS[name]
     argv = [a.format(config=config) for a in template]
-    start = time.perf_counter()
     ref = _start(argv, tmp_path / "reference", False, tmp_path)
     stdout, stderr = ref.communicate(timeout=600)
-    total = time.perf_counter() - start
     assert ref.returncode == 0, stderr
     want = _results(tmp_path / "reference")
     assert want
+    start = time.perf_counter()  # the interrupted runs find the programs compiled: as this
+    warm = _start(argv, tmp_path / "warm", False, tmp_path)
+    stdout, stderr = warm.communicate(timeout=600)
+    total = time.perf_counter() - start
+    assert warm.returncode == 0, stderr
+    assert _results(tmp_path / "warm") == want
     log, interrupted = [], 0
     for seed in SEEDS:
         rng = np.random.default_rng(seed)

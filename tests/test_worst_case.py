@@ -5,6 +5,8 @@ replayed trajectory), the budget honoured, and bad input refused by name."""
 
 from __future__ import annotations
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -66,30 +68,57 @@ def test_the_robustness_gradient_matches_central_differences():
         np.testing.assert_allclose(grad[j], fd, rtol=1e-4, atol=1e-8)
 
 
-def test_the_search_finds_a_violation_that_sampling_misses_and_simulate_confirms():
-    """Paper's gains, 24 V, +-20%, 2 s: the search's budget of uniform draws finds no
-    violation (their lowest margin is positive); the search finds one, and the replayed
-    trajectory's own margin agrees with the reported robustness."""
-    budget = 600
-    found = worst_case(
-        None, SAT, hj.Uncertainty(), budget_runs=budget, starts=4, sample=64, learning_rate=0.2
-    )
-    assert found.runs <= budget and found.history[-1]["runs"] == found.runs
-    assert found.history[0]["runs"] == 64
-    steps = len(found.history) - 1
-    assert found.runs == 64 + steps * 4 * REVERSE_COST
+def test_the_search_finds_a_violation_that_sampling_misses_and_simulate_confirms(tmp_path, capsys):
+    """Paper's gains, 24 V, +-20%, 2 s, through ``heli-jax falsify``: the search's budget of
+    uniform draws finds no violation (their lowest margin is positive); the search finds
+    one, and the scenario it writes (``worst_scenario.json``, read by ``hj.load_scenario``)
+    replayed by ``hj.simulate`` has the reported robustness as its own margin; its
+    history counts a reverse pass as ``REVERSE_COST`` runs within the budget."""
+    from heli_jax import cli
+
+    budget, out = 600, tmp_path / "fal"
+    argv = ["falsify", "--t-final", "2", "--u-max", "24", "--budget-runs", str(budget)]
+    argv += ["--starts", "4", "--sample", "64", "--learning-rate", "0.2", "--out", str(out)]
+    assert cli.main(argv) == 0
+    assert capsys.readouterr().out.startswith("worst robustness of bound: ")
+    assert {p.name for p in out.iterdir()} >= {
+        "worst_scenario.json",
+        "history.csv",
+        "worst_case.png",
+        "metadata.json",
+    }
+    rows = [r.split(",") for r in (out / "history.csv").read_text().splitlines()]
+    assert rows[0] == ["step", "runs", "best"] and rows[1][:2] == ["0", "64"]
+    runs = [float(r[1]) for r in rows[1:]]
+    assert runs == [64 + k * 4 * REVERSE_COST for k in range(len(runs))] and runs[-1] <= budget
+    best = [float(r[2]) for r in rows[1:]]
+    assert best == sorted(best, reverse=True)
     box = scenario_box(hj.Uncertainty(), SAT, Q, (0.0, 0.0))
     xi = jax.random.uniform(jax.random.key(7), (budget, len(box.names)), minval=-1.0, maxval=1.0)
     plants, hysts, x0s = jax.vmap(box.scenario)(xi)
     summary = hj.simulate_batch(hj.Gains(), SAT, plant=plants, hysteresis=hysts, x0=x0s)
     sampled = np.min(1 - np.asarray(summary.max_abs_z1) / Q, axis=1)
     assert sampled.min() > 0  # the budget spent on uniform draws: no violation
-    assert found.robustness < 0
-    s = found.scenario
+    doc = json.loads((out / "worst_scenario.json").read_text())
+    assert doc["robustness"] < 0 and doc["robustness"] == pytest.approx(best[-1])
+    s = hj.load_scenario(out / "worst_scenario.json")
     traj = hj.simulate(hj.Gains(), SAT, plant=s.plant, hysteresis=s.hysteresis, x0=s.x0)
     margin = float(np.min(1 - np.abs(np.asarray(traj.z1)).max(axis=0) / Q))
     assert margin < 0 and int(traj.status) == 1
-    np.testing.assert_allclose(found.robustness, margin, rtol=1e-9)
+    np.testing.assert_allclose(doc["robustness"], margin, rtol=1e-9)
+
+
+def test_the_search_spends_its_budget_and_stops_at_a_violation():
+    """The library call: the budget honoured, the history's first entry the sample."""
+    # the shapes of the command's search above (4 starts, a sample of 64): its programs
+    found = worst_case(
+        None, SAT, hj.Uncertainty(), budget_runs=130, starts=4, sample=64, stop_at_violation=True
+    )
+    assert found.runs <= 130 and found.history[-1]["runs"] == found.runs
+    assert found.history[0]["runs"] == 64
+    steps = len(found.history) - 1
+    assert steps == 2 and found.runs == 64 + steps * 4 * REVERSE_COST
+    assert found.robustness >= 0 or found.history[-1]["best"] < 0
 
 
 @pytest.mark.parametrize(
@@ -115,40 +144,17 @@ def test_bad_input_is_refused_by_name(kwargs, says):
         worst_case(None, hj.SimConfig(t_final=0.05, u_max=24.0), **kwargs)
 
 
-def test_the_falsify_command_writes_a_scenario_that_replays_to_its_robustness(tmp_path, capsys):
-    """``heli-jax falsify``: the worst scenario's file, read by ``hj.load_scenario`` and
-    replayed by ``hj.simulate``, gives the reported robustness (from the trajectory); the
-    history, figure and metadata are written; a bad spec is refused before the folder.
-    Without a voltage limit: the saturated loop is chaotic, and ``simulate`` and the batched
-    replay, whose last bits differ, part after ~150 periods (by 2e-5 rad here at 24 V)."""
+def test_falsify_refuses_a_bad_spec_before_its_folder_and_load_scenario_a_bad_file(
+    tmp_path, capsys
+):
     from heli_jax import cli
 
-    out = tmp_path / "fal"
-    argv = ["falsify", "--t-final", "0.3", "--budget-runs", "40"]
-    argv += ["--starts", "2", "--sample", "8", "--seed", "3", "--out", str(out)]
-    assert cli.main(argv) == 0
-    printed = capsys.readouterr().out
-    assert printed.startswith("worst robustness of bound: ")
-    assert {p.name for p in out.iterdir()} >= {
-        "worst_scenario.json",
-        "history.csv",
-        "worst_case.png",
-        "metadata.json",
-    }
-    s = hj.load_scenario(out / "worst_scenario.json")
-    cfg = hj.SimConfig(t_final=0.3)
-    traj = hj.simulate(hj.Gains(), cfg, plant=s.plant, hysteresis=s.hysteresis, x0=s.x0)
-    margin = float(np.min(1 - np.abs(np.asarray(traj.z1)).max(axis=0) / Q))
-    doc = __import__("json").loads((out / "worst_scenario.json").read_text())
-    np.testing.assert_allclose(doc["robustness"], margin, rtol=1e-9)
-    rows = (out / "history.csv").read_text().splitlines()
-    assert rows[0] == "step,runs,best" and rows[1].startswith("0,8,")
-    best = [float(r.split(",")[2]) for r in rows[1:]]
-    assert best == sorted(best, reverse=True) and best[-1] == pytest.approx(doc["robustness"])
     bad = tmp_path / "bad"
-    assert cli.main([*argv[:-1], str(bad), "--spec", "nope"]) == 2
+    assert cli.main(["falsify", "--spec", "nope", "--out", str(bad)]) == 2
     assert "spec='nope' is unknown" in capsys.readouterr().err and not bad.exists()
-    with pytest.raises(ValueError, match="history.csv' is not a readable scenario file"):
-        hj.load_scenario(out / "history.csv")
-    with pytest.raises(ValueError, match="metadata.json' is not a scenario file"):
-        hj.load_scenario(out / "metadata.json")
+    (tmp_path / "h.csv").write_text("step,runs,best\n")
+    (tmp_path / "m.json").write_text("{}")
+    with pytest.raises(ValueError, match="h.csv' is not a readable scenario file"):
+        hj.load_scenario(tmp_path / "h.csv")
+    with pytest.raises(ValueError, match="m.json' is not a scenario file"):
+        hj.load_scenario(tmp_path / "m.json")
