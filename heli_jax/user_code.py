@@ -1,9 +1,9 @@
 """The boundary of a user's code: a controller, plant, tuning strategy or specification of
 the user's that raises is named, in one line, instead of a traceback through the library.
 
-``user_call(owner, part, fn, *args)`` calls ``fn`` (e.g. ``controller.law``); when ``owner``
-is not one of the library's built-ins and ``fn`` raises, the error becomes a
-``UserCodeError`` (a ``ValueError``):
+``user_call(owner, part, fn, *args)`` calls ``fn`` (e.g. ``controller.law``); when
+``owner`` holds a function of the user's (one not defined in ``heli_jax``) and ``fn``
+raises, the error becomes a ``UserCodeError`` (a ``ValueError``):
 
     controller 'mine:STSMC': law raised RuntimeError: boom
 
@@ -17,6 +17,7 @@ its output folder is claimed.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable
 
 __all__ = ["UserCodeError", "user_call"]
@@ -26,26 +27,35 @@ class UserCodeError(ValueError):
     """A user's controller, plant or strategy raised (its exception is ``__cause__``)."""
 
 
-def _builtin(owner) -> bool:
-    from heli_jax.controllers import CONTROLLERS
-    from heli_jax.plant import PLANTS
-    from heli_jax.specs import SPECS
-    from heli_jax.tuning.strategies import STRATEGIES
+def _functions(owner) -> list:
+    """The callables an owner holds (a dataclass's or NamedTuple's fields), or itself."""
+    fields = getattr(owner, "__dataclass_fields__", None) or getattr(owner, "_fields", ())
+    found = [getattr(owner, f) for f in fields]
+    return [f for f in found if callable(f)] or [owner]
 
-    builtins = (*CONTROLLERS.values(), *PLANTS.values(), *SPECS.values(), *STRATEGIES.values())
-    return any(owner is b for b in builtins)
+
+def _builtin(owner) -> bool:
+    """Whether every function of ``owner`` is the library's own (``heli_jax.*``): then a
+    failure is a defect of the library and keeps its traceback."""
+    modules = {getattr(f, "__module__", None) or "" for f in _functions(owner)}
+    return all(m == "heli_jax" or m.startswith("heli_jax.") for m in modules)
 
 
 def describe(owner) -> str:
-    """``controller 'module:attribute'`` (or ``plant``, ``strategy``), as a file names it."""
-    from heli_jax.controllers import spec_of
-    from heli_jax.protocols import Controller, Plant
+    """``controller 'module:attribute'`` (or ``plant``, ``strategy``, ``spec``): the kind
+    and the name a file would load it by (its ``name`` when it is no module attribute)."""
+    kind = type(owner).__name__.lower()
+    for module in dict.fromkeys(getattr(f, "__module__", None) for f in _functions(owner)):
+        found = sys.modules.get(module) if module else None
+        for attribute, value in vars(found).items() if found is not None else ():
+            if value is owner:
+                return f"{kind} {module + ':' + attribute!r}"
+    return f"{kind} {getattr(owner, 'name', owner)!r}"
 
-    if isinstance(owner, Controller):
-        return f"controller {spec_of(owner)!r}"
-    if isinstance(owner, Plant):
-        return f"plant {spec_of(owner)!r}"
-    return f"{type(owner).__name__.lower()} {getattr(owner, 'name', owner)!r}"
+
+def _one_line(err: BaseException) -> str:
+    text = str(err) or type(err).__name__
+    return "; ".join(line.strip() for line in text.splitlines() if line.strip())
 
 
 def user_call(owner, part: str, fn: Callable, *args, **kwargs):
@@ -58,8 +68,6 @@ def user_call(owner, part: str, fn: Callable, *args, **kwargs):
     except UserCodeError:
         raise
     except Exception as err:  # noqa: BLE001 (anything a user's function raises)
-        from heli_jax.scripting import one_line
-
         raise UserCodeError(
-            f"{describe(owner)}: {part} raised {type(err).__name__}: {one_line(err)}"
+            f"{describe(owner)}: {part} raised {type(err).__name__}: {_one_line(err)}"
         ) from err
