@@ -28,6 +28,10 @@ RSS (MiB) before that second forward timing.
 
 from __future__ import annotations
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import argparse
 import dataclasses
 import json

@@ -21,6 +21,10 @@ n ~ 700).
 
 from __future__ import annotations
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import argparse
 import dataclasses
 import json

@@ -28,6 +28,10 @@ of the process. Also measured, in the same session:
 
 from __future__ import annotations
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import argparse
 import json
 import os

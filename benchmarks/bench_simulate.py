@@ -6,6 +6,10 @@ Prints, per controller and dtype: compile+first-run time, the median and min of
 ``--repeats`` further runs, and run-steps per second (steps / median time).
 """
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import platform
 import statistics
 import time

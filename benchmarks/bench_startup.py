@@ -13,6 +13,10 @@ Prints a table and writes ``--json``:
 
 from __future__ import annotations
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import json
 import os
 import statistics

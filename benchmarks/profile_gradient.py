@@ -19,6 +19,10 @@ between runs).
 
 from __future__ import annotations
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import argparse
 import collections
 import gzip

@@ -8,6 +8,10 @@ writes ``DIR/trajectory.npz``, ``DIR/metrics.json`` and the Monte Carlo study in
 ``DIR/montecarlo``.
 """
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import json
 import sys
 from pathlib import Path

@@ -17,6 +17,10 @@ Writes ``comparison.md`` (table), ``comparison.json``, ``compare_ideal.png``,
 ``monte_carlo`` folder per study under ``studies/``.
 """
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import json
 
 import heli_jax as hj

@@ -36,6 +36,10 @@ out of reach.
 
 from __future__ import annotations
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import dataclasses
 import json
 import math

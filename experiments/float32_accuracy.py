@@ -10,6 +10,10 @@ same relative to the float64 signal's peak, and each precision's status. With
 change status and the relative difference of their RMS errors.
 """
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import json
 
 import numpy as np

@@ -9,6 +9,10 @@ and ``.json``: steady RMS z1 (10-20 s), peak |z1|, peak |u| and the Case 2 / Cas
 ratio of the steady RMS error.
 """
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import json
 
 import numpy as np

@@ -28,6 +28,10 @@ with the growth limit) and ``metadata.json``.
 
 from __future__ import annotations
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import csv
 import io
 import time

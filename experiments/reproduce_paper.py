@@ -5,6 +5,10 @@ Same as ``heli-jax paper --out DIR``:
     python experiments/reproduce_paper.py --out out/paper
 """
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import sys
 
 from heli_jax.cli import main

@@ -14,6 +14,10 @@ against the uncertainty level; and the three controllers of the paper on the sam
 scenarios. Any extra argument is passed on to ``heli-jax montecarlo``.
 """
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import sys
 
 from heli_jax.cli import main

@@ -33,6 +33,10 @@ per ``tau`` and controller), ``rotor_lag.png`` and ``metadata.json``, and one re
 
 from __future__ import annotations
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import csv
 import dataclasses
 import io

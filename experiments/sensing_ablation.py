@@ -26,6 +26,10 @@ study per set and variant, and ``metadata.json`` to ``--out``.
 
 from __future__ import annotations
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import dataclasses
 import json
 from pathlib import Path

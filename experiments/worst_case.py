@@ -18,6 +18,10 @@ counts) and ``worst_case.png`` (lowest robustness so far against runs, every see
 
 from __future__ import annotations
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import json
 import math
 

@@ -112,6 +112,23 @@ def test_sigint_while_jax_imports_is_one_line_and_130(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("script", ["tuning/validate.py", "benchmarks/bench_simulate.py"])
+def test_sigint_while_a_script_imports_is_one_line_and_130(script, tmp_path):
+    path = Path(__file__).resolve().parents[1] / script
+    proc = subprocess.Popen(
+        [sys.executable, str(path), "--help"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+    )
+    time.sleep(0.3)  # importing JAX
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert stderr == f"{path.stem}: interrupted\n" and stdout == ""
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", list(COMMANDS))
 def test_sigint_at_random_times_then_resume_equals_an_uninterrupted_run(name, tmp_path):

@@ -173,3 +173,18 @@ def test_the_cli_refuses_an_empty_out(isolated, capsys):
         err = capsys.readouterr().err
         assert err.startswith("heli-jax: error: argument --out: '' is empty"), err
     assert list(isolated.iterdir()) == []
+
+
+@pytest.mark.parametrize("path", SCRIPTS, ids=IDS)
+def test_the_script_imports_heli_jax_first(path):
+    """Its first import is ``heli_jax``, whose import sets up the Ctrl-C policy
+    (``heli_jax.interrupts``) before JAX and the rest are imported."""
+    import ast
+
+    first = next(
+        node
+        for node in ast.parse(path.read_text()).body
+        if isinstance(node, (ast.Import, ast.ImportFrom))
+        and not (isinstance(node, ast.ImportFrom) and node.module == "__future__")
+    )
+    assert isinstance(first, ast.Import) and first.names[0].name == "heli_jax", path

@@ -15,6 +15,10 @@ objective (CVaR_0.9 of the per-run cost) is measured before and after. Written t
 
 from __future__ import annotations
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import csv
 import dataclasses
 import io

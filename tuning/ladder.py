@@ -73,6 +73,10 @@ log-log, one row per problem), the best gains of each problem's largest rung
 
 from __future__ import annotations
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import csv
 import dataclasses
 import json

@@ -24,6 +24,10 @@ generation: f, CVaR ratio and median ratios of the best so far, run-steps, wall 
 
 from __future__ import annotations
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import csv
 import dataclasses
 import io

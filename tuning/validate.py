@@ -25,6 +25,10 @@ Writes ``validation.md`` and ``validation.json`` (and the two Monte Carlo studie
 
 from __future__ import annotations
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import dataclasses
 from pathlib import Path
 

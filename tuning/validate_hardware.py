@@ -30,6 +30,10 @@ shared pipeline of ``tuning/validate.py``: ``heli_jax.tuning.validation.validate
 
 from __future__ import annotations
 
+import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, covers what follows)
+
+# isort: split
+
 import csv
 import dataclasses
 import io
