@@ -47,6 +47,7 @@ from heli_jax.rbf import rbf_activation, rbf_centres, rbf_sq_distance  # noqa: E
 from heli_jax.reference import SetpointReference, SineReference  # noqa: E402
 from heli_jax.robustness import robustness_study  # noqa: E402
 from heli_jax.rollout import STATUS, Trajectory, simulate  # noqa: E402
+from heli_jax.sensitivity import Sensitivity, sensitivity  # noqa: E402
 from heli_jax.specs import SPECS, Spec  # noqa: E402
 from heli_jax.tuning import (  # noqa: E402
     STRATEGIES,
@@ -69,6 +70,8 @@ __all__ = [
     "WorstCase",
     "load_scenario",
     "save_scenario",
+    "sensitivity",
+    "Sensitivity",
     "Spec",
     "SPECS",
     "tune",

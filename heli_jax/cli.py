@@ -263,6 +263,42 @@ def _parser() -> argparse.ArgumentParser:
         "--stop-at-violation", action="store_true", help="stop at the first violation found"
     )
 
+    sens = sub.add_parser(
+        "sensitivity",
+        help="global sensitivity of a specification's robustness to every uncertain "
+        "parameter: Sobol indices (SALib) beside gradient-based DGSM indices",
+    )
+    common(sens)
+    sens.add_argument("--controller", default=None, help=_CONTROLLER_HELP)
+    sens.add_argument("--plant", default="aero", help=_PLANT_HELP)
+    sens.add_argument(
+        "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
+    )
+    sens.add_argument("--spec", default="bound", help="as falsify's --spec (default bound)")
+    sens.add_argument(
+        "--uncertainty",
+        type=float,
+        default=0.2,
+        help="relative level on every plant and hysteresis parameter (default 0.2)",
+    )
+    sens.add_argument("--distribution", default="uniform", choices=["uniform", "truncnormal"])
+    sens.add_argument(
+        "--x0-fraction",
+        type=float,
+        default=0.5,
+        help="initial angles in x_d(0) +- fraction * q (default 0.5)",
+    )
+    sens.add_argument(
+        "--n",
+        type=int,
+        default=256,
+        help="base samples of the Saltelli design, a power of two: n (d + 2) runs (default 256)",
+    )
+    sens.add_argument(
+        "--n-gradient", type=int, default=256, help="reverse passes of the DGSM sample (256)"
+    )
+    sens.add_argument("--seed", type=int, default=0, help="the designs' seed (default 0)")
+
     tune = sub.add_parser("tune", help="robust gain tuning by gradient through the simulator")
     tune.add_argument("--config", required=True, type=Path, help="tuning TOML file")
     tune.add_argument("--out", required=True, type=path_arg, help="output folder (created)")
@@ -447,6 +483,87 @@ def _run_falsify(args) -> None:
     )
 
 
+def _run_sensitivity(args) -> None:
+    from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
+    from heli_jax.plotting import plot_sensitivity, save_figure
+    from heli_jax.rollout import check_loop
+    from heli_jax.sensitivity import sensitivity
+    from heli_jax.specs import resolve_spec
+    from heli_jax.uncertainty import Uncertainty
+
+    gains = _gains(args)
+    cfg = _sim_config(args)
+    spec = resolve_spec(args.spec)
+    uncertainty = Uncertainty(
+        plant=args.uncertainty,
+        hysteresis=args.uncertainty,
+        x0_fraction=args.x0_fraction,
+        distribution=args.distribution,
+    )
+    check_loop(gains, cfg)  # the user's code, before anything is written
+    options = {"n": args.n, "n_gradient": args.n_gradient, "seed": args.seed}
+    sensitivity(gains, cfg, uncertainty, spec, **options, dry_run=True)  # every check
+    config = {"sim_config": cfg, "gains": gains, "uncertainty": uncertainty.describe()}
+    config |= {"spec": args.spec, **options}
+    claim_output(args.out, "sensitivity", config)
+    write_metadata(args.out, config, seed=args.seed)
+    r = sensitivity(gains, cfg, uncertainty, spec, **options)
+    rows = [
+        {
+            "name": name,
+            "S1": r.sobol.S1[j],
+            "S1_conf": r.sobol.S1_conf[j],
+            "ST": r.sobol.ST[j],
+            "ST_conf": r.sobol.ST_conf[j],
+            "dgsm": r.dgsm.nu[j],
+            "dgsm_conf": r.dgsm.nu_conf[j],
+            "dgsm_bound": r.dgsm.bound[j],
+        }
+        for j, name in enumerate(r.names)
+    ]
+    doc = {
+        "spec": args.spec,
+        "indices": [
+            {k: (v if isinstance(v, str) else float(v)) for k, v in row.items()} for row in rows
+        ],
+        "spearman_dgsm_sobol_total": r.spearman,
+        "runs": r.runs,
+        "n_outside_assumptions": r.n_outside,
+        "dgsm_dropped": r.dgsm.n_dropped,
+        "robustness_variance": r.dgsm.variance,
+    }
+    atomic_write_text(args.out / "sensitivity.json", json.dumps(doc, indent=2) + "\n")
+    order = sorted(range(len(rows)), key=lambda j: -rows[j]["ST"])
+    lines = [
+        f"# Global sensitivity of {spec.name}'s robustness",
+        "",
+        f"Sobol indices from SALib's Saltelli design of {args.n} base samples "
+        f"({len(r.sobol.values)} runs), 95% bootstrap intervals; DGSM indices from "
+        f"{args.n_gradient} exact gradients (one reverse pass each; {r.dgsm.n_dropped} not "
+        f"finite, left out). Spearman rank correlation of DGSM with the total indices: "
+        f"{r.spearman:.3f}. {r.n_outside} runs of the design outside the model's assumptions "
+        "(simulated as drawn).",
+        "",
+        "| parameter | total S_T | first order S_1 | DGSM nu | DGSM bound on S_T |",
+        "|---|---|---|---|---|",
+    ]
+    for j in order:
+        row = rows[j]
+        lines.append(
+            f"| {row['name']} | {row['ST']:.3f} +- {row['ST_conf']:.3f} | "
+            f"{row['S1']:.3f} +- {row['S1_conf']:.3f} | {row['dgsm']:.3g} | "
+            f"{row['dgsm_bound']:.3g} |"
+        )
+    atomic_write_text(args.out / "report.md", "\n".join(lines) + "\n")
+    title = f"{spec.name}: {cfg.controller.name}, {len(r.sobol.values)} + {args.n_gradient} runs"
+    save_figure(plot_sensitivity(r.names, r.sobol, r.dgsm, title), args.out / "tornado.png")
+    top = rows[order[0]]
+    print(
+        f"most influential: {top['name']} (total index {top['ST']:.3f}); "
+        f"report: {args.out / 'report.md'}"
+    )
+
+
 def _run_tune(args) -> None:
     from heli_jax.outputs import claim_output
     from heli_jax.rollout import check_loop
@@ -500,6 +617,7 @@ def _main(argv: list[str]) -> None:
         "paper": _run_paper,
         "simulate": _run_simulate,
         "falsify": _run_falsify,
+        "sensitivity": _run_sensitivity,
         "montecarlo": _run_montecarlo,
         "tune": _run_tune,
     }

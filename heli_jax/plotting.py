@@ -26,6 +26,7 @@ __all__ = [
     "plot_gain_trajectories",
     "plot_tuner_comparison",
     "plot_lyapunov",
+    "plot_sensitivity",
     "plot_worst_case",
     "save_figure",
 ]
@@ -426,5 +427,42 @@ def plot_worst_case(worst: Trajectory, nominal: Trajectory, q, history: list[dic
     ax.set_xlabel("forward-run equivalents")
     ax.set_ylabel("robustness (< 0: violated)")
     ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    return fig
+
+
+def plot_sensitivity(names, sobol, dgsm, title: str):
+    """``heli-jax sensitivity``'s tornado chart: (a) the Sobol total and first-order indices
+    of each coordinate with their bootstrap intervals, largest total first; (b) the DGSM
+    indices nu_j = E[(dr/dxi_j)^2] (log scale) in the same order.
+
+    Args:
+      names: (d,) coordinate names.
+      sobol: ``sensitivity.SobolIndices``; dgsm: ``sensitivity.DGSM``.
+      title: figure title.
+    """
+    order = np.argsort(-np.asarray(sobol.ST))
+    labels = [names[j] for j in order]
+    y = np.arange(len(order))
+    fig, axes = plt.subplots(
+        1, 2, figsize=(11, 0.32 * len(order) + 1.8), sharey=True, constrained_layout=True
+    )
+    ax = axes[0]
+    ax.barh(y - 0.2, sobol.ST[order], 0.4, xerr=sobol.ST_conf[order], label="total $S_T$")
+    ax.barh(y + 0.2, sobol.S1[order], 0.4, xerr=sobol.S1_conf[order], label="first order $S_1$")
+    ax.axvline(0.0, color="k", lw=0.8)
+    ax.set_yticks(y, labels)
+    ax.invert_yaxis()
+    ax.set_xlabel("Sobol index (share of the robustness's variance)")
+    ax.set_title("(a) Sobol indices, 95% bootstrap intervals")
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(alpha=0.3, axis="x")
+    ax = axes[1]
+    nu = np.maximum(np.asarray(dgsm.nu)[order], np.finfo(float).tiny)
+    ax.barh(y, nu, 0.6, color="C2")
+    ax.set_xscale("log")
+    ax.set_xlabel(r"DGSM $\nu_j = E[(\partial r / \partial \xi_j)^2]$")
+    ax.set_title("(b) derivative-based indices (exact gradients)")
+    ax.grid(alpha=0.3, axis="x")
     fig.suptitle(title)
     return fig

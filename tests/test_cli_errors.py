@@ -267,6 +267,7 @@ REFUSED = {
     "paper": ["paper", "--t-final", "0.4"],
     "tune": ["tune", "--config", str(ROOT / "tuning" / "configs" / "robust.toml")],
     "falsify": ["falsify", "--t-final", "0.05", "--budget-runs", "40", "--starts", "2"],
+    "sensitivity": ["sensitivity", "--t-final", "0.05", "--n", "2", "--n-gradient", "2"],
 }
 
 

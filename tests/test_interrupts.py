@@ -160,6 +160,7 @@ def test_sigint_at_random_times_then_resume_equals_an_uninterrupted_run(name, tm
                 time.sleep(delay)
                 proc.send_signal(signal.SIGINT)
             stdout, stderr = proc.communicate(timeout=600)
+            assert delay is not None or proc.returncode == 0, (seed, episode, stderr, log)
             if proc.returncode == 0:  # the end, or it ended before the signal
                 assert _results(out) == want, (seed, episode, log)
                 log.append((seed, episode, "ended"))
