@@ -262,3 +262,13 @@ def test_a_refused_resume_of_a_tuning_run_or_a_sweep_changes_no_byte(tmp_path, c
         assert cli.main([*argv, "--quiet"] if "--quiet" not in argv else argv) == 2, argv
         _one_line_error(capsys)
         assert _files(folder) == before, argv
+
+
+def test_an_output_name_too_long_for_the_file_system_is_one_line_and_leaves_nothing(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.chdir(tmp_path)
+    for command in (["simulate", "--t-final", "0.01"], ["montecarlo", "--runs", "2", "--quiet"]):
+        assert cli.main([*command, "--out", "x" * 300]) == 2
+        assert "File name too long" in _one_line_error(capsys)
+        assert list(tmp_path.iterdir()) == []
