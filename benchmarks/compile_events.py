@@ -1,0 +1,80 @@
+"""A pytest plugin: JAX's compilation events per test, to see where the suite's time goes.
+
+    COMPILE_EVENTS_DIR=/tmp/events PYTHONPATH=benchmarks \\
+        .venv/bin/python -m pytest -p compile_events -p no:cacheprovider
+    PYTHONPATH=benchmarks .venv/bin/python -c \\
+        "import compile_events; compile_events.summarise('/tmp/events')"
+
+Each test process (the xdist workers) writes ``events_<worker>.json``: per test, its wall
+time and, per JAX monitoring event (``jax.monitoring``'s duration events:
+``backend_compile_duration`` for XLA's compilation, ``jaxpr_trace_duration``,
+``jaxpr_to_mlir_module_duration``, ``compile_time_saved_sec`` for a program loaded from the
+persistent cache), the count and the seconds. Subprocesses a test starts (the CLI, the
+README's commands) are not seen: their time is in the test's wall time only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+_events: dict = {}
+_test = {"id": None}
+
+
+def _listener(event: str, duration: float, **_) -> None:
+    if _test["id"] is None:
+        return
+    counts = _events.setdefault(_test["id"], {})
+    name = event.rsplit("/", 1)[-1]
+    n, total = counts.get(name, (0, 0.0))
+    counts[name] = (n + 1, total + duration)
+
+
+def pytest_configure(config):
+    import jax.monitoring
+
+    jax.monitoring.register_event_duration_secs_listener(_listener)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    import time
+
+    _test["id"] = item.nodeid
+    start = time.perf_counter()
+    yield
+    _events.setdefault(item.nodeid, {})["wall"] = (1, time.perf_counter() - start)
+    _test["id"] = None
+
+
+def pytest_sessionfinish(session):
+    folder = Path(os.environ.get("COMPILE_EVENTS_DIR", "compile_events"))
+    folder.mkdir(parents=True, exist_ok=True)
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+    (folder / f"events_{worker}.json").write_text(json.dumps(_events))
+
+
+def summarise(folder: str, top: int = 30) -> None:
+    """Print the totals of every event and the ``top`` tests by wall time."""
+    events = {}
+    for path in sorted(Path(folder).glob("events_*.json")):
+        events.update(json.loads(path.read_text()))
+    counts, seconds = Counter(), Counter()
+    for per_test in events.values():
+        for name, (n, total) in per_test.items():
+            counts[name] += n
+            seconds[name] += total
+    for name in sorted(counts):
+        print(f"{name}: {counts[name]} events, {seconds[name]:.1f} s")
+    rows = sorted(events.items(), key=lambda kv: -kv[1].get("wall", (0, 0.0))[1])[:top]
+    for test, per_test in rows:
+        compiles = per_test.get("backend_compile_duration", (0, 0.0))
+        print(
+            f"{per_test['wall'][1]:7.1f} s  {compiles[0]:4d} compilations "
+            f"{compiles[1]:6.1f} s  {test}"
+        )
