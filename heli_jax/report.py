@@ -115,6 +115,33 @@ def report_markdown(stats: dict, title: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def uncertain_lines(uncertainty) -> str:
+    """What a study's draws perturb, as markdown lines: each uncertain plant and hysteresis
+    parameter with its distribution, and the initial-state range (``Uncertainty``, after
+    ``for_plant``: a user plant's own parameters included)."""
+
+    def spread(d) -> str:
+        if d.kind == "uniform":
+            return f"uniform +-{d.scale:.0%}"
+        bound = f", truncated at {d.bound:g} sigma" if d.kind == "truncnormal" else ""
+        return f"{d.kind} sigma {d.scale:.0%}{bound}"
+
+    def listing(pairs) -> str:
+        return ", ".join(f"`{f}` ({spread(d)})" for f, d in pairs) or "none"
+
+    return "\n".join(
+        [
+            "Uncertain parameters, relative to the nominal:",
+            "",
+            f"- plant: {listing(uncertainty.plant)}",
+            f"- hysteresis: {listing(uncertainty.hysteresis)}"
+            + (" (each channel drawn on its own)" if uncertainty.hysteresis_per_channel else ""),
+            f"- initial angles: x_d(0) +- {uncertainty.x0_fraction:g} q; initial rates: +-"
+            f"{uncertainty.x0_rate:g} rad/s",
+        ]
+    )
+
+
 SUMMARY_COLUMNS = (
     "The `summary.csv` of each study has one row per run (`_pitch`, `_yaw`: one column per "
     "axis); its columns and their units:",

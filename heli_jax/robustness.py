@@ -25,7 +25,7 @@ import numpy as np
 
 from heli_jax.config import SimConfig, check_int
 from heli_jax.controller import Gains
-from heli_jax.controllers import CONTROLLERS, PAPER_CONTROLLERS
+from heli_jax.controllers import CONTROLLERS, PAPER_CONTROLLERS, spec_of
 from heli_jax.montecarlo import N_RECORD, _check_args, monte_carlo, plan_study
 from heli_jax.outputs import atomic_write_text, claim_folder, claim_output, write_metadata
 from heli_jax.plant import AERO, PlantParams
@@ -38,7 +38,7 @@ from heli_jax.plotting import (
 )
 from heli_jax.progress import note
 from heli_jax.reference import SineReference
-from heli_jax.report import SUMMARY_COLUMNS, report_markdown, study_statistics
+from heli_jax.report import SUMMARY_COLUMNS, report_markdown, study_statistics, uncertain_lines
 from heli_jax.rollout import check_loop, output_bound, prepare_inputs
 from heli_jax.uncertainty import Uncertainty, sample_scenarios
 
@@ -226,7 +226,10 @@ def robustness_study(
     if not main.complete:  # another process of a multi-process study will assemble it
         return {}
     stats = stats_of(main)
-    title = f"{cfg.controller} controller, {n_runs} runs, seed {seed}"
+    title = (
+        f"controller {spec_of(cfg.controller)} on plant {spec_of(cfg.plant_model)}, "
+        f"{n_runs} runs, seed {seed}"
+    )
     save_figure(
         plot_quantile_bands(
             main.t_record,
@@ -242,6 +245,7 @@ def robustness_study(
     )
     result = {"main": stats}
     report = report_markdown(stats, f"Monte Carlo study: {title}")
+    report += "\n" + uncertain_lines(uncertainty.for_plant(cfg.plant_model)) + "\n"
 
     if sweep_levels is not None:
         rows = []
@@ -254,7 +258,7 @@ def robustness_study(
                 [r["level"] for r in rows],
                 [r["p_fail"] for r in rows],
                 [r["p_fail_ci95"] for r in rows],
-                f"{cfg.controller}, {runs} runs per level",
+                f"{spec_of(cfg.controller)}, {runs} runs per level",
             ),
             out / "failure_vs_level.png",
         )

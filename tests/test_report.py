@@ -277,3 +277,22 @@ def test_robustness_study_refuses_bad_sweeps(tmp_path, kwargs, match):
     with pytest.raises(ValueError, match=match):
         robustness_study(tmp_path / "r", n_runs=4, progress=False, **kwargs)
     assert not (tmp_path / "r").exists()
+
+
+def test_a_study_of_a_user_controller_and_plant_names_them_and_their_uncertain_parameters(
+    tmp_path,
+):
+    """The report's title names the controller and plant as a file loads them, and its
+    list of uncertain parameters includes the user plant's own (``Fc_y``)."""
+    import heli_jax as hj
+    from examples.coulomb_plant import COULOMB
+    from examples.pid_controller import PID, PIDGains
+
+    cfg = hj.SimConfig(t_final=0.05, controller=PID, plant_model=COULOMB)
+    hj.robustness_study(tmp_path / "mc", n_runs=2, gains=PIDGains(), cfg=cfg, progress=False)
+    text = (tmp_path / "mc" / "report.md").read_text()
+    title = text.splitlines()[0]
+    assert "controller examples.pid_controller:PID on plant examples.coulomb_plant:COULOMB" in title
+    assert "Controller(" not in text
+    plant_line = next(line for line in text.splitlines() if line.startswith("- plant: "))
+    assert "`Fc_y` (uniform +-20%)" in plant_line and "`Jp` (uniform +-20%)" in plant_line
