@@ -354,3 +354,45 @@ def test_run_user_models_script(tmp_path):
     assert metrics["status"] == 0
     assert np.all(np.asarray(metrics["max_abs_z1"]) < 0.5 * np.asarray(PIDGains().q))
     assert (out / "trajectory.npz").exists() and (out / "montecarlo").is_dir()
+
+
+# ------------------------------------------------------------- a model-based controller
+
+
+def test_a_model_based_controller_from_drift_and_input_matrix_matches_numpy():
+    """examples/model_based_smc.py, built on ``hj.drift`` and ``hj.input_matrix``: every
+    recorded command equals the law written in NumPy on the NumPy model terms of
+    ``tests/reference_numpy.py`` (same recorded state and reference), the run stays
+    inside its bound, and the gradient in ``lam`` matches central differences."""
+    import reference_numpy as ref_np
+
+    from examples.model_based_smc import MODEL_SMC, P_D, ModelSMCGains
+
+    gains = ModelSMCGains()
+    cfg = hj.SimConfig(t_final=1.0, controller=MODEL_SMC, u_max=24.0)
+    traj = hj.simulate(gains, cfg)
+    assert int(traj.status) == 0
+    reference = hj.SineReference()
+    want = []
+    for k in range(cfg.n_steps):
+        x = np.asarray(traj.x[k])
+        x_d, x_d_dot, x_d_ddot = (np.asarray(a) for a in reference(k * cfg.dt))
+        e, e_dot = x[:2] - x_d, x[2:] - x_d_dot
+        s = e_dot + gains.lam * e
+        v = x_d_ddot - gains.lam * e_dot - gains.K * np.tanh(s / gains.phi)
+        g, f = ref_np.input_matrix(x, ref_np.TABLE_I), ref_np.drift(x, ref_np.TABLE_I)
+        want.append(np.clip(np.linalg.solve(g, v - f) / P_D, -24.0, 24.0))
+    np.testing.assert_allclose(
+        np.asarray(traj.u[: cfg.n_steps]), np.array(want), rtol=1e-10, atol=1e-10
+    )
+
+    def cost(lam):
+        return jnp.sum(hj.simulate(gains._replace(lam=lam), cfg).z1 ** 2)
+
+    lam = jnp.asarray(gains.lam)
+    grad = jax.grad(cost)(lam)
+    h = 1e-5
+    for j in range(2):
+        e = jnp.zeros(2).at[j].set(h)
+        fd = (cost(lam + e) - cost(lam - e)) / (2 * h)
+        np.testing.assert_allclose(grad[j], fd, rtol=1e-5)
