@@ -42,7 +42,7 @@ from heli_jax.config import SimConfig, check_int, check_pytree
 from heli_jax.fingerprint import program_fingerprint
 from heli_jax.hysteresis import HysteresisParams
 from heli_jax.outputs import atomic_write_text, save_npz, to_jsonable, write_metadata
-from heli_jax.plant import AERO, PLANT_RULES, PlantParams
+from heli_jax.plant import PLANT_RULES, PlantParams, nominal_plant
 from heli_jax.reference import SineReference
 from heli_jax.rollout import output_bound, prepare_inputs
 from heli_jax.uncertainty import Scenarios, Uncertainty, sample_scenarios, scenario_noise_keys
@@ -83,10 +83,9 @@ class MonteCarloResult(NamedTuple):
 def _study_spec(
     seed, n_runs, gains, cfg, uncertainty, model, plant, reference, chunk_size, n_record, program
 ):
-    extra = {} if cfg.plant_model is AERO else {"plant": plant}  # AERO: the nominal is model
     return to_jsonable(
-        extra
-        | {
+        {
+            "plant": plant,
             "program": program,
             "seed": seed,
             "n_runs": n_runs,
@@ -210,7 +209,7 @@ def plan_study(
         raise ValueError(f"model must be a PlantParams, got {type(model).__name__}")
     check_pytree("model", model, {}, PLANT_RULES)
     if plant is None:
-        plant = model if cfg.plant_model is AERO else cfg.plant_model.params
+        plant = nominal_plant(cfg.plant_model, model)
     nominal = type(cfg.plant_model.params)
     if not isinstance(plant, nominal):
         raise ValueError(f"plant must be a {nominal.__name__}, got {type(plant).__name__}")

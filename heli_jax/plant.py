@@ -188,6 +188,13 @@ PLANTS = {"aero": AERO}
 """The built-in plants by name."""
 
 
+def nominal_plant(plant_model: Plant, model: PlantParams):
+    """The nominal true plant that a study's relative draws multiply: for the AERO, the
+    controller's nominal ``model`` (the controller's model is right on average); for any
+    other plant, its own ``params``."""
+    return model if plant_model is AERO else plant_model.params
+
+
 def resolve_plant(spec, field: str = "plant_model") -> Plant:
     """The ``Plant`` that ``spec`` names: a ``Plant``, a built-in name (``PLANTS``) or
     ``"package.module:attribute"`` (``protocols.load_object``).

@@ -28,7 +28,7 @@ from heli_jax.controller import Gains
 from heli_jax.controllers import CONTROLLERS, PAPER_CONTROLLERS, spec_of
 from heli_jax.montecarlo import N_RECORD, _check_args, monte_carlo, plan_study
 from heli_jax.outputs import atomic_write_text, claim_folder, claim_output, write_metadata
-from heli_jax.plant import AERO, PlantParams
+from heli_jax.plant import PlantParams, nominal_plant
 from heli_jax.plotting import (
     plot_controller_comparison,
     plot_failure_vs_level,
@@ -93,7 +93,7 @@ def _check_study(seed: int, n_runs: int, gains, cfg: SimConfig, uncertainty, chu
         seed,
         np.arange(1),
         uncertainty.for_plant(cfg.plant_model),
-        plant=PlantParams() if cfg.plant_model is AERO else cfg.plant_model.params,
+        plant=nominal_plant(cfg.plant_model, PlantParams()),
         q=np.asarray(output_bound(gains)),
         x_d0=np.asarray(reference(0.0)[0]),
         plant_model=cfg.plant_model,

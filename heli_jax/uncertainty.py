@@ -172,7 +172,7 @@ class Uncertainty:
         """
         fields = UNCERTAIN_PLANT_FIELDS if self.plant_fields is None else self.plant_fields
         target = tuple(plant_model.uncertain)
-        if fields == target or (self.plant_fields is None and plant_model is AERO):
+        if fields == target:
             return self
         dists = dict(self.plant)
         level = set(dists.values())

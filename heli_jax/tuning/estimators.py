@@ -14,7 +14,7 @@ import numpy as np
 from heli_jax.batch import summary_rollout
 from heli_jax.fingerprint import program_fingerprint
 from heli_jax.objective import CostWeights, aggregate, run_cost
-from heli_jax.plant import AERO
+from heli_jax.plant import nominal_plant
 from heli_jax.reference import SineReference
 from heli_jax.rollout import output_bound, prepare_inputs
 from heli_jax.tuning.config import TuneConfig
@@ -192,7 +192,7 @@ class Objective:
             config.initial, cfg, None, model, None, None, self.reference, record=False
         )
         self._q = output_bound(base)
-        self._plant = model if cfg.plant_model is AERO else cfg.plant_model.params
+        self._plant = nominal_plant(cfg.plant_model, model)
         self._uncertainty = config.uncertainty.for_plant(cfg.plant_model)
         self._scenarios = Recent(4)
         self.spec, self._programs = _programs(config, base, model_p, ref_p, self._q)
