@@ -272,3 +272,23 @@ def test_an_output_name_too_long_for_the_file_system_is_one_line_and_leaves_noth
         assert cli.main([*command, "--out", "x" * 300]) == 2
         assert "File name too long" in _one_line_error(capsys)
         assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["falsify", "--t-final", "0.05", "--budget-runs", "40", "--starts", "2", "--sample", "8"],
+        ["sensitivity", "--t-final", "0.05", "--n", "2", "--n-gradient", "2"],
+    ],
+    ids=["falsify", "sensitivity"],
+)
+def test_falsify_and_sensitivity_refuse_another_configuration_changing_no_byte(
+    tmp_path, capsys, command
+):
+    out = tmp_path / command[0]
+    assert cli.main([*command, "--out", str(out)]) == 0
+    before = _files(out)
+    capsys.readouterr()
+    assert cli.main([*command, "--seed", "5", "--out", str(out)]) == 2
+    assert "another" in _one_line_error(capsys)
+    assert _files(out) == before
