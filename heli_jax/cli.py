@@ -135,6 +135,34 @@ def _parser() -> argparse.ArgumentParser:
             help="start from the gains in this JSON file (hj.save_gains / heli-jax tune)",
         )
 
+    def box(p):
+        """The options of a command over the uncertainty box (falsify, sensitivity)."""
+        common(p)
+        p.add_argument("--controller", default=None, help=_CONTROLLER_HELP)
+        p.add_argument("--plant", default="aero", help=_PLANT_HELP)
+        p.add_argument(
+            "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
+        )
+        p.add_argument(
+            "--spec",
+            default="bound",
+            help="a specification of heli_jax.SPECS (bound, voltage) or package.module:attribute "
+            "naming a heli_jax.Spec (default bound)",
+        )
+        p.add_argument(
+            "--uncertainty",
+            type=float,
+            default=0.2,
+            help="relative level on every plant and hysteresis parameter (default 0.2)",
+        )
+        p.add_argument("--distribution", default="uniform", choices=["uniform", "truncnormal"])
+        p.add_argument(
+            "--x0-fraction",
+            type=float,
+            default=0.5,
+            help="initial angles in x_d(0) +- fraction * q (default 0.5)",
+        )
+
     paper = sub.add_parser(
         "paper",
         help="reproduce Fig. 2, Cases 1-3 and Fig. 8 with metrics (--preset hardware: "
@@ -220,31 +248,7 @@ def _parser() -> argparse.ArgumentParser:
         help="worst-case search: the scenario inside the uncertainty box that comes closest "
         "to violating (or violates) a specification, by gradient through the simulator",
     )
-    common(fal)
-    fal.add_argument("--controller", default=None, help=_CONTROLLER_HELP)
-    fal.add_argument("--plant", default="aero", help=_PLANT_HELP)
-    fal.add_argument(
-        "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
-    )
-    fal.add_argument(
-        "--spec",
-        default="bound",
-        help="a specification of heli_jax.SPECS (bound, voltage) or package.module:attribute "
-        "naming a heli_jax.Spec (default bound)",
-    )
-    fal.add_argument(
-        "--uncertainty",
-        type=float,
-        default=0.2,
-        help="relative level on every plant and hysteresis parameter (default 0.2)",
-    )
-    fal.add_argument("--distribution", default="uniform", choices=["uniform", "truncnormal"])
-    fal.add_argument(
-        "--x0-fraction",
-        type=float,
-        default=0.5,
-        help="initial angles in x_d(0) +- fraction * q (default 0.5)",
-    )
+    box(fal)
     fal.add_argument(
         "--budget-runs",
         type=int,
@@ -268,26 +272,7 @@ def _parser() -> argparse.ArgumentParser:
         help="global sensitivity of a specification's robustness to every uncertain "
         "parameter: Sobol indices (SALib) beside gradient-based DGSM indices",
     )
-    common(sens)
-    sens.add_argument("--controller", default=None, help=_CONTROLLER_HELP)
-    sens.add_argument("--plant", default="aero", help=_PLANT_HELP)
-    sens.add_argument(
-        "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
-    )
-    sens.add_argument("--spec", default="bound", help="as falsify's --spec (default bound)")
-    sens.add_argument(
-        "--uncertainty",
-        type=float,
-        default=0.2,
-        help="relative level on every plant and hysteresis parameter (default 0.2)",
-    )
-    sens.add_argument("--distribution", default="uniform", choices=["uniform", "truncnormal"])
-    sens.add_argument(
-        "--x0-fraction",
-        type=float,
-        default=0.5,
-        help="initial angles in x_d(0) +- fraction * q (default 0.5)",
-    )
+    box(sens)
     sens.add_argument(
         "--n",
         type=int,
@@ -430,13 +415,12 @@ def _run_simulate(args) -> None:
     )
 
 
-def _run_falsify(args) -> None:
-    from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
-    from heli_jax.plotting import plot_worst_case, save_figure
-    from heli_jax.rollout import check_loop, output_bound, simulate
+def _box_setup(args):
+    """``(gains, cfg, spec, uncertainty)`` of a command over the uncertainty box, with the
+    user's code traced (``rollout.check_loop``) before anything is written."""
+    from heli_jax.rollout import check_loop
     from heli_jax.specs import resolve_spec
     from heli_jax.uncertainty import Uncertainty
-    from heli_jax.worst_case import save_scenario, worst_case
 
     gains = _gains(args)
     cfg = _sim_config(args)
@@ -447,7 +431,17 @@ def _run_falsify(args) -> None:
         x0_fraction=args.x0_fraction,
         distribution=args.distribution,
     )
-    check_loop(gains, cfg)  # the user's code, before anything is written
+    check_loop(gains, cfg)
+    return gains, cfg, spec, uncertainty
+
+
+def _run_falsify(args) -> None:
+    from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
+    from heli_jax.plotting import plot_worst_case, save_figure
+    from heli_jax.rollout import output_bound, simulate
+    from heli_jax.worst_case import save_scenario, worst_case
+
+    gains, cfg, spec, uncertainty = _box_setup(args)
     search = {
         "spec": args.spec,
         "budget_runs": args.budget_runs,
@@ -486,21 +480,9 @@ def _run_falsify(args) -> None:
 def _run_sensitivity(args) -> None:
     from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
     from heli_jax.plotting import plot_sensitivity, save_figure
-    from heli_jax.rollout import check_loop
     from heli_jax.sensitivity import sensitivity
-    from heli_jax.specs import resolve_spec
-    from heli_jax.uncertainty import Uncertainty
 
-    gains = _gains(args)
-    cfg = _sim_config(args)
-    spec = resolve_spec(args.spec)
-    uncertainty = Uncertainty(
-        plant=args.uncertainty,
-        hysteresis=args.uncertainty,
-        x0_fraction=args.x0_fraction,
-        distribution=args.distribution,
-    )
-    check_loop(gains, cfg)  # the user's code, before anything is written
+    gains, cfg, spec, uncertainty = _box_setup(args)
     options = {"n": args.n, "n_gradient": args.n_gradient, "seed": args.seed}
     sensitivity(gains, cfg, uncertainty, spec, **options, dry_run=True)  # every check
     config = {"sim_config": cfg, "gains": gains, "uncertainty": uncertainty.describe()}
