@@ -32,7 +32,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from heli_jax.config import SimConfig, check_int
-from heli_jax.specs import resolve_spec
 from heli_jax.uncertainty import Uncertainty, in_assumptions
 from heli_jax.user_code import user_call
 
@@ -219,28 +218,15 @@ def sensitivity(
       ValueError: a bad argument (named), an unknown spec, a box of zero width.
     """
     from heli_jax.batch import summary_rollout
-    from heli_jax.reference import SineReference
-    from heli_jax.rollout import output_bound, prepare_inputs
     from heli_jax.uncertainty import scenario_noise_keys
-    from heli_jax.worst_case import scenario_box
+    from heli_jax.worst_case import checked_search, prepared_box
 
-    cfg = SimConfig(u_max=24.0) if cfg is None else cfg
-    uncertainty = Uncertainty() if uncertainty is None else uncertainty
-    if not isinstance(cfg, SimConfig):
-        raise ValueError(f"cfg must be a SimConfig, got {type(cfg).__name__}")
-    if not isinstance(uncertainty, Uncertainty):
-        raise ValueError(f"uncertainty must be an Uncertainty, got {type(uncertainty).__name__}")
-    spec = resolve_spec(spec)
+    cfg, uncertainty, spec = checked_search(cfg, uncertainty, spec)
     _power_of_two("n", n)
     check_int("n_gradient", n_gradient, "must be an integer >= 2", 2)
     check_int("seed", seed, "must be a non-negative integer", 0)
     check_int("chunk", chunk, "must be a positive integer", 1)
-    reference = SineReference() if reference is None else reference
-    gains_p, _, model_p, _, _, ref_p = prepare_inputs(
-        gains, cfg, None, model, None, None, reference, record=False
-    )
-    q = output_bound(gains_p)
-    box = scenario_box(uncertainty, cfg, q, np.asarray(reference(0.0)[0]))
+    _, gains_p, model_p, ref_p, q, box = prepared_box(gains, cfg, uncertainty, reference, model)
     if dry_run:
         return None
     blocks = math.isqrt(cfg.n_steps) + 1

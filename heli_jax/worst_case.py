@@ -142,6 +142,39 @@ class WorstCase(NamedTuple):
     """The coordinates on a face of the box at the worst case (``|xi_j| >= 0.99 w_j``)."""
 
 
+def checked_search(cfg, uncertainty, spec):
+    """``(cfg, uncertainty, spec)`` of a search over the box (``worst_case``,
+    ``sensitivity.sensitivity``): the defaults filled (``SimConfig(u_max=24.0)``,
+    ``Uncertainty()``), the types checked, the spec resolved.
+
+    Raises:
+      ValueError: naming the argument.
+    """
+    cfg = SimConfig(u_max=24.0) if cfg is None else cfg
+    uncertainty = Uncertainty() if uncertainty is None else uncertainty
+    if not isinstance(cfg, SimConfig):
+        raise ValueError(f"cfg must be a SimConfig, got {type(cfg).__name__}")
+    if not isinstance(uncertainty, Uncertainty):
+        raise ValueError(f"uncertainty must be an Uncertainty, got {type(uncertainty).__name__}")
+    return cfg, uncertainty, resolve_spec(spec)
+
+
+def prepared_box(gains, cfg: SimConfig, uncertainty: Uncertainty, reference, model):
+    """``(reference, gains, model, reference arrays, q, box)`` of a search over the box:
+    the inputs prepared (``rollout.prepare_inputs``, checked), the output bound and the
+    ``scenario_box``."""
+    from heli_jax.reference import SineReference
+    from heli_jax.rollout import output_bound, prepare_inputs
+
+    reference = SineReference() if reference is None else reference
+    gains_p, _, model_p, _, _, ref_p = prepare_inputs(
+        gains, cfg, None, model, None, None, reference, record=False
+    )
+    q = output_bound(gains_p)
+    box = scenario_box(uncertainty, cfg, q, np.asarray(reference(0.0)[0]))
+    return reference, gains_p, model_p, ref_p, q, box
+
+
 def worst_case(
     gains=None,
     cfg: SimConfig | None = None,
@@ -185,16 +218,8 @@ def worst_case(
     import optax
 
     from heli_jax.batch import simulate_batch, summary_rollout
-    from heli_jax.reference import SineReference
-    from heli_jax.rollout import output_bound, prepare_inputs
 
-    cfg = SimConfig(u_max=24.0) if cfg is None else cfg
-    uncertainty = Uncertainty() if uncertainty is None else uncertainty
-    if not isinstance(cfg, SimConfig):
-        raise ValueError(f"cfg must be a SimConfig, got {type(cfg).__name__}")
-    if not isinstance(uncertainty, Uncertainty):
-        raise ValueError(f"uncertainty must be an Uncertainty, got {type(uncertainty).__name__}")
-    spec = resolve_spec(spec)
+    cfg, uncertainty, spec = checked_search(cfg, uncertainty, spec)
     check_int("budget_runs", budget_runs, "must be a positive integer", 1)
     check_int("starts", starts, "must be a positive integer", 1)
     check_int("seed", seed, "must be a non-negative integer", 0)
@@ -207,12 +232,9 @@ def worst_case(
             f"budget_runs={budget_runs} is below the first sample ({sample} runs) and one "
             f"step of {starts} searches ({step_cost:g} forward-run equivalents)"
         )
-    reference = SineReference() if reference is None else reference
-    gains_p, _, model_p, _, _, ref_p = prepare_inputs(
-        gains, cfg, None, model, None, None, reference, record=False
+    reference, gains_p, model_p, ref_p, q, box = prepared_box(
+        gains, cfg, uncertainty, reference, model
     )
-    q = output_bound(gains_p)
-    box = scenario_box(uncertainty, cfg, q, np.asarray(reference(0.0)[0]))
     if dry_run:
         return None
     width = jnp.asarray(box.half_width, cfg.dtype)
