@@ -30,7 +30,7 @@ _DESCRIPTION = (
     "reproduce the paper, run one configurable closed loop, Monte Carlo robustness studies "
     "and gain tuning."
 )
-_RESUMABLE = ("montecarlo", "tune")
+_RESUMABLE = ("montecarlo", "tune", "falsify", "sensitivity")
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -266,6 +266,7 @@ def _parser() -> argparse.ArgumentParser:
     fal.add_argument(
         "--stop-at-violation", action="store_true", help="stop at the first violation found"
     )
+    fal.add_argument("--resume", action="store_true", help="continue an interrupted search")
 
     sens = sub.add_parser(
         "sensitivity",
@@ -283,6 +284,7 @@ def _parser() -> argparse.ArgumentParser:
         "--n-gradient", type=int, default=256, help="reverse passes of the DGSM sample (256)"
     )
     sens.add_argument("--seed", type=int, default=0, help="the designs' seed (default 0)")
+    sens.add_argument("--resume", action="store_true", help="continue an interrupted study")
 
     tune = sub.add_parser("tune", help="robust gain tuning by gradient through the simulator")
     tune.add_argument("--config", required=True, type=Path, help="tuning TOML file")
@@ -402,7 +404,7 @@ def _run_simulate(args) -> None:
     write_metadata(args.out, config)
     announce_run("[simulate]", gains, cfg, x0=args.x0, reference=reference)
     traj = simulate(gains, cfg, x0=args.x0, reference=reference)
-    save_npz(args.out / "trajectory.npz", **traj._asdict())
+    save_npz(args.out / "trajectory.npz", **traj.arrays())
     metrics = trajectory_metrics(traj, t_steady=args.t_final / 2)
     atomic_write_text(args.out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     save_figure(
@@ -455,9 +457,10 @@ def _run_falsify(args) -> None:
     worst_case(gains, cfg, uncertainty, spec, **options, dry_run=True)  # every check
     config = {"sim_config": cfg, "gains": gains, "uncertainty": uncertainty.describe()}
     config |= {"search": search}
-    claim_output(args.out, "falsify", config)
-    write_metadata(args.out, config, seed=args.seed)
-    found = worst_case(gains, cfg, uncertainty, spec, **options)
+    claim_output(args.out, "falsify", config, resume=args.resume, what="search")
+    found = worst_case(
+        gains, cfg, uncertainty, spec, **options, out_dir=args.out, resume=args.resume
+    )
     info = {"gains_file": None if args.gains is None else str(args.gains), "search": search}
     save_scenario(args.out / "worst_scenario.json", found, cfg, args.spec, info)
     rows = ["step,runs,best"] + [f"{h['step']},{h['runs']:g},{h['best']!r}" for h in found.history]
@@ -471,6 +474,7 @@ def _run_falsify(args) -> None:
         plot_worst_case(worst, nominal, output_bound(gains), found.history, title),
         args.out / "worst_case.png",
     )
+    write_metadata(args.out, config, seed=args.seed)
     print(
         f"worst robustness of {spec.name}: {found.robustness:.4g} ({verdict}) after "
         f"{found.runs:g} forward-run equivalents; scenario: {args.out / 'worst_scenario.json'}"
@@ -487,9 +491,8 @@ def _run_sensitivity(args) -> None:
     sensitivity(gains, cfg, uncertainty, spec, **options, dry_run=True)  # every check
     config = {"sim_config": cfg, "gains": gains, "uncertainty": uncertainty.describe()}
     config |= {"spec": args.spec, **options}
-    claim_output(args.out, "sensitivity", config)
-    write_metadata(args.out, config, seed=args.seed)
-    r = sensitivity(gains, cfg, uncertainty, spec, **options)
+    claim_output(args.out, "sensitivity", config, resume=args.resume, what="study")
+    r = sensitivity(gains, cfg, uncertainty, spec, **options, out_dir=args.out, resume=args.resume)
     rows = [
         {
             "name": name,
@@ -539,6 +542,7 @@ def _run_sensitivity(args) -> None:
     atomic_write_text(args.out / "report.md", "\n".join(lines) + "\n")
     title = f"{spec.name}: {cfg.controller.name}, {len(r.sobol.values)} + {args.n_gradient} runs"
     save_figure(plot_sensitivity(r.names, r.sobol, r.dgsm, title), args.out / "tornado.png")
+    write_metadata(args.out, config, seed=args.seed)
     top = rows[order[0]]
     print(
         f"most influential: {top['name']} (total index {top['ST']:.3f}); "

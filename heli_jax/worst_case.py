@@ -13,20 +13,32 @@ by projected Adam steps along the gradient of the robustness with respect to xi 
 reverse pass per start and step, through the checkpointed scan), keeping the lowest
 robustness seen. Its cost is counted in forward-run equivalents: a forward run 1, a
 reverse pass ``REVERSE_COST``.
+
+The robustness programs (``box_programs``, shared with ``heli_jax.sensitivity``) are
+compiled once per static configuration in a process. With an output folder the first
+sample is a chunked job (``heli_jax.chunked``) and the search's state is written after
+every step (``state.npz``, a checked file), so that a killed search resumes
+(``resume=True``) and ends as an uninterrupted one, bitwise.
 """
 
 from __future__ import annotations
 
 import math
+import os
+from collections.abc import Callable
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from heli_jax.chunked import ChunkedJob, run_chunked
 from heli_jax.config import SimConfig, check_int, check_real
 from heli_jax.hysteresis import HysteresisParams
+from heli_jax.outputs import claim_folder, to_jsonable
 from heli_jax.specs import Spec, resolve_spec
+from heli_jax.tuning.recent import Recent
 from heli_jax.uncertainty import Scenarios, Uncertainty, in_assumptions, scenario_noise_keys
 from heli_jax.user_code import user_call
 
@@ -159,10 +171,26 @@ def checked_search(cfg, uncertainty, spec):
     return cfg, uncertainty, resolve_spec(spec)
 
 
+class BoxInputs(NamedTuple):
+    """The prepared constants of a search over the box (``prepared_box``): arguments of
+    its compiled programs (``box_programs``), so that one program serves every gains."""
+
+    gains: object
+    """The controller's gains (``rollout.prepare_inputs``)."""
+    model: object
+    """The controller's nominal model."""
+    reference: object
+    """The desired trajectory, as arrays."""
+    q: jax.Array
+    """(2,) the output bound of ``gains`` (rad)."""
+    x_d0: jax.Array
+    """(2,) the desired angles at t = 0 (rad): the centre of the initial-angle box."""
+
+
 def prepared_box(gains, cfg: SimConfig, uncertainty: Uncertainty, reference, model):
-    """``(reference, gains, model, reference arrays, q, box)`` of a search over the box:
-    the inputs prepared (``rollout.prepare_inputs``, checked), the output bound and the
-    ``scenario_box``."""
+    """``(reference, inputs, box)`` of a search over the box: the reference (default
+    ``SineReference()``), the prepared ``BoxInputs`` (``rollout.prepare_inputs``,
+    checked) and the ``scenario_box``."""
     from heli_jax.reference import SineReference
     from heli_jax.rollout import output_bound, prepare_inputs
 
@@ -171,8 +199,219 @@ def prepared_box(gains, cfg: SimConfig, uncertainty: Uncertainty, reference, mod
         gains, cfg, None, model, None, None, reference, record=False
     )
     q = output_bound(gains_p)
-    box = scenario_box(uncertainty, cfg, q, np.asarray(reference(0.0)[0]))
-    return reference, gains_p, model_p, ref_p, q, box
+    x_d0 = jnp.asarray(reference(0.0)[0], cfg.dtype)
+    box = scenario_box(uncertainty, cfg, q, x_d0)
+    return reference, BoxInputs(gains_p, model_p, ref_p, jnp.asarray(q, cfg.dtype), x_d0), box
+
+
+class BoxPrograms(NamedTuple):
+    """The compiled programs of a search over the box (``box_programs``)."""
+
+    robustness: Callable
+    """``(xi (d,), noise key | None, BoxInputs) -> (robustness, in_assumptions)``, one run,
+    traceable (for ``fingerprint.program_fingerprint``)."""
+    forward: Callable
+    """``robustness`` over a batch, jitted: ``(xi (n, d), keys (n,) | None, inputs) ->
+    (values (n,), in_assumptions (n,))``."""
+    gradient: Callable
+    """Its value and gradient with respect to xi, jitted: ``((values (n,), in_assumptions
+    (n,)), gradients (n, d))``, one reverse pass per run through the checkpointed scan."""
+
+
+_PROGRAMS = Recent(8)
+"""Programs of the most recent static specs (``box_programs``)."""
+
+
+def box_programs(cfg: SimConfig, uncertainty: Uncertainty, spec: Spec, masked: bool):
+    """The ``BoxPrograms`` of the spec's robustness over the box of ``uncertainty`` in the
+    loop ``cfg``, built once per ``(cfg, uncertainty, spec, masked)`` in a process: a second
+    search (``worst_case``, ``sensitivity``) of the same static configuration reuses the
+    programs already compiled (the gains, model and reference are their arguments).
+
+    Args:
+      masked: a scenario outside the model's assumptions (``uncertainty.in_assumptions``)
+        has robustness +inf (``worst_case``: as in a Monte Carlo study, such a point is no
+        plant of the model and is not a worst case); unmasked, its robustness as simulated
+        (``sensitivity``, which counts them).
+    """
+    key = (cfg, uncertainty, spec, bool(masked))
+    return _PROGRAMS.get(key, lambda: _build_programs(cfg, uncertainty, spec, bool(masked)))
+
+
+def _build_programs(cfg: SimConfig, uncertainty: Uncertainty, spec: Spec, masked: bool):
+    from heli_jax.batch import summary_rollout
+
+    blocks = math.isqrt(cfg.n_steps) + 1
+
+    def robustness(xi, key, inputs: BoxInputs):
+        plant, hyst, x0 = scenario_box(uncertainty, cfg, inputs.q, inputs.x_d0).scenario(xi)
+        summary = summary_rollout(
+            cfg,
+            inputs.gains,
+            plant,
+            inputs.model,
+            hyst,
+            x0,
+            inputs.reference,
+            key,
+            checkpoint_every=blocks,
+        )
+        value = user_call(spec, "robustness", spec, summary, inputs.q, cfg)
+        valid = in_assumptions(plant, hyst, cfg.plant_model)
+        return (jnp.where(valid, value, jnp.inf) if masked else value), valid
+
+    axes = (0, 0 if cfg.hardware.noisy else None, None)
+    forward = jax.jit(jax.vmap(robustness, axes))
+    gradient = jax.jit(jax.vmap(jax.value_and_grad(robustness, has_aux=True), axes))
+    return BoxPrograms(robustness, forward, gradient)
+
+
+def box_job(programs: BoxPrograms, cfg, uncertainty, spec, reference, inputs, box, options):
+    """The spec (JSON-able) of a job over the box in its folder (``search.json``,
+    ``study.json``; ``outputs.claim_folder``): the loop, gains, model, reference, box and
+    spec, the job's ``options`` (a dict: sizes, seeds), and, under ``"program"``,
+    ``fingerprint.program_fingerprint`` of ``programs.robustness`` on one scenario: the
+    code (the user's controller, plant and spec traced through it) in the job's
+    identity."""
+    from heli_jax.fingerprint import program_fingerprint
+
+    key = scenario_noise_keys(0, np.arange(1))[0] if cfg.hardware.noisy else None
+    xi = jax.ShapeDtypeStruct((len(box.names),), jnp.dtype(cfg.dtype))
+    job = {
+        "program": program_fingerprint(programs.robustness, xi, key, inputs),
+        "spec": spec.name,
+        "sim_config": cfg,
+        "gains": inputs.gains,
+        "model": inputs.model,
+        "reference": reference,
+        "uncertainty": uncertainty.for_plant(cfg.plant_model).describe(),
+    }
+    return to_jsonable(job | options)
+
+
+def chunk_layout(n: int, chunk: int) -> tuple[int, list[int]]:
+    """``(batch, sizes)``: the rows of one compiled batch, ``chunk`` or all ``n`` rows
+    rounded up to 16 when fewer, and the rows of each of the chunks that cover the n
+    (the last one short, padded to ``batch`` when run: ``run_rows``)."""
+    batch = min(chunk, -(-n // 16) * 16)
+    return batch, [min(batch, n - start) for start in range(0, n, batch)]
+
+
+def run_rows(program, x, start: int, batch: int, seed: int, cfg: SimConfig, inputs: BoxInputs):
+    """``program`` (a ``BoxPrograms`` field) on the rows ``start .. start + batch - 1`` of
+    the points ``x`` (n, d), padded with the last row; the noise key of row i is the one
+    of scenario i of ``seed``. Returns its outputs as NumPy arrays, the padding left out."""
+    rows = np.asarray(x[start : start + batch])
+    pad = np.concatenate([rows, np.repeat(rows[-1:], batch - len(rows), 0)])
+    keys = scenario_noise_keys(seed, start + np.arange(batch)) if cfg.hardware.noisy else None
+    out = program(jnp.asarray(pad, cfg.dtype), keys, inputs)
+    return jax.tree.map(lambda a: np.asarray(a)[: len(rows)], out)
+
+
+_SEARCH = ChunkedJob("[falsify]", "search.json", "worst-case search", "runs")
+"""A search's first sample as a chunked job (``heli_jax.chunked``): ``search.json``,
+``chunks/``; beside them the search's state, ``state.npz`` (``_save_search``)."""
+
+_STATE_KIND = "search state"
+
+
+def _state_arrays(xi, adam, best_r: float, best_xi, history: list) -> dict:
+    """A search's state as the flat arrays of ``state.npz``: the population xi
+    (starts, d), Adam's state (its leaves, ``adam_<i>``), the best robustness and point so
+    far, and the history (``history_runs``, ``history_best``: one entry per step done, the
+    sample's first)."""
+    arrays = {
+        "xi": np.asarray(xi),
+        "best_r": np.float64(best_r),
+        "best_xi": np.asarray(best_xi),
+        "history_runs": np.array([h["runs"] for h in history], float),
+        "history_best": np.array([h["best"] for h in history], float),
+    }
+    return arrays | {f"adam_{i}": np.asarray(leaf) for i, leaf in enumerate(jax.tree.leaves(adam))}
+
+
+def _save_search(path: Path, arrays: dict, job: dict, step: int) -> None:
+    """``state.npz`` of the search ``job`` after ``step`` (a checked file,
+    ``heli_jax.integrity``, index ``step``); the state it replaces, if it verifies, is
+    first copied to ``state.prev.npz``: after a crash at any point one of them is good."""
+    from heli_jax.integrity import copy_checked, save_checked, study_id
+
+    study = study_id(job)
+    copy_checked(path, path.with_name("state.prev.npz"), study=study, kind=_STATE_KIND)
+    save_checked(path, arrays, study=study, index=step, kind=_STATE_KIND)
+
+
+def _read_search(path: Path, study: str, template: dict) -> dict:
+    """The verified arrays of a state file, consistent with ``template`` (a fresh state's
+    arrays: the same names, dtypes and, but for the history, shapes)."""
+    from heli_jax.integrity import IntegrityError, read_checked
+
+    checked = read_checked(path, study=study, kind=_STATE_KIND, owner="search")
+    data = checked.arrays
+    history = ("history_runs", "history_best")
+    consistent = set(data) == set(template) and all(
+        data[k].dtype == template[k].dtype and (k in history or data[k].shape == template[k].shape)
+        for k in template
+    )
+    consistent = consistent and all(data[k].shape == (checked.index + 1,) for k in history)
+    if not consistent:
+        raise IntegrityError(path, f"inconsistent contents (step {checked.index})")
+    return data
+
+
+def _load_search(path: Path, job: dict, template: dict) -> dict | None:
+    """The state to resume the search ``job`` from: ``state.npz`` if it verifies, else
+    ``state.prev.npz`` (one step older) if that does, naming on stderr what happened;
+    None when neither exists.
+
+    Raises:
+      ValueError: neither verifies (named, with the reasons).
+    """
+    from heli_jax.integrity import IntegrityError, study_id
+    from heli_jax.progress import note
+
+    prev = path.with_name("state.prev.npz")
+    if not (path.exists() or prev.exists()):
+        return None
+    study = study_id(job)
+    try:
+        return _read_search(path, study, template)
+    except IntegrityError as err:
+        try:
+            data = _read_search(prev, study, template)
+        except IntegrityError as err_prev:
+            raise ValueError(
+                f"cannot resume from {str(path.parent)!r}: {err} and {err_prev}; delete "
+                f"{path.name} and {prev.name} and start again without --resume "
+                "(resume=False), or use a new folder"
+            ) from None
+        step = len(data["history_runs"]) - 1
+        note(f"{_SEARCH.label} {path}: {err.reason}; resuming from {prev.name} (step {step})")
+        return data
+
+
+def _first_sample(programs, cfg, inputs, xi0, starts, seed, chunk, init, job, out):
+    """The state (``_state_arrays``) of a search after its first sample ``xi0`` (n, d):
+    its robustness evaluated in chunks (``heli_jax.chunked``: with ``out``, each chunk
+    written to, or verified and read from, ``out/chunks``), the ``starts`` lowest points
+    as the population, Adam's state ``init(population)``; written as ``state.npz``
+    (step 0) with ``out``."""
+    batch, sizes = chunk_layout(len(xi0), chunk)
+
+    def compute(c):
+        values, _ = run_rows(programs.forward, xi0, c * batch, batch, seed, cfg, inputs)
+        return {"robustness": values}
+
+    parts = run_chunked(_SEARCH, job, out, sizes, compute, resume=True, progress=False).parts
+    r0 = np.concatenate([p["robustness"] for p in parts])
+    finite = np.where(np.isfinite(r0), r0, np.inf)
+    i = int(np.argmin(finite))
+    xi = xi0[np.argsort(finite)[:starts]]
+    history = [{"runs": float(len(xi0)), "best": float(finite[i])}]
+    saved = _state_arrays(xi, init(xi), finite[i], xi0[i], history)
+    if out is not None:
+        _save_search(out / "state.npz", saved, job, 0)
+    return saved
 
 
 def worst_case(
@@ -187,8 +426,11 @@ def worst_case(
     learning_rate: float = 0.1,
     seed: int = 0,
     stop_at_violation: bool = False,
+    chunk: int = 512,
     reference=None,
     model=None,
+    out_dir: str | os.PathLike | None = None,
+    resume: bool = False,
     dry_run: bool = False,
 ) -> WorstCase | None:
     """The scenario of ``uncertainty``'s box with the lowest robustness of ``spec`` for
@@ -208,21 +450,32 @@ def worst_case(
         [-1, 1]).
       seed: the sample's and the sensor noise's seed.
       stop_at_violation: stop once a robustness below 0 is found.
+      chunk: runs of the first sample per compiled batch at most (the last padded), and
+        per chunk file.
+      out_dir: if given, the search's folder: ``search.json`` (its spec, with the program
+        fingerprint), ``chunks/chunk_NNNNN.npz`` (the first sample, a checked file per
+        chunk as it finishes, ``heli_jax.chunked``) and ``state.npz`` (the population,
+        Adam's state, the best so far and the history, a checked file written after
+        every step; the previous one kept as ``state.prev.npz``).
+      resume: continue the search held by ``out_dir``: from its last verified state, else
+        its verified chunks; a resumed search ends as an uninterrupted one, bitwise.
       dry_run: make every check of the arguments and return None, simulating nothing (a
         command checks before it writes).
 
     Raises:
       ValueError: a bad argument (named), a budget below the sample and one step, an
-        unknown spec, a box of zero width.
+        unknown spec, a box of zero width, an ``out_dir`` holding another search (or this
+        one, without ``resume``).
     """
     import optax
 
-    from heli_jax.batch import simulate_batch, summary_rollout
+    from heli_jax.batch import simulate_batch
 
     cfg, uncertainty, spec = checked_search(cfg, uncertainty, spec)
     check_int("budget_runs", budget_runs, "must be a positive integer", 1)
     check_int("starts", starts, "must be a positive integer", 1)
     check_int("seed", seed, "must be a non-negative integer", 0)
+    check_int("chunk", chunk, "must be a positive integer", 1)
     check_real("learning_rate", learning_rate, "must be a positive number", lambda v: v > 0)
     sample = max(starts, budget_runs // 4) if sample is None else sample
     check_int("sample", sample, f"must be an integer >= starts={starts}", starts)
@@ -232,49 +485,43 @@ def worst_case(
             f"budget_runs={budget_runs} is below the first sample ({sample} runs) and one "
             f"step of {starts} searches ({step_cost:g} forward-run equivalents)"
         )
-    reference, gains_p, model_p, ref_p, q, box = prepared_box(
-        gains, cfg, uncertainty, reference, model
-    )
+    reference, inputs, box = prepared_box(gains, cfg, uncertainty, reference, model)
     if dry_run:
         return None
-    width = jnp.asarray(box.half_width, cfg.dtype)
-    blocks = math.isqrt(cfg.n_steps) + 1
-
-    def robustness(xi, key):
-        """The spec's robustness of the scenario xi; +inf outside the model's assumptions
-        (``uncertainty.in_assumptions``: as in a Monte Carlo study, such a point is no
-        plant of the model and is not a worst case)."""
-        plant, hyst, x0 = box.scenario(xi)
-        summary = summary_rollout(
-            cfg, gains_p, plant, model_p, hyst, x0, ref_p, key, checkpoint_every=blocks
+    d = len(box.names)
+    programs = box_programs(cfg, uncertainty, spec, masked=True)
+    out = None if out_dir is None else Path(out_dir)
+    job = {}
+    if out is not None:
+        search = {"budget_runs": budget_runs, "starts": starts, "sample": sample, "seed": seed}
+        search |= {"learning_rate": learning_rate, "stop_at_violation": stop_at_violation}
+        job = box_job(
+            programs, cfg, uncertainty, spec, reference, inputs, box, search | {"chunk": chunk}
         )
-        valid = in_assumptions(plant, hyst, cfg.plant_model)
-        value = user_call(spec, "robustness", spec, summary, q, cfg)
-        return jnp.where(valid, value, jnp.inf)
-
-    noisy = cfg.hardware.noisy
-    axes = (0, 0 if noisy else None)
-    forward = jax.jit(jax.vmap(robustness, axes))
-    gradient = jax.jit(jax.vmap(jax.value_and_grad(robustness), axes))
-
-    def keys(n):
-        return scenario_noise_keys(seed, np.arange(n)) if noisy else None
-
-    key = jax.random.key(seed)
-    xi0 = jax.random.uniform(key, (sample, len(box.names)), cfg.dtype, -1.0, 1.0) * width
-    r0 = np.asarray(forward(xi0, keys(sample)))
-    runs = float(sample)
-    finite = np.where(np.isfinite(r0), r0, np.inf)
-    i = int(np.argmin(finite))
-    best_r, best_xi = float(finite[i]), np.asarray(xi0[i])
-    history = [{"step": 0, "runs": runs, "best": best_r}]
-    xi = xi0[np.argsort(finite)[:starts]]
+        started = any((out / "chunks").glob("chunk_*.npz")) or (out / "state.npz").exists()
+        claim_folder(out, _SEARCH.spec_name, job, resume, started, _SEARCH.what)
+    width = jnp.asarray(box.half_width, cfg.dtype)
     opt = optax.adam(learning_rate)
-    state = opt.init(xi)
-    start_keys = keys(starts)
-    step = 0
+    xi = jnp.zeros((starts, d), cfg.dtype)
+    template = _state_arrays(xi, opt.init(xi), 0.0, xi[0], [{"runs": 0.0, "best": 0.0}])
+    treedef = jax.tree.structure(opt.init(xi))
+    state_file = None if out is None else out / "state.npz"
+    saved = _load_search(state_file, job, template) if out is not None and resume else None
+    if saved is None:
+        xi0 = jax.random.uniform(jax.random.key(seed), (sample, d), cfg.dtype, -1.0, 1.0) * width
+        saved = _first_sample(programs, cfg, inputs, xi0, starts, seed, chunk, opt.init, job, out)
+    xi = jnp.asarray(saved["xi"])
+    adam = [jnp.asarray(saved[f"adam_{i}"]) for i in range(treedef.num_leaves)]
+    state = jax.tree.unflatten(treedef, adam)
+    best_r, best_xi = float(saved["best_r"]), np.asarray(saved["best_xi"])
+    history = [
+        {"step": k, "runs": float(r), "best": float(b)}
+        for k, (r, b) in enumerate(zip(saved["history_runs"], saved["history_best"], strict=True))
+    ]
+    runs, step = history[-1]["runs"], len(history) - 1
+    start_keys = scenario_noise_keys(seed, np.arange(starts)) if cfg.hardware.noisy else None
     while runs + step_cost <= budget_runs and not (stop_at_violation and best_r < 0):
-        r, g = gradient(xi, start_keys)
+        (r, _), g = programs.gradient(xi, start_keys, inputs)
         runs += step_cost
         step += 1
         r = np.where(np.isfinite(np.asarray(r)), np.asarray(r), np.inf)
@@ -285,20 +532,23 @@ def worst_case(
         g = jnp.where(jnp.isfinite(g), g, 0.0)
         updates, state = opt.update(g, state, xi)
         xi = jnp.clip(optax.apply_updates(xi, updates), -width, width)
+        if out is not None:
+            current = _state_arrays(xi, state, best_r, best_xi, history)
+            _save_search(state_file, current, job, step)
     plant, hyst, x0 = box.scenario(jnp.asarray(best_xi, cfg.dtype))
     one = jax.tree.map(lambda a: a[None], (plant, hyst, x0))
     replay = simulate_batch(
-        gains_p,
+        inputs.gains,
         cfg,
         plant=one[0],
         hysteresis=one[1],
         x0=one[2],
         reference=reference,
         model=model,
-        noise_key=keys(1),
+        noise_key=scenario_noise_keys(seed, np.arange(1)) if cfg.hardware.noisy else None,
     )
     summary = jax.tree.map(lambda a: a[0], replay)
-    replayed = float(user_call(spec, "robustness", spec, summary, q, cfg))
+    replayed = float(user_call(spec, "robustness", spec, summary, inputs.q, cfg))
     scenario = Scenarios(index=-1, plant=plant, hysteresis=hyst, x0=x0, in_assumptions=True)
     tight = [
         n for n, v, w in zip(box.names, best_xi, box.half_width, strict=True) if abs(v) >= 0.99 * w

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import heli_jax as hj
+from heli_jax.compilation_cache import Compilations
 from heli_jax.sensitivity import dgsm_indices, sensitivity, sobol_indices
 from heli_jax.worst_case import scenario_box
 
@@ -90,6 +91,18 @@ def test_the_loop_indices_are_those_of_the_robustness_simulate_batch_gives():
     summary = hj.simulate_batch(hj.Gains(), cfg, plant=plants, hysteresis=hysts, x0=x0s)
     margins = np.min(1 - np.asarray(summary.max_abs_z1) / q, axis=1)
     np.testing.assert_allclose(result.sobol.values[:5], margins, rtol=1e-12)
+
+
+def test_a_second_study_compiles_nothing_and_gives_the_same_indices():
+    """The programs of ``worst_case.box_programs``, built once per static configuration;
+    the bootstrap seeded (seed 0 too), so the intervals repeat."""
+    cfg = hj.SimConfig(t_final=0.05)  # heli-jax sensitivity --t-final 0.05's loop
+    one = sensitivity(None, cfg, n=2, n_gradient=2)
+    with Compilations() as second:
+        two = sensitivity(None, cfg, n=2, n_gradient=2)
+    assert second.lowered == 0 and second.compiled == 0
+    for a, b in zip(one.sobol + one.dgsm, two.sobol + two.dgsm, strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.parametrize(

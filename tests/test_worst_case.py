@@ -14,10 +14,17 @@ import pytest
 
 import heli_jax as hj
 from heli_jax.batch import summary_rollout
+from heli_jax.compilation_cache import Compilations
 from heli_jax.hysteresis import HysteresisParams
 from heli_jax.rollout import prepare_inputs
 from heli_jax.specs import SPECS, Spec
-from heli_jax.worst_case import REVERSE_COST, scenario_box, worst_case
+from heli_jax.worst_case import (
+    _PROGRAMS,
+    REVERSE_COST,
+    box_programs,
+    scenario_box,
+    worst_case,
+)
 
 Q = np.asarray(hj.Gains().q)
 SAT = hj.SimConfig(t_final=2.0, u_max=24.0)
@@ -119,6 +126,26 @@ def test_the_search_spends_its_budget_and_stops_at_a_violation():
     steps = len(found.history) - 1
     assert steps == 2 and found.runs == 64 + steps * 4 * REVERSE_COST
     assert found.robustness >= 0 or found.history[-1]["best"] < 0
+
+
+def test_a_second_search_compiles_nothing_and_other_gains_share_its_programs():
+    """The robustness programs are built once per static configuration (``box_programs``):
+    a second search compiles nothing, nor does one of other gains (arguments of the
+    programs), which finds its own worst case; the unmasked programs of ``sensitivity``
+    are another entry of the same builder."""
+    cfg, kwargs = hj.SimConfig(t_final=0.05), {"budget_runs": 40, "starts": 2, "sample": 8}
+    _PROGRAMS.clear()
+    with Compilations() as first:
+        one = worst_case(None, cfg, **kwargs)
+    with Compilations() as second:
+        two = worst_case(None, cfg, **kwargs)
+        other = worst_case(hj.Gains(k=(30.0, 30.0)), cfg, **kwargs)
+    assert first.lowered > 0
+    assert second.lowered == 0 and second.compiled == 0
+    assert one.history == two.history and other.history != one.history
+    masked = box_programs(cfg, hj.Uncertainty(), SPECS["bound"], masked=True)
+    assert masked is box_programs(cfg, hj.Uncertainty(), SPECS["bound"], masked=True)
+    assert masked is not box_programs(cfg, hj.Uncertainty(), SPECS["bound"], masked=False)
 
 
 @pytest.mark.parametrize(
