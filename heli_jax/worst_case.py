@@ -503,8 +503,9 @@ def worst_case(
     width = jnp.asarray(box.half_width, cfg.dtype)
     opt = optax.adam(learning_rate)
     xi = jnp.zeros((starts, d), cfg.dtype)
-    template = _state_arrays(xi, opt.init(xi), 0.0, xi[0], [{"runs": 0.0, "best": 0.0}])
-    treedef = jax.tree.structure(opt.init(xi))
+    fresh = opt.init(xi)
+    template = _state_arrays(xi, fresh, 0.0, xi[0], [{"runs": 0.0, "best": 0.0}])
+    treedef = jax.tree.structure(fresh)
     state_file = None if out is None else out / "state.npz"
     saved = _load_search(state_file, job, template) if out is not None and resume else None
     if saved is None:
