@@ -55,9 +55,7 @@ def main(argv=None) -> int:
 
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
-        np.savez(
-            args.out / "trajectory.npz", **{k: np.asarray(v) for k, v in traj._asdict().items()}
-        )
+        np.savez(args.out / "trajectory.npz", **traj.arrays())
         (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
         print(f"wrote {args.out}")
     return 0

@@ -29,7 +29,13 @@ from heli_jax.controller import ControllerState, Gains, adaptive_nn  # noqa: E40
 from heli_jax.controllers import CONTROLLERS, default_gains, resolve_controller  # noqa: E402
 from heli_jax.gains_io import load_gains, save_gains  # noqa: E402
 from heli_jax.hardware import Hardware, quantise  # noqa: E402
-from heli_jax.hysteresis import HysteresisParams, hysteresis_response, hysteresis_step  # noqa: E402
+from heli_jax.hysteresis import (  # noqa: E402
+    ACTUATORS,
+    BACKLASH,
+    HysteresisParams,
+    hysteresis_response,
+    hysteresis_step,
+)
 from heli_jax.lyapunov import FTLE, Scales, lyapunov, lyapunov_batch  # noqa: E402
 from heli_jax.montecarlo import MonteCarloResult, load_study, monte_carlo  # noqa: E402
 from heli_jax.objective import CostWeights  # noqa: E402
@@ -42,9 +48,16 @@ from heli_jax.plant import (  # noqa: E402
     input_matrix,
     plant_rhs,
 )
-from heli_jax.protocols import Controller, Plant  # noqa: E402
+from heli_jax.protocols import Actuator, Controller, Plant  # noqa: E402
 from heli_jax.rbf import rbf_activation, rbf_centres, rbf_sq_distance  # noqa: E402
-from heli_jax.reference import SetpointReference, SineReference  # noqa: E402
+from heli_jax.reference import (  # noqa: E402
+    REFERENCES,
+    SETPOINT,
+    SINE,
+    Reference,
+    SetpointReference,
+    SineReference,
+)
 from heli_jax.robustness import robustness_study  # noqa: E402
 from heli_jax.rollout import STATUS, Trajectory, simulate  # noqa: E402
 from heli_jax.sensitivity import Sensitivity, sensitivity  # noqa: E402
@@ -66,6 +79,13 @@ from heli_jax.worst_case import WorstCase, load_scenario, save_scenario, worst_c
 __version__ = "0.1.0"
 
 __all__ = [
+    "Actuator",
+    "ACTUATORS",
+    "BACKLASH",
+    "Reference",
+    "REFERENCES",
+    "SINE",
+    "SETPOINT",
     "worst_case",
     "WorstCase",
     "load_scenario",

@@ -10,6 +10,8 @@ import math
 import numbers
 from collections.abc import Callable
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["show_value", "is_finite_real", "check_real", "check_int", "check_bool"]
@@ -97,3 +99,77 @@ def check_bool(field: str, value) -> bool:
     if isinstance(value, (bool, np.bool_)):
         return bool(value)
     raise ValueError(f"{field}={show_value(value)} must be true or false (a bool)")
+
+
+def _is_traced(leaf) -> bool:
+    return isinstance(leaf, jax.core.Tracer)
+
+
+_NUMERIC_KINDS = "iuf"  # signed and unsigned integers, floats: not bool, complex, str, object
+
+
+def numeric_leaf(label: str, leaf):
+    """``leaf`` as an array (NumPy, or a JAX array or tracer as given) if it is numeric.
+
+    Numeric: a real number (``check_real``'s kind, not a bool), an integer or floating
+    NumPy/JAX array, or a (nested) list or tuple of real numbers (or of tracers, e.g.
+    under ``jax.grad``) of one shape. Values are not checked (see ``check_pytree``).
+
+    Raises:
+      ValueError: ``"{label}={leaf!r} must be a number ..."`` for anything else.
+    """
+    if _is_traced(leaf):
+        return leaf
+    problem = f"{label}={show_value(leaf)} must be a number or an array of numbers"
+    if isinstance(leaf, (tuple, list)):
+        entries = _entries(leaf)
+        if entries is None:
+            raise ValueError(problem)
+        if any(_is_traced(v) for v in entries):  # e.g. a tuple of tracers under jax.grad
+            try:
+                return jnp.asarray(leaf)
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"{problem} of one shape ({err})") from None
+        for v in entries:
+            if not _is_real(v) and not (
+                isinstance(v, (np.ndarray, jax.Array))
+                and np.ndim(v) == 0
+                and np.dtype(v.dtype).kind in _NUMERIC_KINDS
+            ):
+                raise ValueError(problem)
+        try:
+            return np.asarray(leaf, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{problem} of one shape") from None
+        except OverflowError:
+            raise ValueError(f"{label}={show_value(leaf)} must be finite") from None
+    if isinstance(leaf, (bool, np.bool_)):
+        raise ValueError(problem)
+    if _is_real(leaf):
+        try:
+            return np.asarray(float(leaf))
+        except OverflowError:
+            raise ValueError(f"{label}={show_value(leaf)} must be finite") from None
+    try:
+        array = np.asarray(leaf)
+    except Exception:  # noqa: BLE001 - e.g. a PRNG key array, an object without __array__
+        raise ValueError(problem) from None
+    if array.dtype.kind not in _NUMERIC_KINDS:
+        raise ValueError(problem)
+    return leaf
+
+
+def _entries(value, depth: int = 0):
+    """The scalars of a nested list/tuple (None when nested too deeply: not numeric)."""
+    if depth > 32:
+        return None
+    out = []
+    for v in value:
+        if isinstance(v, (tuple, list)):
+            inner = _entries(v, depth + 1)
+            if inner is None:
+                return None
+            out += inner
+        else:
+            out.append(v)
+    return out

@@ -21,6 +21,7 @@ import numpy as np
 
 from heli_jax.config import PRESETS, SimConfig, preset
 from heli_jax.controllers import CONTROLLERS, default_gains
+from heli_jax.pytrees import get, paths, replace
 from heli_jax.scripting import ArgumentParser, path_arg, run
 
 __all__ = ["main"]
@@ -44,29 +45,30 @@ def _floats(text: str) -> tuple[float, ...]:
 
 def parse_gains(items: list[str], controller: str = "proposed", base=None):
     """``["k=40,40", "b1=0.2"]`` -> ``base`` (default: the default gains of ``controller``)
-    with those fields replaced (a matrix field such as the LQR's ``K`` takes its entries
-    row by row)."""
+    with those fields (leaf paths) replaced (a matrix field such as the LQR's ``K`` takes
+    its entries row by row)."""
     gains = default_gains(controller) if base is None else base
+    fields = paths(gains)
     updates = {}
     for item in items:
         name, sep, value = item.partition("=")
         if not sep:
             raise ValueError(f"--gain {item!r} must look like NAME=VALUE[,VALUE]")
-        if name not in gains._fields:
+        if name not in fields:
             raise ValueError(
                 f"unknown gain {name!r} for controller {controller!r}; "
-                f"choose from {', '.join(gains._fields)}"
+                f"choose from {', '.join(fields)}"
             )
         try:
             values = _floats(value)
         except argparse.ArgumentTypeError as err:
             raise ValueError(f"--gain {name}={value!r}: {err}") from None
-        shape = np.shape(getattr(gains, name))
+        shape = np.shape(get(gains, name))
         if len(shape) == 2 and len(values) == np.prod(shape):
             updates[name] = np.reshape(values, shape)
         else:
             updates[name] = values[0] if len(values) == 1 else values
-    return gains._replace(**updates)
+    return replace(gains, updates)
 
 
 def _gains(args):
@@ -99,6 +101,10 @@ _CONTROLLER_HELP = (
 _PLANT_HELP = (
     "the true plant: aero (default, the Quanser AERO) or package.module:attribute naming a "
     "heli_jax.Plant (importable from the working directory)"
+)
+_ACTUATOR_HELP = (
+    "the actuators: backlash (default, the paper's hysteresis) or package.module:attribute "
+    "naming a heli_jax.Actuator"
 )
 
 
@@ -140,6 +146,7 @@ def _parser() -> argparse.ArgumentParser:
         common(p)
         p.add_argument("--controller", default=None, help=_CONTROLLER_HELP)
         p.add_argument("--plant", default="aero", help=_PLANT_HELP)
+        p.add_argument("--actuator", default="backlash", help=_ACTUATOR_HELP)
         p.add_argument(
             "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
         )
@@ -174,13 +181,19 @@ def _parser() -> argparse.ArgumentParser:
     common(sim)
     sim.add_argument("--controller", default=None, help=_CONTROLLER_HELP)
     sim.add_argument("--plant", default="aero", help=_PLANT_HELP)
+    sim.add_argument("--actuator", default="backlash", help=_ACTUATOR_HELP)
     sim.add_argument(
         "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
     )
     sim.add_argument(
         "--substeps", type=int, default=None, help="RK4 steps per control period (preset's)"
     )
-    sim.add_argument("--reference", default="sine", choices=["sine", "setpoint"])
+    sim.add_argument(
+        "--reference",
+        default="sine",
+        help="sine (default, Section IV), setpoint (--target, --t-rise) or "
+        "package.module:attribute naming a heli_jax.Reference",
+    )
     sim.add_argument(
         "--target",
         type=_floats,
@@ -200,6 +213,7 @@ def _parser() -> argparse.ArgumentParser:
     mc.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
     mc.add_argument("--controller", default=None, help=_CONTROLLER_HELP)
     mc.add_argument("--plant", default="aero", help=_PLANT_HELP)
+    mc.add_argument("--actuator", default="backlash", help=_ACTUATOR_HELP)
     mc.add_argument(
         "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
     )
@@ -316,6 +330,7 @@ def _sim_config(args) -> SimConfig:
         t_final=args.t_final,
         controller=_controller(args),
         plant_model=args.plant,
+        actuator=args.actuator,
         dtype=args.dtype,
         **overrides,
     )
@@ -387,16 +402,15 @@ def _run_simulate(args) -> None:
     from heli_jax.outputs import atomic_write_text, claim_output, save_npz, write_metadata
     from heli_jax.plotting import plot_case, save_figure
     from heli_jax.progress import announce_run
-    from heli_jax.reference import SetpointReference, SineReference
+    from heli_jax.protocols import load_object
+    from heli_jax.reference import REFERENCES, Reference, SetpointReference
     from heli_jax.rollout import check_loop, output_bound, prepare_inputs, simulate
 
     gains = _gains(args)
     cfg = _sim_config(args)
-    reference = (
-        SineReference()
-        if args.reference == "sine"
-        else SetpointReference(target=args.target, t_rise=args.t_rise)
-    )
+    reference = load_object(args.reference, Reference, REFERENCES, "--reference")
+    if args.reference == "setpoint":
+        reference = reference.replace(SetpointReference(target=args.target, t_rise=args.t_rise))
     prepare_inputs(gains, cfg, None, None, None, args.x0, reference)  # validate before writing
     check_loop(gains, cfg, x0=args.x0, reference=reference)  # and the user's code
     config = {"sim_config": cfg, "gains": gains, "reference": reference, "x0": args.x0}

@@ -13,13 +13,14 @@ import dataclasses
 from collections.abc import Callable, Mapping
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from heli_jax.checks import _is_real, check_bool, check_int, check_real, show_value
+from heli_jax.checks import check_bool, check_int, check_real, numeric_leaf, show_value
 from heli_jax.hardware import AERO_ENCODER_COUNTS, Hardware
+from heli_jax.hysteresis import BACKLASH, resolve_actuator
 from heli_jax.plant import AERO, resolve_plant
-from heli_jax.protocols import Controller, Plant
+from heli_jax.protocols import Actuator, Controller, Plant
+from heli_jax.pytrees import named_leaves
 
 __all__ = [
     "SimConfig",
@@ -66,6 +67,10 @@ class SimConfig:
       plant_model: the true plant's model, a ``heli_jax.Plant`` or the name of one
         (``"aero"``, the default ``heli_jax.AERO``, or ``"package.module:attribute"``);
         stored as the object. Its parameters are the ``plant=`` argument of ``simulate``.
+      actuator: the actuators between command and plant, a ``heli_jax.Actuator`` or the
+        name of one (``"backlash"``, the default ``heli_jax.BACKLASH``: the paper's
+        hysteresis (8), or ``"package.module:attribute"``); stored as the object. Its
+        parameters are the ``hysteresis=`` argument of ``simulate``.
       u_max: symmetric voltage limit (V) applied to the command before the
         actuator hysteresis, or ``None`` for none (the paper's Section IV);
         Section V's hardware limit is 24 V.
@@ -87,6 +92,7 @@ class SimConfig:
     plant_dt: float | None = None
     hardware: Hardware = Hardware()
     plant_model: Plant | str = AERO
+    actuator: Actuator | str = BACKLASH
 
     def __post_init__(self):
         from heli_jax.controllers import resolve_controller
@@ -111,6 +117,7 @@ class SimConfig:
         )
         object.__setattr__(self, "controller", resolve_controller(self.controller))
         object.__setattr__(self, "plant_model", resolve_plant(self.plant_model))
+        object.__setattr__(self, "actuator", resolve_actuator(self.actuator))
         if self.u_max is not None:
             check_real(
                 "u_max", self.u_max, "must be None or a positive number (V)", lambda v: v > 0
@@ -229,27 +236,27 @@ def check_pytree(
     batch_shape: tuple[int, ...] = (),
     dtype=None,
 ) -> None:
-    """Check the fields of a parameter NamedTuple; raise ``ValueError`` naming the first bad one.
+    """Check the leaves of a parameter pytree; raise ``ValueError`` naming the first bad one.
 
-    Each field must be numeric (``numeric_leaf``: a number, an array or a nested list of
-    real numbers; not a bool, a string, None, a dict...), have an allowed shape, be finite
+    The tree is any pytree (a NamedTuple, nested ones, a dict...; ``heli_jax.pytrees``),
+    its leaves named by path (``"Jp"``, ``"base.Jp"``). Each leaf must be numeric
+    (``numeric_leaf``: a number, an array or a nested list of real numbers; not a bool, a
+    string, None...), have an allowed shape, be finite
     (in ``dtype`` when given: 1e39 is not a float32) and satisfy its rule.
 
     Args:
       name: name of the argument, used in messages (``"gains"``, ``"plant"``...).
-      tree: the NamedTuple.
-      shapes: field -> allowed shapes (without the batch axes); a field not listed must
+      tree: the pytree.
+      shapes: leaf path -> allowed shapes (without the batch axes); a field not listed must
         be a scalar, or, with ``shapes=None``, may have any shape (after the batch axes).
-      rules: field -> ``(predicate on a NumPy array, message)``; run on concrete
+      rules: leaf path -> ``(predicate on a NumPy array, message)``; run on concrete
         (non-traced) leaves only, after the finiteness check.
       batch_shape: leading batch axes every field must carry.
       dtype: the precision the values will be cast to (``None``: float64).
     """
-    if not hasattr(tree, "_fields"):
-        raise ValueError(f"{name} must be a NamedTuple, got {type(tree).__name__}")
     limit = np.finfo(np.float64 if dtype is None else np.dtype(dtype)).max
-    for field, leaf in zip(tree._fields, tree, strict=True):
-        label = f"{name}.{field}"
+    for field, leaf in named_leaves(tree):
+        label = f"{name}.{field}" if field else name
         leaf = numeric_leaf(label, leaf)
         shape = tuple(np.shape(leaf))
         if shapes is None:
@@ -271,76 +278,6 @@ def check_pytree(
             ok = predicate(value)
             if not np.all(ok):
                 raise ValueError(f"{_show(label, value, ok)} {message}")
-
-
-_NUMERIC_KINDS = "iuf"  # signed and unsigned integers, floats: not bool, complex, str, object
-
-
-def numeric_leaf(label: str, leaf):
-    """``leaf`` as an array (NumPy, or a JAX array or tracer as given) if it is numeric.
-
-    Numeric: a real number (``check_real``'s kind, not a bool), an integer or floating
-    NumPy/JAX array, or a (nested) list or tuple of real numbers (or of tracers, e.g.
-    under ``jax.grad``) of one shape. Values are not checked (see ``check_pytree``).
-
-    Raises:
-      ValueError: ``"{label}={leaf!r} must be a number ..."`` for anything else.
-    """
-    if _is_traced(leaf):
-        return leaf
-    problem = f"{label}={show_value(leaf)} must be a number or an array of numbers"
-    if isinstance(leaf, (tuple, list)):
-        entries = _entries(leaf)
-        if entries is None:
-            raise ValueError(problem)
-        if any(_is_traced(v) for v in entries):  # e.g. a tuple of tracers under jax.grad
-            try:
-                return jnp.asarray(leaf)
-            except (TypeError, ValueError) as err:
-                raise ValueError(f"{problem} of one shape ({err})") from None
-        for v in entries:
-            if not _is_real(v) and not (
-                isinstance(v, (np.ndarray, jax.Array))
-                and np.ndim(v) == 0
-                and np.dtype(v.dtype).kind in _NUMERIC_KINDS
-            ):
-                raise ValueError(problem)
-        try:
-            return np.asarray(leaf, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"{problem} of one shape") from None
-        except OverflowError:
-            raise ValueError(f"{label}={show_value(leaf)} must be finite") from None
-    if isinstance(leaf, (bool, np.bool_)):
-        raise ValueError(problem)
-    if _is_real(leaf):
-        try:
-            return np.asarray(float(leaf))
-        except OverflowError:
-            raise ValueError(f"{label}={show_value(leaf)} must be finite") from None
-    try:
-        array = np.asarray(leaf)
-    except Exception:  # noqa: BLE001 - e.g. a PRNG key array, an object without __array__
-        raise ValueError(problem) from None
-    if array.dtype.kind not in _NUMERIC_KINDS:
-        raise ValueError(problem)
-    return leaf
-
-
-def _entries(value, depth: int = 0):
-    """The scalars of a nested list/tuple (None when nested too deeply: not numeric)."""
-    if depth > 32:
-        return None
-    out = []
-    for v in value:
-        if isinstance(v, (tuple, list)):
-            inner = _entries(v, depth + 1)
-            if inner is None:
-                return None
-            out += inner
-        else:
-            out.append(v)
-    return out
 
 
 def _show(label: str, value: np.ndarray, ok: np.ndarray) -> str:

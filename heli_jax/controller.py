@@ -519,7 +519,11 @@ def adaptive_nn(
         return u, state_next, {"z2": aux.z2, "checked": checked}
 
     def records(state):
-        return _norm(state.W_hat), state.varpi_hat, state.omega_hat
+        return {
+            "W_hat_norm": _norm(state.W_hat),
+            "varpi_hat": state.varpi_hat,
+            "omega_hat": state.omega_hat,
+        }
 
     default = (n_nodes, centre_range, knots) == (64, 1.0, SCHEDULE_KNOTS)
     suffix = ""

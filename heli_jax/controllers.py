@@ -14,7 +14,7 @@ import importlib
 
 from heli_jax.baselines import LQR, PD, SMC
 from heli_jax.controller import adaptive_nn
-from heli_jax.protocols import Controller, load_object
+from heli_jax.protocols import Actuator, Controller, load_object
 
 __all__ = ["CONTROLLERS", "PAPER_CONTROLLERS", "resolve_controller", "default_gains", "spec_of"]
 
@@ -41,17 +41,21 @@ def resolve_controller(spec, field: str = "controller") -> Controller:
 
 
 def spec_of(obj) -> str:
-    """How to name a ``Controller`` (or ``Plant``) in a file: its built-in name, else
-    ``module:attribute`` when it is a module-level attribute of an importable module (the
-    module of one of its functions), else its ``name``."""
+    """How to name a ``Controller`` (or ``Plant``, ``Actuator``) in a file: its built-in
+    name, else ``module:attribute`` when it is a module-level attribute of an importable
+    module (the module of one of its functions), else its ``name``."""
+    from heli_jax.hysteresis import ACTUATORS
     from heli_jax.plant import PLANTS
 
-    for name, builtin in (*CONTROLLERS.items(), *PLANTS.items()):
+    for name, builtin in (*CONTROLLERS.items(), *PLANTS.items(), *ACTUATORS.items()):
         if builtin is obj:
             return name
-    functions = (
-        (obj.law, obj.init, obj.default_gains) if isinstance(obj, Controller) else (obj.rhs,)
-    )
+    if isinstance(obj, Controller):
+        functions = (obj.law, obj.init, obj.default_gains)
+    elif isinstance(obj, Actuator):
+        functions = (obj.step, obj.init)
+    else:
+        functions = (obj.rhs,)
     for module in dict.fromkeys(getattr(f, "__module__", None) for f in functions):
         if not module:
             continue

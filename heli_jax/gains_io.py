@@ -12,7 +12,9 @@ Format (``tuning/results/robust_gains.json`` is one)::
 Fields missing from ``"gains"`` take the controller's defaults; an unknown field, a
 non-numeric value, a value of the wrong shape or one outside the controller's rules is
 an error that names it. A file without ``"controller"`` (written before controllers were
-objects) holds the paper's ``Gains``.
+objects) holds the paper's ``Gains``. Gains that nest (any pytree, ``heli_jax.pytrees``)
+are written by leaf path (``"outer.Kp"``). A controller without ``default_gains`` reads
+its gains as a dict, leaf path -> array, every leaf given (``"type": "dict"``).
 """
 
 from __future__ import annotations
@@ -26,13 +28,14 @@ import numpy as np
 from heli_jax.config import check_pytree, check_real, show_value
 from heli_jax.controllers import resolve_controller, spec_of
 from heli_jax.outputs import atomic_write_text, to_jsonable
+from heli_jax.pytrees import get, named_leaves, paths, replace
 
 __all__ = ["save_gains", "load_gains", "gains_from_dict", "gains_to_dict", "file_controller"]
 
 
 def gains_to_dict(gains) -> dict:
-    """``{field: number or nested list}`` of a gains NamedTuple (plain JSON)."""
-    return {f: to_jsonable(np.asarray(v, float)) for f, v in zip(gains._fields, gains, strict=True)}
+    """``{leaf path: number or nested list}`` of a gains pytree (plain JSON)."""
+    return {f: to_jsonable(np.asarray(v, float)) for f, v in named_leaves(gains)}
 
 
 def save_gains(
@@ -97,17 +100,23 @@ def _numbers(value) -> bool:
 def gains_from_dict(values: dict, source: str = "gains", controller="proposed"):
     """The gains of ``controller`` from a mapping of field -> number or (nested) list.
 
-    Fields not given keep the controller's defaults. Each value must have the shape of
-    the default (or, for a per-axis field, be one number for both axes).
+    Fields (leaf paths) not given keep the controller's defaults. Each value must have the
+    shape of the default (or, for a per-axis field, be one number for both axes). A
+    controller without defaults gets a dict of the values given (``Controller.shapes``
+    and ``rules`` checked).
 
     Raises:
       ValueError: naming ``source`` and the offending field.
     """
     obj = resolve_controller(controller)
-    defaults = obj.defaults(f"{source}")
-    fields = defaults._fields
     if not isinstance(values, dict):
         raise ValueError(f"{source} must be a mapping of gain names to values")
+    if obj.default_gains is None:
+        defaults = None
+        fields = tuple(values) if obj.shapes is None else tuple(obj.shapes)
+    else:
+        defaults = obj.defaults(f"{source}")
+        fields = paths(defaults)
     unknown = sorted((k for k in values if k not in fields), key=repr)
     if unknown:
         raise ValueError(
@@ -127,18 +136,26 @@ def gains_from_dict(values: dict, source: str = "gains", controller="proposed"):
             raise ValueError(
                 f"{source}: {name}={show_value(value)} must be a number or a list of one shape"
             ) from None
-        allowed = (
-            {np.shape(getattr(defaults, name)), ()}
-            if shapes is None
-            else set(shapes.get(name, ((),)))
-        )
+        if shapes is not None:
+            allowed = set(shapes.get(name, ((),)))
+        else:
+            allowed = {array.shape if defaults is None else np.shape(get(defaults, name)), ()}
         if array.shape not in allowed:
             raise ValueError(
                 f"{source}: {name}={value!r} has shape {array.shape}; expected one of "
                 f"{sorted(allowed)}"
             )
         updates[name] = array
-    gains = defaults._replace(**updates)
+    if defaults is None:
+        missing = [f for f in fields if f not in updates]
+        if missing:
+            raise ValueError(
+                f"{source}: gain {missing[0]!r} of controller {obj.name!r} is missing (a "
+                "controller without default_gains takes every gain from the file)"
+            )
+        gains = updates
+    else:
+        gains = replace(defaults, updates)
     check_pytree(source, gains, shapes, obj.rules)
     return gains
 
@@ -195,7 +212,7 @@ def load_gains(path: str | os.PathLike, controller=None):
         When given, it must be the one the file names (when it names one).
 
     Returns:
-      The controller's gains NamedTuple.
+      The controller's gains (of its ``default_gains`` type, else a dict).
 
     Raises:
       ValueError: a missing or unreadable file, malformed JSON, an unknown or other
@@ -209,7 +226,7 @@ def load_gains(path: str | os.PathLike, controller=None):
     wanted = None if controller is None else resolve_controller(controller)
     if wanted is not None and wanted is not obj:
         raise ValueError(f"{where} holds gains of controller {named!r}, not of {wanted.name!r}")
-    kind = obj.defaults(where).__class__.__name__
+    kind = "dict" if obj.default_gains is None else obj.defaults(where).__class__.__name__
     if doc.get("type", kind) != kind:
         raise ValueError(
             f'{where}: "type" is {doc.get("type")!r}; controller {named!r} takes {kind}'

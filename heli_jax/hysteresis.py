@@ -15,6 +15,9 @@ same whatever ``dt`` is, and the map is continuous in ``u+`` (it reduces to
 
 The hysteresis output is called ``u_act`` (actuator output) in code; the paper's
 ``Phi`` would otherwise clash with the yaw angle ``phi``.
+
+``BACKLASH`` is this model as the loop's ``heli_jax.Actuator`` (the default
+``SimConfig.actuator``): its state is the previous output and command ``(Phi-, u-)``.
 """
 
 from __future__ import annotations
@@ -23,9 +26,20 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.typing import ArrayLike
 
-__all__ = ["HysteresisParams", "HYSTERESIS_RULES", "hysteresis_step", "hysteresis_response"]
+from heli_jax.protocols import Actuator, load_object
+
+__all__ = [
+    "HysteresisParams",
+    "HYSTERESIS_RULES",
+    "hysteresis_step",
+    "hysteresis_response",
+    "BACKLASH",
+    "ACTUATORS",
+    "resolve_actuator",
+]
 
 
 class HysteresisParams(NamedTuple):
@@ -93,3 +107,58 @@ def hysteresis_response(u, hysteresis: HysteresisParams = HysteresisParams(), u_
 
     _, tail = jax.lax.scan(step, u_act0, (u[:-1], u[1:]))
     return jnp.concatenate([u_act0[None], tail])
+
+
+def check_slopes(hysteresis: HysteresisParams) -> None:
+    """Eq. (8)'s ``p_d > k_v`` on concrete parameters.
+
+    Raises:
+      ValueError: naming both fields.
+    """
+    p_d, k_v = np.asarray(hysteresis.p_d, float), np.asarray(hysteresis.k_v, float)
+    if not np.all(p_d > k_v):
+        raise ValueError(
+            f"hysteresis.p_d={p_d.tolist()} must exceed hysteresis.k_v={k_v.tolist()} (eq. 8)"
+        )
+
+
+def _backlash_init(hysteresis: HysteresisParams, dtype):
+    zeros = jnp.zeros(2, dtype)
+    return zeros, zeros  # (Phi-, u-): at rest before the first command
+
+
+def _backlash_step(state, u, hysteresis: HysteresisParams, dt):
+    u_act_prev, u_prev = state
+    u_act = hysteresis_step(u_act_prev, u_prev, u, hysteresis)
+    return u_act, (u_act, u)
+
+
+def _backlash_assumptions(h: HysteresisParams):
+    """``k_l > 0``, ``p_d > 0`` and eq. (8)'s ``p_d > k_v`` on both channels."""
+    return jnp.all(h.k_l > 0) & jnp.all(h.p_d > h.k_v) & jnp.all(h.p_d > 0)
+
+
+BACKLASH = Actuator(
+    name="backlash",
+    init=_backlash_init,
+    step=_backlash_step,
+    params=HysteresisParams(),
+    rules=HYSTERESIS_RULES,
+    check=check_slopes,
+    assumptions=_backlash_assumptions,
+)
+"""The backlash-like hysteresis of eq. (8), exact under the zero-order hold: the default
+``SimConfig.actuator``, Section IV's parameters."""
+
+ACTUATORS = {"backlash": BACKLASH}
+"""The built-in actuators by name."""
+
+
+def resolve_actuator(spec, field: str = "actuator") -> Actuator:
+    """The ``Actuator`` that ``spec`` names: an ``Actuator``, a built-in name
+    (``ACTUATORS``) or ``"package.module:attribute"``.
+
+    Raises:
+      ValueError: naming ``field`` and ``spec``.
+    """
+    return load_object(spec, Actuator, ACTUATORS, field)

@@ -12,11 +12,13 @@ tangent (``tangent_seed``) aligns with the most expanding direction within a few
 ``1 / (lambda_1 - lambda_2)``.
 
 Tangent coordinates. The tangent has one component per element of every floating-point
-leaf of ``rollout.LoopState``: the plant state ``x``, the actuator output ``u_act``, the
-previous command ``u``, the controller's state (the paper's ``W_hat``, ``varpi_hat``,
-``omega_hat``; the LQR's integral ``xi``) and the hardware states (the pending delayed
-command, the velocity filter's previous angles and rate estimate). Left out: the integer
-``status`` and the failure time ``t_fail``, bookkeeping that no period's dynamics read
+leaf of ``rollout.LoopState``: the plant state ``x``, the actuator's state ``act`` (the
+backlash's output ``u_act`` and previous command ``u``), the controller's state (the
+paper's ``W_hat``, ``varpi_hat``, ``omega_hat``; the LQR's integral ``xi``) and the
+hardware states (the pending delayed command, the velocity filter's previous angles and
+rate estimate). Left out: the records ``LoopState.u_act`` and ``u`` (copies of what the
+actuator's state holds, read only by the record), the integer ``status`` and the failure
+time ``t_fail``, bookkeeping that no period's dynamics read
 (``t_fail`` is piecewise constant, and a select carries its tangent unchanged: it would be
 a spurious neutral direction). Integer leaves of a user controller's state are left out too.
 
@@ -176,7 +178,8 @@ class Scales(NamedTuple):
     rate: ArrayLike = 1.0
     """Rates: plant ``x[2:4]``, the filtered rate estimate (rad/s), () or (2,)."""
     voltage: ArrayLike = 24.0
-    """Actuator output, previous and pending commands (V), () or (2,): the AERO's limit."""
+    """The actuator's state (the backlash's output and previous command) and the pending
+    command (V), () or (2,): the AERO's limit."""
     other: ArrayLike = 1.0
     """Everything else, (): the controller's state, plant states beyond ``x[:4]``."""
 
@@ -186,8 +189,9 @@ DEFAULT_SCALES = Scales()
 
 
 def _dynamic(state: LoopState) -> LoopState:
-    """The carry without its bookkeeping (``status``, ``t_fail``)."""
-    return state._replace(status=None, t_fail=None)
+    """The carry without its bookkeeping (``status``, ``t_fail``) and records (``u_act``,
+    ``u``: the actuator's memory is its state ``act``)."""
+    return state._replace(status=None, t_fail=None, u_act=None, u=None)
 
 
 def _is_float(leaf) -> bool:
@@ -205,7 +209,7 @@ def with_carry_floats(state: LoopState, floats) -> LoopState:
     leaves, treedef = jax.tree.flatten(_dynamic(state))
     new = iter(floats)
     dynamic = jax.tree.unflatten(treedef, [next(new) if _is_float(a) else a for a in leaves])
-    return dynamic._replace(status=state.status, t_fail=state.t_fail)
+    return dynamic._replace(status=state.status, t_fail=state.t_fail, u_act=state.u_act, u=state.u)
 
 
 def carry_scales(state: LoopState, scales: Scales) -> list:
@@ -221,8 +225,7 @@ def carry_scales(state: LoopState, scales: Scales) -> list:
         x=jnp.concatenate(
             [like(x[:2], scales.angle), like(x[2:4], scales.rate), like(x[4:], scales.other)]
         ),
-        u_act=like(state.u_act, scales.voltage),
-        u=like(state.u, scales.voltage),
+        act=jax.tree.map(lambda a: like(a, scales.voltage), state.act),
         ctrl=jax.tree.map(lambda a: like(a, scales.other), state.ctrl),
         hw=HardwareState(
             pending=None if pending is None else like(pending, scales.voltage),

@@ -23,7 +23,6 @@ the folder and, for each chunk, loads its verified file or computes it with
 
 from __future__ import annotations
 
-import collections
 import functools
 import os
 import zipfile
@@ -43,6 +42,7 @@ from heli_jax.fingerprint import program_fingerprint
 from heli_jax.hysteresis import HysteresisParams
 from heli_jax.outputs import atomic_write_text, save_npz, to_jsonable, write_metadata
 from heli_jax.plant import PLANT_RULES, PlantParams, nominal_plant
+from heli_jax.pytrees import map_named, named_leaves
 from heli_jax.reference import SineReference
 from heli_jax.rollout import output_bound, prepare_inputs
 from heli_jax.uncertainty import Scenarios, Uncertainty, sample_scenarios, scenario_noise_keys
@@ -141,7 +141,8 @@ class StudyPlan(NamedTuple):
     """The controller's constants (checked against ``cfg.controller``)."""
     cfg: SimConfig
     uncertainty: Uncertainty
-    """The scenario distribution, for ``cfg.plant_model`` (``Uncertainty.for_plant``)."""
+    """The scenario distribution, for ``cfg.plant_model`` and ``cfg.actuator``
+    (``Uncertainty.for_plant``)."""
     model: PlantParams
     """The controller's nominal model."""
     plant: object
@@ -201,7 +202,7 @@ def plan_study(
     uncertainty = Uncertainty() if uncertainty is None else uncertainty
     if not isinstance(uncertainty, Uncertainty):
         raise ValueError(f"uncertainty must be an Uncertainty, got {type(uncertainty).__name__}")
-    uncertainty = uncertainty.for_plant(cfg.plant_model)
+    uncertainty = uncertainty.for_plant(cfg.plant_model, cfg.actuator)
     model = PlantParams() if model is None else model
     # The nominal model and plant get the value rules (the draws only shape and finiteness
     # checks, see rollout.prepare_inputs): check them before drawing from them.
@@ -223,7 +224,14 @@ def plan_study(
     q = np.asarray(output_bound(gains))
     x_d0 = np.asarray(reference(0.0)[0])
     probe = sample_scenarios(
-        seed, np.arange(1), uncertainty, plant=plant, q=q, x_d0=x_d0, plant_model=cfg.plant_model
+        seed,
+        np.arange(1),
+        uncertainty,
+        plant=plant,
+        q=q,
+        x_d0=x_d0,
+        plant_model=cfg.plant_model,
+        actuator=cfg.actuator,
     )
     probe_inputs = prepare_inputs(
         gains, cfg, probe.plant, model, probe.hysteresis, probe.x0, reference, batch_shape=(1,)
@@ -247,6 +255,7 @@ def plan_study(
             uncertainty=uncertainty,
             plant=plant,
             plant_model=cfg.plant_model,
+            actuator=cfg.actuator,
         )
     )
     return StudyPlan(
@@ -373,7 +382,7 @@ def monte_carlo(
     sizes = [plan.runs(c) for c in range(plan.n_chunks)]
     run = functools.partial(run_chunk, plan)
     chunks = run_chunked(_STUDY, plan.spec, out, sizes, run, resume=resume, progress=progress)
-    result = _assemble(chunks.parts, out, type(plan.plant))
+    result = _assemble(chunks.parts, out, (plan.plant, plan.cfg.actuator.params))
     if not chunks.complete:  # another process of a multi-process study will assemble it
         return result._replace(complete=False)
     if out is not None:
@@ -396,25 +405,28 @@ def _flatten(scenarios: Scenarios, summary: Summary, t_record, z1_record) -> dic
         ("hysteresis", scenarios.hysteresis),
         ("summary", summary),
     ):
-        flat |= {f"{name}.{f}": v for f, v in zip(tree._fields, tree, strict=True)}
+        flat |= {f"{name}.{f}": v for f, v in named_leaves(tree)}
     return {k: np.asarray(v) for k, v in flat.items()}
 
 
-def _unflatten(flat, out: Path | None, kind: type | None = None) -> MonteCarloResult:
-    """Inverse of ``_flatten``. The plant draws are of type ``kind``; by default
-    ``PlantParams`` when they have its fields, else a NamedTuple ``PlantDraws`` of the
-    fields found."""
-    plant_fields = tuple(k.split(".", 1)[1] for k in flat if k.startswith("plant."))
-    if kind is None:
-        kind = (
-            PlantParams
-            if set(plant_fields) == set(PlantParams._fields)
-            else collections.namedtuple("PlantDraws", plant_fields)
-        )
+def _unflatten(flat, out: Path | None, templates=(None, None)) -> MonteCarloResult:
+    """Inverse of ``_flatten``. The plant and actuator draws have the structures of
+    ``templates`` (the plant model's and the actuator's params); by default
+    ``PlantParams`` / ``HysteresisParams`` when they have its fields, else dicts of the
+    leaf paths found (``"base.Jp"``) to their draws."""
+
+    def draws(name, template, default):
+        fields = tuple(k.split(".", 1)[1] for k in flat if k.startswith(f"{name}."))
+        if template is None and set(fields) == set(type(default)._fields):
+            template = default
+        if template is None:
+            return {f: flat[f"{name}.{f}"] for f in fields}
+        return map_named(lambda f, _: flat[f"{name}.{f}"], template)
+
     scenarios = Scenarios(
         index=flat["index"],
-        plant=kind(*(flat[f"plant.{f}"] for f in kind._fields)),
-        hysteresis=HysteresisParams(*(flat[f"hysteresis.{f}"] for f in HysteresisParams._fields)),
+        plant=draws("plant", templates[0], PlantParams()),
+        hysteresis=draws("hysteresis", templates[1], HysteresisParams()),
         x0=flat["x0"],
         in_assumptions=flat["in_assumptions"],
     )
@@ -428,9 +440,9 @@ def _to_numpy(scen: Scenarios, summary: Summary, n_valid: int, t_rec, z1_rec) ->
     return _flatten(*valid, t_rec, z1_rec)
 
 
-def _assemble(parts: list[dict], out: Path | None, kind: type | None = None) -> MonteCarloResult:
+def _assemble(parts: list[dict], out: Path | None, templates=(None, None)) -> MonteCarloResult:
     flat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "t_record"}
-    return _unflatten(flat | {"t_record": parts[0]["t_record"]}, out, kind)  # shared time axis
+    return _unflatten(flat | {"t_record": parts[0]["t_record"]}, out, templates)  # shared t
 
 
 def write_study_outputs(result: MonteCarloResult, spec: dict) -> None:
@@ -441,7 +453,7 @@ def write_study_outputs(result: MonteCarloResult, spec: dict) -> None:
         ("plant", result.scenarios.plant),
         ("hysteresis", result.scenarios.hysteresis),
     ):
-        for field, value in zip(tree._fields, tree, strict=True):
+        for field, value in named_leaves(tree):
             value = value.reshape(len(value), -1)
             suffixes = [""] if value.shape[1] == 1 else ["_pitch", "_yaw"]
             columns += [f"{name}.{field}{s}" for s in suffixes]

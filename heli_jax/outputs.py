@@ -123,12 +123,16 @@ def provenance() -> dict:
 
 def to_jsonable(obj):
     """Config dataclasses, parameter NamedTuples and arrays as plain JSON values; a
-    ``Controller`` or ``Plant`` as the name it is loaded by (``controllers.spec_of``)."""
+    ``Controller``, ``Plant`` or ``Actuator`` as the name it is loaded by
+    (``controllers.spec_of``), a ``Reference`` as its name and params."""
     from heli_jax.controllers import spec_of
-    from heli_jax.protocols import Controller, Plant
+    from heli_jax.protocols import Actuator, Controller, Plant
+    from heli_jax.reference import Reference
 
-    if isinstance(obj, (Controller, Plant)):
+    if isinstance(obj, (Controller, Plant, Actuator)):
         return spec_of(obj)
+    if isinstance(obj, Reference):
+        return {"reference": obj.name, "params": to_jsonable(obj.params)}
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
     if hasattr(obj, "_asdict"):

@@ -1,10 +1,12 @@
-"""The two extension points of the closed loop: ``Controller`` and ``Plant``.
+"""The extension points of the closed loop: ``Controller``, ``Plant`` and ``Actuator``
+(and ``reference.Reference``).
 
 Each is a frozen object of pure functions, like optax's ``GradientTransformation``: the
-rollout (``rollout.closed_loop``) calls them and never asks which controller or plant it
-runs. The paper's controller (``controller.adaptive_nn``), the baselines
-(``baselines.py``) and the Quanser AERO model (``plant.AERO``) are instances; a user's
-controller or plant is an instance of the user's own (``examples/``).
+rollout (``rollout.closed_loop``) calls them and never asks which controller, plant,
+actuator or reference it runs. The paper's controller (``controller.adaptive_nn``), the
+baselines (``baselines.py``), the Quanser AERO model (``plant.AERO``) and the backlash-like
+hysteresis (``hysteresis.BACKLASH``) are instances; a user's is an instance of the user's
+own (``examples/``).
 
 Both hash and compare by identity: ``SimConfig`` is a static argument of ``jax.jit``, so a
 new object, even with the same name and functions, always compiles its own loop and never
@@ -19,7 +21,10 @@ import importlib
 from collections.abc import Callable, Mapping
 from typing import Any
 
-__all__ = ["Controller", "Plant", "DEFAULT_BOUND", "load_object"]
+from heli_jax.checks import numeric_leaf
+from heli_jax.pytrees import named_leaves
+
+__all__ = ["Controller", "Plant", "Actuator", "DEFAULT_BOUND", "load_object"]
 
 DEFAULT_BOUND = (0.09, 0.03)
 """Output bound q (rad) [pitch, yaw] of Section IV: used when the gains have no ``q``."""
@@ -61,8 +66,9 @@ class Controller:
       shared: ``shared(ref, gains) -> pytree``: inputs of a period that every run of a
         batch shares (computed once per period for the batch, e.g. the RBF reference
         distances); when set, ``law`` receives it as a seventh argument.
-      records: ``records(state) -> (W_hat_norm, varpi_hat, omega_hat)``, three scalars
-        recorded in ``Trajectory``; default zeros.
+      records: ``records(state) -> {name: scalar}``: signals of the controller's state
+        recorded every period in ``Trajectory.records`` (the paper's controller:
+        ``W_hat_norm``, ``varpi_hat``, ``omega_hat``); default none.
       lower: tuner lower bounds other than 0, field -> bound (the paper's ``K2 > 1/2``).
       free: fields the tuner leaves without a sign constraint.
       fixed: fields the tuner never changes (the output bound ``q`` is the specification).
@@ -160,16 +166,19 @@ class Plant:
         are ``[theta, phi, theta_dot, phi_dot]`` (rad, rad/s; more may follow, e.g. motor
         states), ``u_act`` (2,) the actuator output (V), ``params`` the plant parameters.
 
-      params: default (nominal) parameters, a NamedTuple of arrays (``hj.PlantParams()``
-        for the AERO's Table I). Monte Carlo draws multiply its fields.
+      params: default (nominal) parameters, any pytree of numbers (``hj.PlantParams()``
+        for the AERO's Table I; nested NamedTuples, dicts, registered dataclasses), its
+        leaves named by path (``"Jp"``, ``"base.Jp"``; ``heli_jax.pytrees``). Monte Carlo
+        draws multiply its uncertain leaves.
 
     Optional:
       n_states: length of the state (>= 4). A (4,) initial state given to ``simulate``
         starts the extra states at 0.
-      shapes: params field -> allowed shapes of one scenario (a field not listed must be
-        a scalar); ``None`` (default): any shape.
-      rules: params field -> ``(predicate, message)``, checked on concrete parameters.
-      uncertain: fields a float ``Uncertainty.plant`` level perturbs; ``None``: every field.
+      shapes: params leaf path -> allowed shapes of one scenario (a leaf not listed must
+        be a scalar); ``None`` (default): any shape.
+      rules: params leaf path -> ``(predicate, message)``, checked on concrete parameters.
+      uncertain: the leaves (paths) a float ``Uncertainty.plant`` level perturbs and a
+        mapping may name; ``None``: every leaf. Declare a parameter uncertain here.
       assumptions: ``assumptions(params) -> bool`` (a scalar array): whether a drawn
         scenario satisfies the model's stated assumptions (Monte Carlo counts those that
         do not); default always true.
@@ -193,34 +202,106 @@ class Plant:
             raise ValueError(f"Plant name={self.name!r} must be a non-empty string")
         if not callable(self.rhs):
             raise ValueError(f"Plant {self.name!r}: rhs must be callable")
-        if self.params is None:
-            raise ValueError(
-                f"Plant {self.name!r}: params is required: a NamedTuple of the plant's "
-                "nominal parameters (e.g. hj.PlantParams(), the AERO's Table I)"
-            )
-        if not hasattr(self.params, "_fields"):
-            raise ValueError(
-                f"Plant {self.name!r}: params must be a NamedTuple, "
-                f"got {type(self.params).__name__}"
-            )
+        fields = _checked_params(f"Plant {self.name!r}", self.params)
         if not (
             isinstance(self.n_states, int)
             and not isinstance(self.n_states, bool)
             and self.n_states >= 4
         ):
             raise ValueError(f"Plant {self.name!r}: n_states={self.n_states!r} must be an int >= 4")
-        fields = self.params._fields
-        uncertain = fields if self.uncertain is None else tuple(self.uncertain)
-        for name in uncertain:
-            if name not in fields:
-                raise ValueError(
-                    f"Plant {self.name!r}: uncertain field {name!r} is not a field of its "
-                    f"params; choose from {list(fields)}"
-                )
+        uncertain = _uncertain_leaves(f"Plant {self.name!r}", self.uncertain, fields)
         object.__setattr__(self, "uncertain", uncertain)
 
     def __repr__(self) -> str:
         return f"Plant({self.name!r})"
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Actuator:
+    """The actuators between the command and the plant, one per channel [pitch, yaw].
+
+    Required:
+      name: label used in reports.
+      init: ``init(params, dtype) -> state``: the actuator's state at t = 0 (any pytree of
+        arrays of ``dtype``), before the first command.
+      step: ``step(state, u, params, dt) -> (u_act, state_next)``: ``u`` (2,) the command
+        applied over the control period ``[t_k, t_k+1)`` (V, after saturation and delay),
+        ``u_act`` (2,) the actuator output held over it (V), ``dt`` the period (s).
+      params: default parameters, a pytree whose every leaf is per channel: a scalar (both
+        channels alike) or a (2,) array [pitch, yaw]. Monte Carlo draws
+        (``Uncertainty.hysteresis``) multiply its uncertain leaves, per channel when
+        ``Uncertainty.hysteresis_per_channel``.
+
+    Optional:
+      rules: params leaf path -> ``(predicate, message)``, checked on concrete parameters.
+      check: ``check(params)``, run on concrete unbatched parameters: raises
+        ``ValueError`` for a combination the model excludes (the backlash's p_d > k_v).
+      uncertain: the leaves (paths) a float ``Uncertainty.hysteresis`` level perturbs and
+        a mapping may name; ``None``: every leaf.
+      assumptions: ``assumptions(params) -> bool`` (a scalar array) of a drawn scenario
+        (Monte Carlo counts those that fail); default always true.
+    """
+
+    name: str
+    init: Callable
+    step: Callable
+    params: Any = None
+    rules: Mapping = dataclasses.field(default_factory=dict)
+    check: Callable | None = None
+    uncertain: tuple | None = None
+    assumptions: Callable | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"Actuator name={self.name!r} must be a non-empty string")
+        for field in ("init", "step"):
+            if not callable(getattr(self, field)):
+                raise ValueError(f"Actuator {self.name!r}: {field} must be callable")
+        for field in ("check", "assumptions"):
+            value = getattr(self, field)
+            if value is not None and not callable(value):
+                raise ValueError(f"Actuator {self.name!r}: {field} must be callable or None")
+        fields = _checked_params(f"Actuator {self.name!r}", self.params)
+        uncertain = _uncertain_leaves(f"Actuator {self.name!r}", self.uncertain, fields)
+        object.__setattr__(self, "uncertain", uncertain)
+
+    def __repr__(self) -> str:
+        return f"Actuator({self.name!r})"
+
+
+def _checked_params(owner: str, params) -> tuple[str, ...]:
+    """The leaf paths of an extension's default ``params``, each leaf checked numeric.
+
+    Raises:
+      ValueError: naming ``owner``: no params, no leaves, or a leaf that is not a number.
+    """
+    what = (
+        "a pytree of numbers (a NamedTuple, nested NamedTuples, a dict, a dataclass "
+        "registered with jax.tree_util.register_dataclass)"
+    )
+    if params is None:
+        raise ValueError(f"{owner}: params is required: {what}")
+    leaves = named_leaves(params)
+    if not leaves:
+        raise ValueError(f"{owner}: params={params!r} has no leaves: give {what}")
+    for path, leaf in leaves:
+        try:
+            numeric_leaf(f"params.{path}" if path else "params", leaf)
+        except ValueError as err:
+            raise ValueError(f"{owner}: {err}; params must be {what}") from None
+    return tuple(path for path, _ in leaves)
+
+
+def _uncertain_leaves(owner: str, uncertain, fields: tuple[str, ...]) -> tuple[str, ...]:
+    """``uncertain`` (every leaf when ``None``) as a tuple, each a leaf path of ``fields``."""
+    uncertain = fields if uncertain is None else tuple(uncertain)
+    for name in uncertain:
+        if name not in fields:
+            raise ValueError(
+                f"{owner}: uncertain parameter {name!r} is not a leaf of its params; choose "
+                f"from the paths {list(fields)}"
+            )
+    return uncertain
 
 
 def load_object(spec, kind: type, builtins: dict, field: str):

@@ -92,11 +92,12 @@ def _check_study(seed: int, n_runs: int, gains, cfg: SimConfig, uncertainty, chu
     probe = sample_scenarios(
         seed,
         np.arange(1),
-        uncertainty.for_plant(cfg.plant_model),
+        uncertainty.for_plant(cfg.plant_model, cfg.actuator),
         plant=nominal_plant(cfg.plant_model, PlantParams()),
         q=np.asarray(output_bound(gains)),
         x_d0=np.asarray(reference(0.0)[0]),
         plant_model=cfg.plant_model,
+        actuator=cfg.actuator,
     )
     model = PlantParams()
     prepare_inputs(
@@ -245,7 +246,7 @@ def robustness_study(
     )
     result = {"main": stats}
     report = report_markdown(stats, f"Monte Carlo study: {title}")
-    report += "\n" + uncertain_lines(uncertainty.for_plant(cfg.plant_model)) + "\n"
+    report += "\n" + uncertain_lines(uncertainty.for_plant(cfg.plant_model, cfg.actuator)) + "\n"
 
     if sweep_levels is not None:
         rows = []

@@ -30,6 +30,7 @@ and gradients are exact.
 from __future__ import annotations
 
 import functools
+from collections.abc import Mapping
 from typing import NamedTuple
 
 import jax
@@ -46,11 +47,11 @@ from heli_jax.hardware import (
     measure,
     read_angles,
 )
-from heli_jax.hysteresis import HYSTERESIS_RULES, HysteresisParams, hysteresis_step
 from heli_jax.integrator import rk4
 from heli_jax.plant import PLANT_RULES, PlantParams
 from heli_jax.protocols import DEFAULT_BOUND
-from heli_jax.reference import SetpointReference, SineReference
+from heli_jax.pytrees import get, map_named, paths
+from heli_jax.reference import SINE, as_reference
 from heli_jax.user_code import user_call
 
 __all__ = [
@@ -97,23 +98,29 @@ class Trajectory(NamedTuple):
     """(T, 2) command [V_p, V_y] after saturation (V)."""
     u_act: ArrayLike
     """(T, 2) actuator output Phi(u) (V)."""
-    W_hat_norm: ArrayLike
-    """(T,) Frobenius norm of the NN weights."""
-    varpi_hat: ArrayLike
-    """(T,) hysteresis-compensation estimate."""
-    omega_hat: ArrayLike
-    """(T,) estimate of 1/p_d."""
+    records: dict
+    """The controller's records, name -> (T,) (``Controller.records``; ``{}`` without)."""
     status: ArrayLike
     """() int32: 0 ok, 1 output constraint violated, 2 non-finite (see ``STATUS``)."""
     t_fail: ArrayLike
     """() time of the first invalid state (s); +inf if the run never failed."""
 
+    def _record(self, name):
+        found = self.records.get(name)
+        return jnp.zeros_like(self.t) if found is None else found
 
-_REFERENCE_SHAPES = {
-    SineReference: {"amplitude": ((2,),), "omega": ((), (2,)), "phase": ((), (2,))},
-    SetpointReference: {"target": ((2,),), "start": ((2,),), "t_rise": ((),)},
-}
-_REFERENCE_RULES = {"t_rise": (lambda v: v > 0, "must be positive (s)")}
+    W_hat_norm = property(lambda self: self._record("W_hat_norm"))
+    """(T,) Frobenius norm of the paper's NN weights (``records``)."""
+    varpi_hat = property(lambda self: self._record("varpi_hat"))
+    """(T,) the paper's hysteresis-compensation estimate (``records``)."""
+    omega_hat = property(lambda self: self._record("omega_hat"))
+    """(T,) the paper's estimate of 1/p_d (``records``)."""
+
+    def arrays(self) -> dict:
+        """Every field as a NumPy array, the records under their own names (the layout of
+        ``trajectory.npz``)."""
+        fields = {k: v for k, v in self._asdict().items() if k != "records"}
+        return {k: np.asarray(v) for k, v in (fields | dict(self.records)).items()}
 
 
 def prepare_inputs(
@@ -150,24 +157,22 @@ def prepare_inputs(
         raise ValueError(f"cfg must be a SimConfig, got {type(cfg).__name__}")
     if record if record is not None else not batch_shape:
         _check_record(cfg)
-    controller, plant_model = cfg.controller, cfg.plant_model
+    controller, plant_model, actuator = cfg.controller, cfg.plant_model, cfg.actuator
     if gains is None:
         gains = controller.defaults("a run without gains")
     plant = plant_model.params if plant is None else plant
     model = PlantParams() if model is None else model
-    hysteresis = HysteresisParams() if hysteresis is None else hysteresis
-    reference = SineReference() if reference is None else reference
+    hysteresis = actuator.params if hysteresis is None else hysteresis
+    reference = as_reference(SINE if reference is None else reference)
     x0 = np.zeros(batch_shape + (4,)) if x0 is None else x0
     controller.check_gains(gains)
     for name, value, kind in (
         ("plant", plant, type(plant_model.params)),
         ("model", model, PlantParams),
-        ("hysteresis", hysteresis, HysteresisParams),
+        ("hysteresis", hysteresis, type(actuator.params)),
     ):
         if not isinstance(value, kind):
             raise ValueError(f"{name} must be a {kind.__name__}, got {type(value).__name__}")
-    if type(reference) not in _REFERENCE_SHAPES:
-        raise ValueError(f"reference must be one of {[r.__name__ for r in _REFERENCE_SHAPES]}")
 
     vec = ((), (2,))
     dtype = jnp.dtype(cfg.dtype)
@@ -179,23 +184,23 @@ def prepare_inputs(
     check_pytree(
         "hysteresis",
         hysteresis,
-        dict.fromkeys(hysteresis._fields, vec),
-        {} if batched else HYSTERESIS_RULES,
+        dict.fromkeys(paths(hysteresis), vec),
+        {} if batched else actuator.rules,
         batch_shape,
         dtype,
     )
-    reference_shapes = _REFERENCE_SHAPES[type(reference)]
-    check_pytree("reference", reference, reference_shapes, _REFERENCE_RULES, dtype=dtype)
-    if not batched:
-        _check_hysteresis_slopes(hysteresis)
+    check_pytree("reference", reference.params, reference.shapes, reference.rules, dtype=dtype)
+    for name, value, owner in (("plant", plant, plant_model), ("hysteresis", hysteresis, actuator)):
+        _check_paths(name, value, owner)
+    if not batched and actuator.check is not None and not _traced(hysteresis):
+        user_call(actuator, "check", actuator.check, hysteresis)
     x0 = numeric_leaf("x0", x0)
 
     gains, plant, model, hysteresis, reference = (
         _cast_fields(p, dtype) for p in (gains, plant, model, hysteresis, reference)
-    )
-    gains = gains._replace(
-        **{f: jnp.broadcast_to(getattr(gains, f), (2,)) for f in controller.per_axis}
-    )
+    )  # a Reference's leaves are its params
+    per_axis = controller.per_axis
+    gains = map_named(lambda f, v: jnp.broadcast_to(v, (2,)) if f in per_axis else v, gains)
     x0 = jnp.asarray(x0, dtype)
     n_states = plant_model.n_states
     if x0.shape == batch_shape + (4,) and n_states > 4:  # the plant's extra states start at 0
@@ -207,15 +212,30 @@ def prepare_inputs(
     return gains, plant, model, hysteresis, x0, reference
 
 
+def _check_paths(name: str, value, owner) -> None:
+    """``value`` has the leaves (paths) of ``owner.params``.
+
+    Raises:
+      ValueError: naming the first leaf that is missing or extra.
+    """
+    got, want = paths(value), paths(owner.params)
+    if got == want:
+        return
+    extra = [p for p in got if p not in want]
+    missing = [p for p in want if p not in got]
+    problem = f"is not a parameter of {owner!r}" if extra else f"is missing (of {owner!r})"
+    raise ValueError(f"{name}.{(extra or missing)[0]} {problem}; its parameters are {list(want)}")
+
+
 def output_bound(gains):
     """The output bound q (2,) (rad) of ``gains``: ``gains.q``, or ``DEFAULT_BOUND``."""
-    q = getattr(gains, "q", None)
+    q = get(gains, "q")
     return jnp.broadcast_to(jnp.asarray(DEFAULT_BOUND if q is None else q), (2,))
 
 
 def _cast_fields(params, dtype):
-    """Each field of a parameter NamedTuple as one array of ``dtype`` (tuple defaults included)."""
-    return type(params)(*(jnp.asarray(field, dtype) for field in params))
+    """Each leaf of a parameter pytree as one array of ``dtype`` (tuple defaults included)."""
+    return map_named(lambda _, leaf: jnp.asarray(leaf, dtype), params)
 
 
 def _check_record(cfg: SimConfig) -> None:
@@ -232,18 +252,12 @@ def _check_record(cfg: SimConfig) -> None:
         )
 
 
-def _check_hysteresis_slopes(hysteresis: HysteresisParams) -> None:
-    if any(isinstance(leaf, jax.core.Tracer) for leaf in hysteresis):
-        return
-    p_d, k_v = np.asarray(hysteresis.p_d, float), np.asarray(hysteresis.k_v, float)
-    if not np.all(p_d > k_v):
-        raise ValueError(
-            f"hysteresis.p_d={p_d.tolist()} must exceed hysteresis.k_v={k_v.tolist()} (eq. 8)"
-        )
+def _traced(*trees) -> bool:
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(trees))
 
 
 def _check_initial_state(x0, reference, q) -> None:
-    if any(isinstance(leaf, jax.core.Tracer) for leaf in (x0, q, *reference)):
+    if _traced(x0, q, reference):
         return
     x0_np = np.asarray(x0).reshape(-1, np.shape(x0)[-1])
     z1_0 = x0_np[:, :2] - np.asarray(reference(0.0)[0])
@@ -284,7 +298,9 @@ def simulate(
         (*not* ``plant``: the controller never sees the true parameters).
       hysteresis: true actuator hysteresis; default Section IV's.
       x0: (4,) or (n_states,) initial state of the plant; default zeros (Section IV).
-      reference: ``SineReference()`` (default, Section IV) or ``SetpointReference``.
+      reference: a ``heli_jax.Reference`` (``SINE``, ``SETPOINT`` or a user's), or a
+        ``SineReference`` / ``SetpointReference`` for that built-in with these params;
+        default Section IV's sine.
       noise_key: seed of the sensor noise (``cfg.hardware.angle_noise`` /
         ``rate_noise``): an int or a ``jax.random.key``; default 0. Unused without noise.
 
@@ -355,10 +371,13 @@ class LoopState(NamedTuple):
 
     x: ArrayLike
     """(n_states,) plant state at t_k."""
+    act: object
+    """The actuator's state (its ``init``'s pytree; the backlash's ``(Phi-, u-)``)."""
     u_act: ArrayLike
-    """(2,) actuator output of the previous period (V)."""
+    """(2,) actuator output of the previous period (V), as recorded (a record, not a state:
+    the actuator's own state is ``act``)."""
     u: ArrayLike
-    """(2,) command applied in the previous period (V)."""
+    """(2,) command applied in the previous period (V), as recorded."""
     ctrl: object
     """The controller's state (its ``init``'s pytree)."""
     status: ArrayLike
@@ -476,13 +495,14 @@ def _leaf_types(tree):
     return [(jnp.shape(a), jnp.result_type(a)) for a in jax.tree.leaves(tree)]
 
 
-def _checked_init(controller, state):
-    """``controller.init``'s state, checked: a pytree of arrays (at trace time)."""
+def _checked_init(owner, state):
+    """A controller's or actuator's ``init`` state, checked: a pytree of arrays (at trace
+    time)."""
     for leaf in jax.tree.leaves(state):
         if not hasattr(leaf, "shape") or not hasattr(leaf, "dtype"):
             raise ValueError(
-                f"controller {controller.name!r}: init must return a pytree of arrays, got "
-                f"a leaf that is {_describe(leaf)}"
+                f"{type(owner).__name__.lower()} {owner.name!r}: init must return a pytree of "
+                f"arrays, got a leaf that is {_describe(leaf)}"
             )
     return state
 
@@ -499,20 +519,54 @@ def _checked_law(controller, out, state, dtype):
             + (f" of length {len(out)}" if isinstance(out, (tuple, list)) else "")
         )
     u, state_next = out[0], out[1]
+    _check_pair(f"controller {name!r}: law", "u", u, state_next, state, dtype)
+    return u, state_next
+
+
+def _checked_step(actuator, out, state, dtype):
+    """``(u_act, state_next)`` of ``actuator.step``'s output, checked at trace time as a
+    law's ``(u, state_next)`` is."""
+    where = f"actuator {actuator.name!r}: step"
+    if not isinstance(out, (tuple, list)) or len(out) != 2:
+        raise ValueError(f"{where} must return (u_act, state_next), got {_describe(out)}")
+    _check_pair(where, "u_act", out[0], out[1], state, dtype)
+    return out[0], out[1]
+
+
+def _check_pair(where: str, name: str, u, state_next, state, dtype) -> None:
+    """``u`` a (2,) array of ``dtype``; ``state_next`` of ``state``'s structure, shapes and
+    dtypes. Nothing of a user's output is broadcast or cast."""
     if not hasattr(u, "shape") or jnp.shape(u) != (2,) or jnp.result_type(u) != dtype:
         raise ValueError(
-            f"controller {name!r}: law's u must be a ({dtype.name}) array of shape (2,), the "
-            f"[pitch, yaw] voltages in the loop's dtype; got {_describe(u)}"
+            f"{where}'s {name} must be a ({dtype.name}) array of shape (2,), the [pitch, yaw] "
+            f"voltages in the loop's dtype; got {_describe(u)}"
         )
     if jax.tree.structure(state_next) != jax.tree.structure(state) or _leaf_types(
         state_next
     ) != _leaf_types(state):
         raise ValueError(
-            f"controller {name!r}: law's state_next must have init's structure, shapes and "
-            f"dtypes {_leaf_types(state)} ({jax.tree.structure(state)}), got "
+            f"{where}'s state_next must have init's structure, shapes and dtypes "
+            f"{_leaf_types(state)} ({jax.tree.structure(state)}), got "
             f"{_leaf_types(state_next)} ({jax.tree.structure(state_next)})"
         )
-    return u, state_next
+
+
+def _checked_records(controller, records, dtype) -> dict:
+    """``controller.records``' output, checked at trace time: a mapping of names (not
+    ``Trajectory`` fields) to scalars of the loop's dtype."""
+    where = f"controller {controller.name!r}: records"
+    if not isinstance(records, Mapping):
+        raise ValueError(f"{where} must return a mapping name -> scalar, got {_describe(records)}")
+    for name, value in records.items():
+        if not isinstance(name, str) or name in Trajectory._fields:
+            raise ValueError(
+                f"{where}: name {name!r} must be a string other than a Trajectory field"
+            )
+        if not hasattr(value, "shape") or jnp.shape(value) != () or jnp.result_type(value) != dtype:
+            raise ValueError(
+                f"{where}: {name!r} must be a ({dtype.name}) scalar array, got {_describe(value)}"
+            )
+    return dict(records)
 
 
 def _checked_rhs(plant_model, x_dot, x):
@@ -546,14 +600,14 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
     dt = jnp.asarray(cfg.dt, dtype)
     n_steps = cfg.n_steps
     hw = cfg.hardware
-    controller, plant_model = cfg.controller, cfg.plant_model
+    controller, plant_model, actuator = cfg.controller, cfg.plant_model, cfg.actuator
     q = output_bound(gains)
     if hw.noisy and noise_key is None:
         raise ValueError("noise_key is required when cfg.hardware draws sensor noise")
     pole = None
     if hw.velocity_cutoff is not None:
         pole = jnp.asarray(filter_coefficient(hw.velocity_cutoff, cfg.dt), dtype)
-        own = getattr(gains, "rate_cutoff", None)  # the controller's own cut-off (traced)
+        own = get(gains, "rate_cutoff")  # the controller's own cut-off (traced)
         if own is not None:
             pole = jnp.where(own > 0, filter_coefficient(own, dt), pole)
 
@@ -564,13 +618,18 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
             sensor=None if hw.velocity_cutoff is None else SensorState(read_angles(hw, x0), zeros2),
         )
         return LoopState(
-            x0,
-            zeros2,
-            zeros2,
-            _checked_init(controller, user_call(controller, "init", controller.init, gains, dtype)),
-            jnp.zeros((), jnp.int32),
-            jnp.asarray(jnp.inf, dtype),
-            hw0,
+            x=x0,
+            act=_checked_init(
+                actuator, user_call(actuator, "init", actuator.init, hysteresis, dtype)
+            ),
+            u_act=zeros2,
+            u=zeros2,
+            ctrl=_checked_init(
+                controller, user_call(controller, "init", controller.init, gains, dtype)
+            ),
+            status=jnp.zeros((), jnp.int32),
+            t_fail=jnp.asarray(jnp.inf, dtype),
+            hw=hw0,
         )
 
     def inputs(ks) -> PeriodInputs:
@@ -592,11 +651,11 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
         signals = out[2] if len(out) == 3 else {}
         z2 = signals.get("z2", x_meas[2:] - ref[1])
         checked = signals.get("checked", (u, *jax.tree.leaves(ctrl_next)))
-        if controller.records is None:
-            zero = jnp.zeros((), dtype)
-            records = (zero, zero, zero)
-        else:
-            records = user_call(controller, "records", controller.records, ctrl)
+        records = {}
+        if controller.records is not None:
+            records = _checked_records(
+                controller, user_call(controller, "records", controller.records, ctrl), dtype
+            )
         return u, z2, ctrl_next, checked, records
 
     def dynamics(x, u_act, t):
@@ -606,8 +665,13 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
             plant_model, user_call(plant_model, "rhs", plant_model.rhs, s, u_act, plant, *extra), s
         )
 
+    def actuate(act, u):
+        """The actuator's output over the period and its next state."""
+        out = user_call(actuator, "step", actuator.step, act, u, hysteresis, dt)
+        return _checked_step(actuator, out, act, dtype)
+
     def step(state: LoopState, shared: PeriodInputs):
-        x, u_act_prev, u_prev, ctrl, status, t_fail, hw_state = state
+        x, act, u_act_prev, u_prev, ctrl, status, t_fail, hw_state = state
         k, ref = shared.k, shared.ref
         alive = status == 0
         t = k.astype(dtype) * dt
@@ -621,7 +685,7 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
             u, pending_next = hw_state.pending, u
         else:
             pending_next = None
-        u_act = hysteresis_step(u_act_prev, u_prev, u, hysteresis)
+        u_act, act_next = actuate(act, u)
         x_next = rk4(dynamics(x, u_act, t), dt, cfg.n_substeps)(x)
 
         # W_hat_next = (1 - dt Gamma_w eta_w) W_hat + dt Gamma_w z2 O^T is finite when W_hat, z2
@@ -629,24 +693,24 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
         # check of their own: an element-wise test over them would double the cost of a step.
         def check(args):
             """Inside the horizon: is the new state finite, and inside the bound?"""
-            x_next, u, u_act, checked_ctrl = args
+            x_next, u, u_act, act_next, checked_ctrl = args
             checked = (x_next, u_act, *checked_ctrl)
             finite = functools.reduce(jnp.logical_and, [jnp.all(jnp.isfinite(a)) for a in checked])
             z1_next = x_next[:2] - shared.x_d_next
-            return x_next, u, u_act, finite, finite & jnp.all(inside_bound(z1_next, q))
+            return x_next, u, u_act, act_next, finite, finite & jnp.all(inside_bound(z1_next, q))
 
         def past_horizon(args):
             """The last sample (k = n_steps) is recorded; its step is never flagged."""
-            x_next, u, u_act, _ = args
+            x_next, u, u_act, act_next, _ = args
             true = jnp.ones((), bool)
-            return x_next, u, u_act, true, true
+            return x_next, u, u_act, act_next, true, true
 
         # A cond, not a select: besides skipping the checks after the horizon, it makes XLA
-        # compute x_next, u and u_act once. Batched, XLA:CPU would otherwise re-derive them
-        # (the control law, the RK4 step) inside every select below that uses them or the
-        # masks (a third of a batched step).
-        x_next, u, u_act, finite, ok = jax.lax.cond(
-            k < n_steps, check, past_horizon, (x_next, u, u_act, checked_ctrl)
+        # compute x_next, u, u_act and the actuator state once. Batched, XLA:CPU would
+        # otherwise re-derive them (the control law, the RK4 step) inside every select below
+        # that uses them or the masks (a third of a batched step).
+        x_next, u, u_act, act_next, finite, ok = jax.lax.cond(
+            k < n_steps, check, past_horizon, (x_next, u, u_act, act_next, checked_ctrl)
         )
         fails_now = alive & ~ok
         keep = alive & ok
@@ -654,20 +718,21 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
         applied = alive & jnp.all(jnp.isfinite(u)) & jnp.all(jnp.isfinite(u_act))
         u_rec = jnp.where(applied, u, u_prev)
         u_act_rec = jnp.where(applied, u_act, u_act_prev)
+        act_c = jax.tree.map(lambda a, b: jnp.where(applied, a, b), act_next, act)
         hw_next = HardwareState(pending_next, sensor_next)
         x_c, ctrl_c, hw_c = jax.tree.map(
             lambda a, b: jnp.where(keep, a, b), (x_next, ctrl_next, hw_next), (x, ctrl, hw_state)
         )
         state_next = LoopState(
-            x_c,
-            u_act_rec,
-            u_rec,
-            ctrl_c,
-            jnp.where(fails_now, jnp.where(finite, 1, 2), status).astype(jnp.int32),
-            jnp.where(fails_now, (k + 1).astype(dtype) * dt, t_fail),
-            hw_c,
+            x=x_c,
+            act=act_c,
+            u_act=u_act_rec,
+            u=u_rec,
+            ctrl=ctrl_c,
+            status=jnp.where(fails_now, jnp.where(finite, 1, 2), status).astype(jnp.int32),
+            t_fail=jnp.where(fails_now, (k + 1).astype(dtype) * dt, t_fail),
+            hw=hw_c,
         )
-        W_hat_norm, varpi_hat, omega_hat = records
         sample = Sample(
             t=t,
             x=x,
@@ -676,9 +741,7 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
             z2=z2,
             u=u_rec,
             u_act=u_act_rec,
-            W_hat_norm=W_hat_norm,
-            varpi_hat=varpi_hat,
-            omega_hat=omega_hat,
+            records=records,
         )
         return state_next, sample
 

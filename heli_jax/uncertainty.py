@@ -30,9 +30,10 @@ import jax
 import jax.numpy as jnp
 
 from heli_jax.config import check_bool, check_real, show_value
-from heli_jax.hysteresis import HysteresisParams
+from heli_jax.hysteresis import BACKLASH, HysteresisParams
 from heli_jax.plant import AERO, UNCERTAIN_PLANT_FIELDS, PlantParams
-from heli_jax.protocols import Plant
+from heli_jax.protocols import Actuator, Plant
+from heli_jax.pytrees import map_named
 
 __all__ = [
     "Dist",
@@ -45,6 +46,12 @@ __all__ = [
 ]
 
 KINDS = ("uniform", "normal", "truncnormal")
+
+_HOW_TO_DECLARE = (
+    " (a plant's uncertain parameters are its Plant(uncertain=...) leaf paths, e.g. "
+    "'base.Jp'; Uncertainty(plant_fields=...) or Uncertainty.for_plant(plant) makes them "
+    "known)"
+)
 
 
 class Dist(NamedTuple):
@@ -78,7 +85,10 @@ def _as_dists(name: str, spec, fields, kind: str) -> tuple[tuple[str, Dist], ...
         items = dict.fromkeys(fields, Dist(level, kind))
     for field in items:
         if not isinstance(field, str) or field not in fields:
-            raise ValueError(f"{label}: unknown parameter {field!r}; choose from {list(fields)}")
+            raise ValueError(
+                f"{label}: unknown parameter {field!r}; choose from {list(fields)}"
+                + (_HOW_TO_DECLARE if name == "plant" else "")
+            )
     out = []
     for field, dist in sorted(items.items()):
         where = f"{label}.{field}"
@@ -102,7 +112,8 @@ class Uncertainty:
         with ``distribution``, or a mapping ``field -> Dist | scale``. Default +-20%.
         Stored normalised as a sorted tuple of ``(field, Dist)`` pairs, which is also
         accepted.
-      hysteresis: the same for ``k_l``, ``p_d``, ``k_v``. Default +-20%.
+      hysteresis: the same for the actuator's parameters (the backlash's ``k_l``, ``p_d``,
+        ``k_v``; a user actuator's ``Actuator.uncertain`` leaves). Default +-20%.
       hysteresis_per_channel: draw pitch and yaw actuators independently (default) or
         one set for both (the paper's Assumption 1).
       x0_fraction: initial angles uniform in ``x_d(0) +- x0_fraction * q`` (default
@@ -111,8 +122,10 @@ class Uncertainty:
       distribution: kind used for float levels.
       plant_fields: the plant parameters a float ``plant`` level applies to and a mapping
         may name; default ``None``: the AERO's ``UNCERTAIN_PLANT_FIELDS``. For a user
-        plant, ``monte_carlo`` calls ``for_plant`` to spread a float level over that
-        plant's ``Plant.uncertain`` fields.
+        plant, every sampler calls ``for_plant`` to spread a float level over that
+        plant's ``Plant.uncertain`` leaves.
+      hysteresis_fields: the same for the actuator: default ``None``, the backlash's
+        ``k_l``, ``p_d``, ``k_v``.
     """
 
     plant: float | Mapping = 0.2
@@ -122,28 +135,29 @@ class Uncertainty:
     x0_rate: float = 0.0
     distribution: str = "uniform"
     plant_fields: tuple | None = None
+    hysteresis_fields: tuple | None = None
 
     def __post_init__(self):
         if not isinstance(self.distribution, str) or self.distribution not in KINDS:
             raise ValueError(
                 f"uncertainty.distribution={show_value(self.distribution)} must be one of {KINDS}"
             )
-        if self.plant_fields is not None:
-            fields = self.plant_fields
+        for name in ("plant", "hysteresis"):
+            given = getattr(self, f"{name}_fields")
+            if given is None:
+                continue
+            fields = given
             if isinstance(fields, str) or not isinstance(fields, tuple | list):
                 fields = None
             if fields is None or not all(isinstance(f, str) for f in fields):
                 raise ValueError(
-                    f"uncertainty.plant_fields={show_value(self.plant_fields)} must be None or "
-                    "a list of parameter names"
+                    f"uncertainty.{name}_fields={show_value(given)} must be None or a list of "
+                    "parameter names (leaf paths)"
                 )
-            object.__setattr__(self, "plant_fields", tuple(fields))
-        plant_fields = UNCERTAIN_PLANT_FIELDS if self.plant_fields is None else self.plant_fields
-        for name, fields in (
-            ("plant", plant_fields),
-            ("hysteresis", HysteresisParams._fields),
-        ):
+            object.__setattr__(self, f"{name}_fields", tuple(fields))
+        for name in ("plant", "hysteresis"):
             spec = getattr(self, name)
+            fields = self._fields(name)
             object.__setattr__(self, name, _as_dists(name, spec, fields, self.distribution))
         per_channel = check_bool("uncertainty.hysteresis_per_channel", self.hysteresis_per_channel)
         object.__setattr__(self, "hysteresis_per_channel", per_channel)
@@ -160,33 +174,44 @@ class Uncertainty:
             lambda v: v >= 0.0,
         )
 
-    def for_plant(self, plant_model: Plant) -> Uncertainty:
-        """This specification for the parameters of ``plant_model``.
+    def _fields(self, name: str) -> tuple[str, ...]:
+        """The parameters the ``name`` part (``"plant"``, ``"hysteresis"``) is over."""
+        given = getattr(self, f"{name}_fields")
+        if given is not None:
+            return given
+        return UNCERTAIN_PLANT_FIELDS if name == "plant" else BACKLASH.uncertain
 
-        Unchanged for the plant it was written for. A float level (one distribution over
-        every field of ``plant_fields``) is spread over ``plant_model.uncertain``; a
-        mapping must name fields of that plant's parameters.
+    def for_plant(self, plant_model: Plant, actuator: Actuator = BACKLASH) -> Uncertainty:
+        """This specification for the parameters of ``plant_model`` and ``actuator``.
+
+        Unchanged for the plant and actuator it was written for. A float level (one
+        distribution over every parameter of ``plant_fields`` / ``hysteresis_fields``) is
+        spread over ``plant_model.uncertain`` / ``actuator.uncertain``; a mapping must name
+        uncertain leaves (paths) of their parameters. Every sampler (``sample_scenarios``,
+        ``monte_carlo``, the worst-case box) calls it.
 
         Raises:
-          ValueError: a mapping names a field the plant's parameters do not have.
+          ValueError: a mapping names a parameter that is not among the plant's (or the
+            actuator's) ``uncertain`` leaves.
         """
-        fields = UNCERTAIN_PLANT_FIELDS if self.plant_fields is None else self.plant_fields
-        target = tuple(plant_model.uncertain)
-        if fields == target:
-            return self
-        dists = dict(self.plant)
-        level = set(dists.values())
-        if set(dists) == set(fields) and len(level) == 1:
-            return dataclasses.replace(
-                self, plant=dict.fromkeys(target, level.pop()), plant_fields=target
-            )
-        for field in dists:
-            if field not in plant_model.params._fields:
-                raise ValueError(
-                    f"uncertainty.plant: unknown parameter {field!r} of plant "
-                    f"{plant_model.name!r}; choose from {list(plant_model.params._fields)}"
-                )
-        return dataclasses.replace(self, plant=dists, plant_fields=plant_model.params._fields)
+        changes = {}
+        for name, owner in (("plant", plant_model), ("hysteresis", actuator)):
+            fields, target = self._fields(name), tuple(owner.uncertain)
+            if fields == target:
+                continue
+            dists = dict(getattr(self, name))
+            level = set(dists.values())
+            if set(dists) == set(fields) and len(level) == 1:
+                dists = dict.fromkeys(target, level.pop())
+            for field in dists:
+                if field not in target:
+                    raise ValueError(
+                        f"uncertainty.{name}: parameter {field!r} is not an uncertain "
+                        f"parameter of {owner!r}; choose from {list(target)} (declare more in "
+                        f"its {type(owner).__name__}(uncertain=...), by leaf path)"
+                    )
+            changes |= {name: dists, f"{name}_fields": target}
+        return dataclasses.replace(self, **changes) if changes else self
 
     def scaled(self, factor: float) -> Uncertainty:
         """The same specification with every relative scale multiplied by ``factor``."""
@@ -213,9 +238,10 @@ class Scenarios(NamedTuple):
     index: jax.Array
     """(n,) scenario indices i (int)."""
     plant: PlantParams
-    """True plant parameters (of the plant model's params type), each field (n,)."""
+    """True plant parameters (of the plant model's params pytree), each leaf (n,)."""
     hysteresis: HysteresisParams
-    """True hysteresis, each field (n, 2) (or (n,) without per-channel draws)."""
+    """True actuator parameters (the backlash's ``HysteresisParams``), each leaf (n, 2) (or
+    (n,) without per-channel draws)."""
     x0: jax.Array
     """(n, 4) initial states."""
     in_assumptions: jax.Array
@@ -223,15 +249,14 @@ class Scenarios(NamedTuple):
     positive ``k_l``, and ``p_d > k_v`` on both channels."""
 
 
-def in_assumptions(plant, hysteresis: HysteresisParams, plant_model: Plant = AERO):
+def in_assumptions(plant, hysteresis, plant_model: Plant = AERO, actuator: Actuator = BACKLASH):
     """Whether one scenario satisfies the model's stated assumptions (a scalar bool): the
-    plant model's ``assumptions`` (the AERO's: positive inertias and mass), ``k_l > 0``
-    and eq. (8)'s ``p_d > k_v`` on both channels."""
+    plant model's ``assumptions`` (the AERO's: positive inertias and mass) and the
+    actuator's (the backlash's: ``k_l > 0``, ``p_d > 0`` and eq. (8)'s ``p_d > k_v`` on
+    both channels)."""
     checks = [
-        True if plant_model.assumptions is None else plant_model.assumptions(plant),
-        hysteresis.k_l > 0,
-        hysteresis.p_d > hysteresis.k_v,
-        hysteresis.p_d > 0,
+        True if owner.assumptions is None else owner.assumptions(params)
+        for owner, params in ((plant_model, plant), (actuator, hysteresis))
     ]
     return jnp.all(jnp.stack([jnp.all(c) for c in checks]))
 
@@ -261,27 +286,27 @@ def sample_scenario(
 ):
     """Draw one scenario (unbatched) from ``key``: ``(plant, hysteresis, x0)``."""
     plant_dists = dict(uncertainty.plant)
-    plant_out = type(plant)(
-        *(
+    plant_out = map_named(
+        lambda f, value: (
             jnp.asarray(value, dtype)
             * _draw(_field_key(key, f"plant.{f}"), plant_dists[f], (), dtype)
             if f in plant_dists
             else jnp.asarray(value, dtype)
-            for f, value in zip(plant._fields, plant, strict=True)
-        )
+        ),
+        plant,
     )
     shape = (2,) if uncertainty.hysteresis_per_channel else ()
     hyst_dists = dict(uncertainty.hysteresis)
-    hyst_out = HysteresisParams(
-        *(
+    hyst_out = map_named(
+        lambda f, value: (
             jnp.broadcast_to(jnp.asarray(value, dtype), shape)
             * (
                 _draw(_field_key(key, f"hysteresis.{f}"), hyst_dists[f], shape, dtype)
                 if f in hyst_dists
                 else 1.0
             )
-            for f, value in zip(HysteresisParams._fields, hysteresis, strict=True)
-        )
+        ),
+        hysteresis,
     )
     angles = jnp.asarray(x_d0, dtype) + uncertainty.x0_fraction * jnp.asarray(q, dtype) * (
         jax.random.uniform(_field_key(key, "x0.angles"), (2,), dtype, -1.0, 1.0)
@@ -311,22 +336,26 @@ def sample_scenarios(
     x_d0=(0.0, 0.0),
     dtype="float64",
     plant_model: Plant = AERO,
+    actuator: Actuator = BACKLASH,
 ) -> Scenarios:
     """Draw scenarios ``indices`` of ``seed`` (each from ``fold_in(key(seed), i)``).
 
     Args:
       seed: integer seed of the study.
       indices: (n,) integer scenario indices.
-      uncertainty: the distribution (for ``plant_model``'s parameters).
+      uncertainty: the distribution; a float level applies to ``plant_model``'s and
+        ``actuator``'s ``uncertain`` leaves (``Uncertainty.for_plant``).
       plant, hysteresis: nominal values the relative draws multiply (``plant_model.params``
-        and Section IV's by default).
+        and ``actuator.params`` by default).
       q: (2,) output bound used for the initial-angle range (rad).
       x_d0: (2,) desired angles at t = 0 (rad).
       dtype: ``"float64"`` or ``"float32"``.
-      plant_model: the plant whose assumptions ``in_assumptions`` checks.
+      plant_model, actuator: the plant and actuator whose parameters are drawn and whose
+        assumptions ``in_assumptions`` checks.
     """
     plant = plant_model.params if plant is None else plant
-    hysteresis = HysteresisParams() if hysteresis is None else hysteresis
+    hysteresis = actuator.params if hysteresis is None else hysteresis
+    uncertainty = uncertainty.for_plant(plant_model, actuator)
     indices = jnp.asarray(indices, jnp.uint32)
     base = jax.random.key(seed)
     dtype = jnp.dtype(dtype)
@@ -342,5 +371,5 @@ def sample_scenarios(
         plant=p,
         hysteresis=h,
         x0=x0,
-        in_assumptions=jax.vmap(lambda p, h: in_assumptions(p, h, plant_model))(p, h),
+        in_assumptions=jax.vmap(lambda p, h: in_assumptions(p, h, plant_model, actuator))(p, h),
     )

@@ -35,8 +35,8 @@ import numpy as np
 
 from heli_jax.chunked import ChunkedJob, run_chunked
 from heli_jax.config import SimConfig, check_int, check_real
-from heli_jax.hysteresis import HysteresisParams
 from heli_jax.outputs import claim_folder, to_jsonable
+from heli_jax.pytrees import map_named, named_leaves, replace
 from heli_jax.specs import Spec, resolve_spec
 from heli_jax.tuning.recent import Recent
 from heli_jax.uncertainty import Scenarios, Uncertainty, in_assumptions, scenario_noise_keys
@@ -60,15 +60,15 @@ class Box(NamedTuple):
 
 
 def scenario_box(uncertainty: Uncertainty, cfg: SimConfig, q, x_d0) -> Box:
-    """The box of ``uncertainty`` around ``cfg.plant_model``'s nominal parameters and
-    Section IV's hysteresis (as ``sample_scenarios`` draws).
+    """The box of ``uncertainty`` around ``cfg.plant_model``'s and ``cfg.actuator``'s
+    nominal parameters (as ``sample_scenarios`` draws).
 
     Raises:
       ValueError: a normal (unbounded) distribution, or a box of zero width.
     """
     plant_model, dtype = cfg.plant_model, jnp.dtype(cfg.dtype)
-    uncertainty = uncertainty.for_plant(plant_model)
-    plant, hyst = plant_model.params, HysteresisParams()
+    uncertainty = uncertainty.for_plant(plant_model, cfg.actuator)
+    plant, hyst = plant_model.params, cfg.actuator.params
     coords = []  # (name, width, where)
     for label, dists in (("plant", uncertainty.plant), ("hysteresis", uncertainty.hysteresis)):
         for field, dist in dists:
@@ -116,18 +116,13 @@ def scenario_box(uncertainty: Uncertainty, cfg: SimConfig, q, x_d0) -> Box:
                 return jnp.broadcast_to(parts[0][1], shape)
             return jnp.stack([v for _, v in sorted(parts, key=lambda p: p[0])])
 
-        plant_out = type(plant)(
-            *(
-                jnp.asarray(v, dtype) * factor("plant", f, ())
-                for f, v in zip(plant._fields, plant, strict=True)
-            )
-        )
+        plant_out = map_named(lambda f, v: jnp.asarray(v, dtype) * factor("plant", f, ()), plant)
         shape = (2,) if uncertainty.hysteresis_per_channel else ()
-        hyst_out = HysteresisParams(
-            *(
+        hyst_out = map_named(
+            lambda f, v: (
                 jnp.broadcast_to(jnp.asarray(v, dtype), shape) * factor("hysteresis", f, shape)
-                for f, v in zip(HysteresisParams._fields, hyst, strict=True)
-            )
+            ),
+            hyst,
         )
         return plant_out, hyst_out, jnp.concatenate([angles, rates])
 
@@ -257,7 +252,7 @@ def _build_programs(cfg: SimConfig, uncertainty: Uncertainty, spec: Spec, masked
             checkpoint_every=blocks,
         )
         value = user_call(spec, "robustness", spec, summary, inputs.q, cfg)
-        valid = in_assumptions(plant, hyst, cfg.plant_model)
+        valid = in_assumptions(plant, hyst, cfg.plant_model, cfg.actuator)
         return (jnp.where(valid, value, jnp.inf) if masked else value), valid
 
     axes = (0, 0 if cfg.hardware.noisy else None, None)
@@ -284,7 +279,7 @@ def box_job(programs: BoxPrograms, cfg, uncertainty, spec, reference, inputs, bo
         "gains": inputs.gains,
         "model": inputs.model,
         "reference": reference,
-        "uncertainty": uncertainty.for_plant(cfg.plant_model).describe(),
+        "uncertainty": uncertainty.for_plant(cfg.plant_model, cfg.actuator).describe(),
     }
     return to_jsonable(job | options)
 
@@ -577,8 +572,9 @@ def save_scenario(path, found: WorstCase, cfg: SimConfig, spec: str, info=None) 
     doc = {
         "format": SCENARIO_FORMAT,
         "plant_model": spec_of(cfg.plant_model),
-        "plant": {k: np.asarray(v).tolist() for k, v in s.plant._asdict().items()},
-        "hysteresis": {k: np.asarray(v).tolist() for k, v in s.hysteresis._asdict().items()},
+        "actuator": spec_of(cfg.actuator),
+        "plant": {k: np.asarray(v).tolist() for k, v in named_leaves(s.plant)},
+        "hysteresis": {k: np.asarray(v).tolist() for k, v in named_leaves(s.hysteresis)},
         "x0": np.asarray(s.x0).tolist(),
         "spec": spec,
         "robustness": found.robustness,
@@ -589,10 +585,15 @@ def save_scenario(path, found: WorstCase, cfg: SimConfig, spec: str, info=None) 
     atomic_write_text(path, json.dumps(doc, indent=2) + "\n")
 
 
+def _floats(values: dict) -> dict:
+    return {k: np.asarray(v, float) for k, v in values.items()}
+
+
 def load_scenario(path) -> Scenarios:
     """The scenario of a file of ``save_scenario`` (``heli-jax falsify``'s
-    ``worst_scenario.json``), one run: ``plant`` (the params type of the plant model the file
-    names), ``hysteresis``, ``x0`` (4,), ready for ``hj.simulate``.
+    ``worst_scenario.json``), one run: ``plant`` and ``hysteresis`` (the params of the plant
+    model and the actuator the file names; leaves by path), ``x0`` (4,), ready for
+    ``hj.simulate``.
 
     Raises:
       ValueError: naming the path, for a file that is missing, not JSON, or not a scenario.
@@ -600,6 +601,7 @@ def load_scenario(path) -> Scenarios:
     import json
     from pathlib import Path
 
+    from heli_jax.hysteresis import resolve_actuator
     from heli_jax.plant import resolve_plant
 
     path = Path(path)
@@ -610,13 +612,11 @@ def load_scenario(path) -> Scenarios:
     if not isinstance(doc, dict) or doc.get("format") != SCENARIO_FORMAT:
         raise ValueError(f"{str(path)!r} is not a scenario file (format {SCENARIO_FORMAT!r})")
     try:
-        params = type(resolve_plant(doc["plant_model"]).params)
-        plant = params(**{k: np.asarray(v, float) for k, v in doc["plant"].items()})
-        hysteresis = HysteresisParams(
-            **{k: np.asarray(v, float) for k, v in doc["hysteresis"].items()}
-        )
+        plant = replace(resolve_plant(doc["plant_model"]).params, _floats(doc["plant"]))
+        actuator = resolve_actuator(doc.get("actuator", "backlash"))
+        hysteresis = replace(actuator.params, _floats(doc["hysteresis"]))
         x0 = np.asarray(doc["x0"], float)
-    except (KeyError, TypeError, ValueError) as err:
+    except (KeyError, TypeError, ValueError, AttributeError) as err:
         raise ValueError(f"{str(path)!r}: a scenario field is missing or wrong ({err})") from None
     return Scenarios(index=-1, plant=plant, hysteresis=hysteresis, x0=x0, in_assumptions=True)
 

@@ -66,8 +66,14 @@ def closed_loop(
     u_max=None,
     n_substeps=1,
     reference=None,
+    rhs=coulomb_rhs,
+    actuator=None,
 ):
     """Simulate the PID / Coulomb-plant loop for ``n_steps`` periods.
+
+    ``rhs(x, u_act, plant)`` is the plant (default the Coulomb one); ``actuator``, when
+    given, is ``(state0, step)`` with ``step(state, u) -> (u_act, state_next)`` in place of
+    the exact hysteresis (its state advances wherever the hysteresis memory does).
 
     Returns a dict of (T, ...) arrays, T = n_steps + 1, the quantities of period k at index
     k: ``t, x, x_d, z1, z2`` (the rate error x2 - x_d_dot), ``u``, ``u_act``, ``xi`` (the
@@ -92,6 +98,7 @@ def closed_loop(
     x = np.asarray(x0, float).copy()
     xi = np.zeros(2)
     u_prev, u_act_prev = np.zeros(2), np.zeros(2)
+    act = None if actuator is None else actuator[0]
     status, t_fail = 0, math.inf
 
     for k in range(T):
@@ -100,9 +107,12 @@ def closed_loop(
         u, xi_next = pid_law(x, sample, xi, gains, dt)
         if u_max is not None:
             u = np.clip(u, -u_max, u_max)
-        u_act = np.array(
-            [ref.hysteresis_exact(u_act_prev[i], u_prev[i], u[i], **hyst[i]) for i in range(2)]
-        )
+        if actuator is None:
+            u_act = np.array(
+                [ref.hysteresis_exact(u_act_prev[i], u_prev[i], u[i], **hyst[i]) for i in range(2)]
+            )
+        else:
+            u_act, act_next = actuator[1](act, u)
         rec["t"][k] = t
         rec["x"][k] = x
         rec["x_d"][k] = sample[0]
@@ -117,13 +127,13 @@ def closed_loop(
             break
         x_next = x
         for _ in range(n_substeps):
-            x_next = ref.rk4_step(
-                lambda s, ua=u_act: coulomb_rhs(s, ua, plant), x_next, dt / n_substeps
-            )
+            x_next = ref.rk4_step(lambda s, ua=u_act: rhs(s, ua, plant), x_next, dt / n_substeps)
         finite = bool(np.all(np.isfinite(x_next)) and np.all(np.isfinite(u_act)))
         finite = finite and bool(np.all(np.isfinite(u)) and np.all(np.isfinite(xi_next)))
         z1_next = x_next[:2] - reference((k + 1) * dt)[0]
         u_prev, u_act_prev = u, u_act
+        if actuator is not None:
+            act = act_next
         if not (finite and np.all(np.abs(z1_next) < q)):
             status = 1 if finite else 2
             t_fail = (k + 1) * dt
@@ -137,3 +147,27 @@ def closed_loop(
 def rms_z1(rec) -> np.ndarray:
     """(2,) RMS of z1 over every recorded sample (the batch ``Summary.rms_z1``)."""
     return np.sqrt(np.mean(rec["z1"] ** 2, axis=0))
+
+
+# A user plant with nested parameters (examples/dead_zone_plant.py): Table I behind a motor
+# dead-zone of half-width ``width`` (V).
+DEAD_ZONE_PLANT = dict(ref.TABLE_I, width=0.3)
+
+
+def dead_zone_rhs(x, u_act, p) -> np.ndarray:
+    """x_dot of eqs. (1)-(2) driven by ``sign(u) max(|u| - w, 0)`` per motor."""
+    u_eff = np.array([math.copysign(max(abs(float(v)) - p["width"], 0.0), v) for v in u_act])
+    return ref.plant_rhs(x, u_eff, p)
+
+
+def lag_actuator(gain, tau, dt):
+    """A user actuator (examples/motor_lag_actuator.py) as ``(state0, step)``: per channel
+    ``u_act_k = a u_act_{k-1} + (1 - a) gain u_k``, ``a = exp(-dt / tau)``."""
+    gain, tau = _vec(gain), _vec(tau)
+    a = np.exp(-dt / tau)
+
+    def step(u_act_prev, u):
+        u_act = a * u_act_prev + (1.0 - a) * gain * np.asarray(u, float)
+        return u_act, u_act
+
+    return np.zeros(2), step

@@ -179,7 +179,8 @@ def test_simulate_writes_trajectory_figure_metrics_metadata(tmp_path, capsys):
     assert (out / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with np.load(out / "trajectory.npz") as d:
         traj = {k: d[k] for k in d.files}
-    assert set(traj) == set(hj.Trajectory._fields)
+    fields = set(hj.Trajectory._fields) - {"records"}
+    assert set(traj) == fields | {"W_hat_norm", "varpi_hat", "omega_hat"}  # records by name
     assert traj["x"].shape == (501, 4)
     assert np.abs(traj["u"]).max() <= 24.0
     assert np.any(np.abs(traj["u"]) == 24.0)  # the limit is active

@@ -242,11 +242,11 @@ def test_vmap_over_x0_equals_loop():
     for i in range(X0.shape[0]):
         single = hj.simulate(hj.Gains(), cfg, x0=X0[i])
         statuses.append(int(single.status))
-        for f in hj.Trajectory._fields:
-            want = np.asarray(getattr(single, f))
+        batched = batch.arrays()
+        for f, want in single.arrays().items():
             scale = np.max(np.abs(want[np.isfinite(want)]), initial=0.0)
             np.testing.assert_allclose(
-                np.asarray(getattr(batch, f))[i], want, rtol=1e-10, atol=1e-10 * scale, err_msg=f
+                batched[f][i], want, rtol=1e-10, atol=1e-10 * scale, err_msg=f
             )
     assert statuses == [0, 0, 1, 0]
     assert np.isfinite(float(jnp.mean(jnp.sum(batch.z1**2, axis=(1, 2)))))

@@ -24,8 +24,10 @@ C = float(hj.HysteresisParams().p_d)
 
 
 def _trajectories_equal(a, b):
-    for f in hj.Trajectory._fields:
-        np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f)), f)
+    a, b = a.arrays(), b.arrays()
+    assert sorted(a) == sorted(b)
+    for f in a:
+        np.testing.assert_array_equal(a[f], b[f], f)
 
 
 def test_quantise_hand_cases_and_straight_through_gradient():

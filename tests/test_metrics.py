@@ -26,9 +26,7 @@ def _trajectory(z1, u, status=0, t_fail=math.inf, dt=DT):
         z2=zeros2,
         u=np.asarray(u, float),
         u_act=zeros2,
-        W_hat_norm=np.zeros(n),
-        varpi_hat=np.zeros(n),
-        omega_hat=np.zeros(n),
+        records={},
         status=np.int32(status),
         t_fail=np.float64(t_fail),
     )

@@ -135,7 +135,11 @@ class TuneConfig:
         if self.initial is None:
             object.__setattr__(self, "initial", controller.defaults("a TuneConfig without initial"))
         if self.parametrisation is None:
-            object.__setattr__(self, "parametrisation", Parametrisation(controller=controller))
+            object.__setattr__(
+                self,
+                "parametrisation",
+                Parametrisation(controller=controller, template=self.initial),
+            )
         for name, kind in (
             ("uncertainty", Uncertainty),
             ("initial", controller.gains_type),
@@ -391,16 +395,18 @@ def _tune_config_from(doc: dict, where: str) -> TuneConfig:
     for key, value in cost.items():  # CostWeights' numbers: not a bool, not a string
         if key != "aggregate":
             check_real(f"weights.{key}", value, "must be a number")
+    initial = gains_from_dict(doc.get("initial", {}), source="[initial]", controller=controller)
     return TuneConfig(
         sim=sim,
         uncertainty=Uncertainty(**doc.get("uncertainty", {})),
-        initial=gains_from_dict(doc.get("initial", {}), source="[initial]", controller=controller),
+        initial=initial,
         parametrisation=Parametrisation(
             names=None if names is None else tuple(names),
             positivity=tunable.get("positivity", "log"),
             controller=controller,
             relative=tunable.get("relative", ()),
             groups=tunable.get("groups", ()),
+            template=initial,
         ),
         weights=CostWeights(**cost),
         steps=opt.get("steps", base.steps),

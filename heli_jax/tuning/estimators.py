@@ -15,6 +15,7 @@ from heli_jax.batch import summary_rollout
 from heli_jax.fingerprint import program_fingerprint
 from heli_jax.objective import CostWeights, aggregate, run_cost
 from heli_jax.plant import nominal_plant
+from heli_jax.pytrees import get, replace
 from heli_jax.reference import SineReference
 from heli_jax.rollout import output_bound, prepare_inputs
 from heli_jax.tuning.config import TuneConfig
@@ -330,9 +331,7 @@ def _build_programs(config: TuneConfig, base, model_p, ref_p, q):
 
     def one_cost(theta, plant, hysteresis, x0, key, options):
         gains = param.gains(theta, base)
-        gains = gains._replace(
-            **{f: jnp.asarray(getattr(gains, f), cfg.dtype) for f in param.names}
-        )
+        gains = replace(gains, {f: jnp.asarray(get(gains, f), cfg.dtype) for f in param.names})
         summary = summary_rollout(cfg, gains, plant, model_p, hysteresis, x0, ref_p, key, **options)
         return run_cost(summary, q, cfg.u_max, cfg.t_final, weights), summary
 

@@ -24,6 +24,7 @@ from heli_jax.outputs import (
     write_metadata,
 )
 from heli_jax.progress import note
+from heli_jax.pytrees import get, map_named
 from heli_jax.tuning.config import TuneConfig
 from heli_jax.tuning.minimise import Minimised, minimise
 from heli_jax.tuning.parametrisation import Parametrisation
@@ -199,11 +200,11 @@ def tune(
 def _natural(theta: dict, param: Parametrisation, base) -> np.ndarray:
     """The tuned gains' values at theta, flat (one entry per label)."""
     gains = param.gains(theta, base)
-    return np.concatenate([np.ravel(np.asarray(getattr(gains, n), float)) for n in param.names])
+    return np.concatenate([np.ravel(np.asarray(get(gains, n), float)) for n in param.names])
 
 
 def _as_numpy(gains):
-    return type(gains)(*(np.asarray(v, float) for v in gains))
+    return map_named(lambda _, v: np.asarray(v, float), gains)
 
 
 def _write_history(path: Path, history: list[dict], param: Parametrisation) -> None:

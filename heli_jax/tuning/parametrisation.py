@@ -16,6 +16,7 @@ import numpy as np
 
 from heli_jax.controller import Gains
 from heli_jax.controllers import resolve_controller
+from heli_jax.pytrees import get, named_leaves, replace
 
 DEFAULT_TUNABLE = (
     "k",
@@ -38,12 +39,24 @@ OPT_IN = ("rate_cutoff",)
 POSITIVITY = ("log", "softplus")
 
 
-def tunable(controller) -> tuple[str, ...]:
-    """Gains fields of ``controller`` a tuner may change: all but its ``fixed`` ones (the
-    output bound ``q`` by default: it is the specification)."""
+def tunable(controller, template=None) -> tuple[str, ...]:
+    """Gains fields (leaf paths) of ``controller`` a tuner may change: all but its
+    ``fixed`` ones (the output bound ``q`` by default: it is the specification). A
+    controller without ``default_gains`` has the fields of ``template`` (the gains to
+    tune: ``Parametrisation.template``)."""
     obj = resolve_controller(controller)
-    fields = obj.defaults("a tuner's parametrisation")._fields
-    return tuple(f for f in fields if f not in obj.fixed)
+    return tuple(f for f, _ in _leaf_shapes(obj, template) if f not in obj.fixed)
+
+
+def _leaf_shapes(obj, template) -> tuple[tuple[str, tuple[int, ...]], ...]:
+    """``(path, shape)`` of every gains leaf: the defaults', else ``template``'s."""
+    if obj.default_gains is not None or template is None:
+        template = obj.defaults("a tuner's parametrisation (or a template of the gains)")
+    if isinstance(template, tuple) and all(
+        isinstance(p, tuple) and len(p) == 2 and isinstance(p[0], str) for p in template
+    ):
+        return template  # already (path, shape) pairs
+    return tuple((f, tuple(np.shape(v))) for f, v in named_leaves(template))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,6 +85,9 @@ class Parametrisation:
         starting value broadcast to it: the common ``rbf_width`` becomes one width per
         node), after ``names`` (a field named there too is tuned at the group's shape:
         ``"widths"`` with ``rbf_width`` in ``names`` tunes one width per node).
+      template: for a controller without ``default_gains``, gains of the structure to
+        tune (``TuneConfig`` passes its ``initial``); stored as their ``(leaf path,
+        shape)`` pairs. Ignored (``None``) for a controller with defaults.
     """
 
     names: tuple[str, ...] | None = None
@@ -79,11 +95,14 @@ class Parametrisation:
     controller: object = "proposed"
     relative: tuple[str, ...] = ()
     groups: tuple[str, ...] = ()
+    template: object = None
 
     def __post_init__(self):
         obj = resolve_controller(self.controller, "tunable.controller")
         object.__setattr__(self, "controller", obj)
-        allowed = tunable(obj)
+        leaf_shapes = _leaf_shapes(obj, self.template)
+        object.__setattr__(self, "template", None if obj.default_gains is not None else leaf_shapes)
+        allowed = tunable(obj, leaf_shapes)
         if self.names is None:
             paper = obj.gains_type is Gains
             names = DEFAULT_TUNABLE if paper else tuple(n for n in allowed if n not in OPT_IN)
@@ -140,8 +159,8 @@ class Parametrisation:
                 )
         if self.positivity not in POSITIVITY:
             raise ValueError(f"positivity={self.positivity!r} must be one of {POSITIVITY}")
-        defaults = obj.defaults()  # once: the LQR's default is a Riccati solve
-        shapes = {n: (2,) if n in obj.per_axis else np.shape(getattr(defaults, n)) for n in names}
+        found = dict(leaf_shapes)  # once: the LQR's default is a Riccati solve
+        shapes = {n: (2,) if n in obj.per_axis else found[n] for n in names}
         shapes |= group_shapes
         object.__setattr__(self, "_shapes", shapes)  # derived, not a field (eq, hash, repr)
 
@@ -152,7 +171,7 @@ class Parametrisation:
 
     def _forward(self, name, theta, base):
         if name in self.relative:
-            return getattr(base, name) * jnp.exp(theta)
+            return get(base, name) * jnp.exp(theta)
         if name in self.controller.free:
             return theta
         pos = jnp.exp(theta) if self.positivity == "log" else jax.nn.softplus(theta)
@@ -167,7 +186,7 @@ class Parametrisation:
         """
         theta = {}
         for name in self.names:
-            value = np.broadcast_to(np.asarray(getattr(gains, name), float), self.shape(name))
+            value = np.broadcast_to(np.asarray(get(gains, name), float), self.shape(name))
             value = value.copy()
             if name in self.relative:
                 theta[name] = jnp.zeros(self.shape(name))
@@ -190,7 +209,7 @@ class Parametrisation:
 
     def gains(self, theta: dict, base):
         """``base`` with the tuned fields replaced by their values at ``theta``."""
-        return base._replace(**{n: self._forward(n, theta[n], base) for n in self.names})
+        return replace(base, {n: self._forward(n, theta[n], base) for n in self.names})
 
     def flatten(self, theta: dict) -> np.ndarray:
         """theta as one flat float64 vector, in the order of ``labels()``."""
