@@ -1,0 +1,149 @@
+"""experiments/falsification.py: PSY-TaLiRo's STL robustness (RTAMT) of a recorded run is
+that of ``hj.SPECS["bound"]``, sign and value, for a satisfying and a violating run; the
+script writes its table, results, figure and metadata, and resumes per record."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import heli_jax as hj
+
+SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "falsification.py"
+_spec = importlib.util.spec_from_file_location("falsification_script", SCRIPT)
+fz = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = fz
+_spec.loader.exec_module(fz)
+
+
+def _quarter(summary, q, cfg):
+    return hj.specs.bound_robustness(summary, 0.25 * q, cfg)
+
+
+QUARTER = hj.Spec("bound_q_quarter", _quarter)
+
+
+def _raw_stl(z1, t, q) -> float:
+    """The bound spec on z1 in radians, ``always (|z1_p| < q_p and |z1_y| < q_y)``, through
+    PSY-TaLiRo's RTAMT specification."""
+    from staliro.models import Trace
+    from staliro.specifications import rtamt
+
+    formula = f"always((abs(zp) < {float(q[0]):.12f}) and (abs(zy) < {float(q[1]):.12f}))"
+    trace = Trace(times=np.asarray(t).tolist(), states=np.asarray(z1).tolist())
+    return rtamt.parse_discrete(formula, {"zp": 0, "zy": 1}).evaluate(trace).value
+
+
+@pytest.mark.parametrize(
+    "q_factor, theta0, satisfied",
+    [(1.0, 0.0, True), (0.25, 1.0, False)],
+    ids=["satisfying", "violating"],
+)
+def test_stl_robustness_of_a_recorded_run_is_the_bound_specs(q_factor, theta0, satisfied):
+    """A run of the paper's loop (0.1 s, 24 V): the nominal one satisfies the bound; one that
+    starts at half the bound violates a quarter of it. The run is replayed with
+    ``hj.simulate``; RTAMT's robustness of its z1 (normalised by the spec's bound) is the
+    ``Spec``'s of the same run, and the unnormalised formula has its sign."""
+    cfg = hj.SimConfig(t_final=0.1, u_max=24.0)
+    spec = hj.SPECS["bound"] if q_factor == 1.0 else QUARTER
+    problem = fz.Problem("t", "test", hj.Gains(), cfg, spec, q_factor)
+    peer = fz.Peer(problem)
+    xi = np.zeros(len(peer.box.names))
+    xi[peer.box.names.index("x0.theta")] = theta0
+    z, t, own, status, valid = peer.run(xi)
+    assert valid and status == 0
+    plant, hyst, x0 = peer.box.scenario(jnp.asarray(xi))
+    traj = hj.simulate(hj.Gains(), cfg, plant=plant, hysteresis=hyst, x0=x0)
+    q = np.asarray(hj.Gains().q) * q_factor
+    np.testing.assert_allclose(z * q, np.asarray(traj.z1), rtol=0, atol=1e-12)
+    summary = hj.simulate_batch(
+        hj.Gains(), cfg, plant=_one(plant), hysteresis=_one(hyst), x0=np.asarray(x0)[None]
+    )
+    reference = float(spec(hj_first(summary), jnp.asarray(hj.Gains().q), cfg))
+    stl = fz.stl_robustness(np.asarray(traj.z1) / q, np.asarray(traj.t))
+    assert (stl > 0) == (reference > 0) == satisfied
+    assert stl == pytest.approx(reference, abs=1e-9)
+    assert own == pytest.approx(reference, abs=1e-9)
+    assert (_raw_stl(traj.z1, traj.t, q) > 0) == satisfied
+
+
+def _one(tree):
+    import jax
+
+    return jax.tree.map(lambda a: jnp.asarray(a)[None], tree)
+
+
+def hj_first(summary):
+    import jax
+
+    return jax.tree.map(lambda a: a[0], summary)
+
+
+def test_a_nonfinite_run_counts_as_at_most_zero_and_a_masked_one_as_masked():
+    z, t = np.zeros((3, 2)), np.arange(3) * 1e-3
+    assert fz.stl_robustness(z, t) == pytest.approx(1.0)
+    assert fz.stl_robustness(z, t, status=2) == 0.0
+    assert fz.stl_robustness(z, t, valid=False) == fz.MASKED
+
+
+def test_problems_and_options_are_checked(tmp_path, capsys):
+    assert fz.problem_names("a,c") == ["a", "c-lqr", "c-proposed"]
+    out = tmp_path / "o"
+    for argv in (["--problems", "d"], ["--methods", "grad"], ["--problem-seeds", "a=0"]):
+        assert fz.main(["--out", str(out), *argv]) == 2
+        assert capsys.readouterr().err.startswith("falsification: error: ")
+    assert not out.exists()
+
+
+PEER_ONLY = ["--t-final", "0.05", "--seeds", "1", "--budget-runs", "40", "--draws", "64"]
+
+
+def test_the_script_writes_its_outputs_and_resumes(tmp_path):
+    """PSY-TaLiRo's two optimisers on problem b, 40 runs of 0.05 s each: every
+    record, the table, the results, the figure and the metadata; a rerun with --resume
+    keeps the records; a started folder without it is refused."""
+    out = tmp_path / "f"
+    argv = ["--out", str(out), "--problems", "b", "--methods", "psy_uniform,psy_annealing"]
+    argv += [*PEER_ONLY, "--quiet"]
+    assert fz.main(argv) == 0
+    for name in ("table.md", "results.json", "falsification.png", "metadata.json"):
+        assert (out / name).exists(), name
+    results = json.loads((out / "results.json").read_text())
+    records = results["records"]
+    assert {(r["problem"], r["method"]) for r in records} == {
+        ("b", m) for m in ("psy_uniform", "psy_annealing")
+    }
+    for r in records:
+        assert r["runs_used"] <= 40 and r["sign_disagreements"] == 0
+        assert r["max_abs_difference"] < 1e-9
+        assert r["lowest"] == r["history"][-1][1] == r["replayed"]
+    assert results["draws_b"]["draws"] == 64
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["peer_versions"]["psy-taliro"] and meta["peer_versions"]["rtamt"]
+    assert "git_revision" in meta and meta["config"]["budget_runs"] == 40
+    table = (out / "table.md").read_text()
+    assert "PSY-TaLiRo dual annealing" in table and "sign disagreements" in table
+    before = {f.name: f.read_text() for f in (out / "runs").iterdir()}
+    assert fz.main(argv) == 2  # started, no --resume
+    assert fz.main([*argv, "--resume"]) == 0
+    assert {f.name: f.read_text() for f in (out / "runs").iterdir()} == before
+
+
+@pytest.mark.slow
+def test_all_three_methods_on_every_problem(tmp_path):
+    """The search beside both optimisers on a, b and c (0.1 s, 60 runs): every record, and
+    the table's three checks."""
+    out = tmp_path / "f"
+    argv = ["--out", str(out), "--problems", "a,b,c", "--t-final", "0.1", "--seeds", "1"]
+    argv += ["--budget-runs", "60", "--sample", "16", "--draws", "64", "--quiet"]
+    assert fz.main(argv) == 0
+    records = json.loads((out / "results.json").read_text())["records"]
+    assert len(records) == 4 * 3
+    table = (out / "table.md").read_text()
+    assert "- (a)" in table and "- (b)" in table and "- (c)" in table
+    for r in records:
+        assert r["runs_used"] <= 60
