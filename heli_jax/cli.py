@@ -403,14 +403,16 @@ def _run_simulate(args) -> None:
     from heli_jax.plotting import plot_case, save_figure
     from heli_jax.progress import announce_run
     from heli_jax.protocols import load_object
-    from heli_jax.reference import REFERENCES, Reference, SetpointReference
+    from heli_jax.reference import REFERENCES, SINE, Reference, SetpointReference
     from heli_jax.rollout import check_loop, output_bound, prepare_inputs, simulate
 
     gains = _gains(args)
     cfg = _sim_config(args)
-    reference = load_object(args.reference, Reference, REFERENCES, "--reference")
-    if args.reference == "setpoint":
-        reference = reference.replace(SetpointReference(target=args.target, t_rise=args.t_rise))
+    if args.reference == "setpoint":  # the built-ins by their params (the recorded config)
+        reference = SetpointReference(target=args.target, t_rise=args.t_rise)
+    else:
+        reference = load_object(args.reference, Reference, REFERENCES, "--reference")
+        reference = reference.params if reference is SINE else reference
     prepare_inputs(gains, cfg, None, None, None, args.x0, reference)  # validate before writing
     check_loop(gains, cfg, x0=args.x0, reference=reference)  # and the user's code
     config = {"sim_config": cfg, "gains": gains, "reference": reference, "x0": args.x0}
