@@ -35,6 +35,9 @@ class Summary(NamedTuple):
     """(n, 2) RMS tracking error over [0, t_final] (rad)."""
     max_abs_z1: ArrayLike
     """(n, 2) peak |z1| (rad)."""
+    max_abs_z1_settled: ArrayLike
+    """(n, 2) peak |z1| over the second half of the horizon, the samples at t_k >= t_final
+    / 2 (rad): what is left once the loop has settled (the ``settle`` spec)."""
     rms_u: ArrayLike
     """(n, 2) RMS command (V)."""
     max_abs_u: ArrayLike
@@ -54,6 +57,7 @@ class Summary(NamedTuple):
 class _Acc(NamedTuple):
     sum_z1sq: ArrayLike
     max_z1: ArrayLike
+    max_z1_settled: ArrayLike
     sum_usq: ArrayLike
     max_u: ArrayLike
     n_sat: ArrayLike
@@ -222,6 +226,7 @@ def summary_rollout(
     n_samples = cfg.n_steps + 1
     zeros2 = jnp.zeros(2, dtype)
     u_lim = jnp.inf if cfg.u_max is None else cfg.u_max
+    k_settled = -(-cfg.n_steps // 2)  # the first sample at t_k >= t_final / 2
 
     def accumulate(carry, shared):
         state, acc = carry
@@ -234,6 +239,11 @@ def summary_rollout(
         acc = _Acc(
             sum_z1sq=acc.sum_z1sq + jnp.where(valid, z1sq, 0.0),
             max_z1=jnp.where(valid, jnp.maximum(acc.max_z1, jnp.abs(s.z1)), acc.max_z1),
+            max_z1_settled=jnp.where(
+                valid & (k >= k_settled),
+                jnp.maximum(acc.max_z1_settled, jnp.abs(s.z1)),
+                acc.max_z1_settled,
+            ),
             sum_usq=acc.sum_usq + jnp.where(valid, usq, 0.0),
             max_u=jnp.where(valid, jnp.maximum(acc.max_u, jnp.abs(s.u)), acc.max_u),
             n_sat=acc.n_sat + jnp.where(applied & (jnp.abs(s.u) >= u_lim), 1, 0),
@@ -241,7 +251,7 @@ def summary_rollout(
         )
         return (state, acc), s
 
-    acc0 = _Acc(zeros2, zeros2, zeros2, zeros2, jnp.zeros(2, jnp.int32), zeros2)
+    acc0 = _Acc(zeros2, zeros2, zeros2, zeros2, zeros2, jnp.zeros(2, jnp.int32), zeros2)
     carry0 = (init(x0), acc0)
     record = None
     if record_every is not None:
@@ -258,6 +268,7 @@ def summary_rollout(
     summary = Summary(
         rms_z1=jnp.sqrt(acc.sum_z1sq / n_samples),
         max_abs_z1=acc.max_z1,
+        max_abs_z1_settled=acc.max_z1_settled,
         rms_u=jnp.sqrt(acc.sum_usq / n_samples),
         max_abs_u=acc.max_u,
         sat_time=acc.n_sat.astype(dtype) * cfg.dt,

@@ -152,7 +152,8 @@ SUMMARY_COLUMNS = (
     "N m s/rad; `ln` m; `Kpp`, `Kpy`, `Kyp`, `Kyy` N m/V; `g` m/s^2)",
     "- `hysteresis.*`: `k_l` (1/V), `p_d` and `k_v` (V/V)",
     "- `x0_theta`, `x0_phi` (rad), `x0_theta_dot`, `x0_phi_dot` (rad/s): initial state",
-    "- `rms_z1`, `max_abs_z1` (rad): RMS and peak tracking error over the whole horizon",
+    "- `rms_z1`, `max_abs_z1` (rad): RMS and peak tracking error over the whole horizon; "
+    "`max_abs_z1_settled` (rad): the peak over its second half",
     "- `rms_u`, `max_abs_u` (V): RMS and peak applied command",
     "- `sat_time` (s): time the applied command spent at the voltage limit (the table "
     "above divides it by the horizon)",

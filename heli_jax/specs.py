@@ -58,6 +58,16 @@ def bound_robustness(summary, q, cfg):
     return jnp.min(1.0 - summary.max_abs_z1 / q)
 
 
+SETTLE_TOLERANCE = 0.25
+"""The ``settle`` spec's tolerance: a quarter of the bound q."""
+
+
+def settle_robustness(summary, q, cfg, tolerance: float = SETTLE_TOLERANCE):
+    """``min_i (1 - max_{t >= t_final/2} |z1_i(t)| / (tolerance q_i))``: once settled (the
+    second half of the horizon), the error stays within ``tolerance`` of the bound."""
+    return jnp.min(1.0 - summary.max_abs_z1_settled / (tolerance * q))
+
+
 def voltage_robustness(summary, q, cfg, fraction: float = 0.05):
     """``fraction - max_i sat_time_i / t_final``: the time at the voltage limit below
     ``fraction`` of the horizon (motor wear; always satisfied without a limit)."""
@@ -66,6 +76,9 @@ def voltage_robustness(summary, q, cfg, fraction: float = 0.05):
 
 SPECS = {
     "bound": Spec("bound", bound_robustness, "always |z1_i| < q_i (the output constraint)"),
+    "settle": Spec(
+        "settle", settle_robustness, "|z1_i| < q_i / 4 over the second half of the horizon"
+    ),
     "voltage": Spec(
         "voltage", voltage_robustness, "at most 5% of the horizon at the voltage limit"
     ),

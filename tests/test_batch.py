@@ -37,6 +37,7 @@ def _numpy_summary(z1, u, dt, u_max):
     return {
         "rms_z1": np.sqrt(np.mean(z1**2, axis=0)),
         "max_abs_z1": np.max(np.abs(z1), axis=0),
+        "max_abs_z1_settled": np.max(np.abs(z1[-(-(len(z1) - 1) // 2) :]), axis=0),
         "rms_u": np.sqrt(np.mean(u**2, axis=0)),
         "max_abs_u": np.max(np.abs(u), axis=0),
         "sat_time": np.count_nonzero(np.abs(u[:-1]) >= lim, axis=0) * dt,

@@ -284,7 +284,8 @@ def test_output_folder_contents(study):
         expected |= {f"hysteresis.{f}_pitch": v[:, 0], f"hysteresis.{f}_yaw": v[:, 1]}
     for j, name in enumerate(("theta", "phi", "theta_dot", "phi_dot")):
         expected[f"x0_{name}"] = s.x0[:, j]
-    for f in ("rms_z1", "max_abs_z1", "rms_u", "max_abs_u", "sat_time", "mean_abs_du"):
+    per_axis = ("rms_z1", "max_abs_z1", "max_abs_z1_settled", "rms_u", "max_abs_u", "sat_time")
+    for f in (*per_axis, "mean_abs_du"):
         v = getattr(summ, f)
         expected |= {f"{f}_pitch": v[:, 0], f"{f}_yaw": v[:, 1]}
     expected |= {"status": summ.status, "t_fail": summ.t_fail}

@@ -64,7 +64,7 @@ def _summary(status, rng):
     sat[failed] = 1.0
     t_fail = np.where(failed, rng.uniform(0.0, 1.0, n), np.inf)
     du = rng.uniform(0.0, 1.0, (n, 2))
-    return Summary(rms_z1, max_z1, rms_u, max_u, sat, du, status, t_fail)
+    return Summary(rms_z1, max_z1, 0.5 * max_z1, rms_u, max_u, sat, du, status, t_fail)
 
 
 def _no_nan(value, where="stats"):

@@ -39,6 +39,7 @@ def _fake_summary(rng, n):
     return Summary(
         rms_z1=rng.uniform(0.001, 0.02, (n, 2)),
         max_abs_z1=rng.uniform(0.0, 0.09, (n, 2)) * np.array([1.0, 1 / 3]),
+        max_abs_z1_settled=rng.uniform(0.0, 0.02, (n, 2)),
         rms_u=rng.uniform(1.0, 20.0, (n, 2)),
         max_abs_u=rng.uniform(1.0, 24.0, (n, 2)),
         sat_time=rng.uniform(0.0, 2.0, (n, 2)),

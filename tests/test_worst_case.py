@@ -185,3 +185,30 @@ def test_falsify_refuses_a_bad_spec_before_its_folder_and_load_scenario_a_bad_fi
         hj.load_scenario(tmp_path / "h.csv")
     with pytest.raises(ValueError, match="m.json' is not a scenario file"):
         hj.load_scenario(tmp_path / "m.json")
+
+
+def test_each_built_in_spec_is_its_formula_on_the_simulated_trajectory():
+    """``bound``, ``settle`` and ``voltage`` of a run's ``Summary`` against the same formulas
+    on ``hj.simulate``'s full trajectory: the peak |z1| / q over the horizon, over its second
+    half (t >= t_final / 2) against a quarter of q, and the time at the 24 V limit."""
+    cfg = hj.SimConfig(t_final=0.3, u_max=24.0)
+    traj = hj.simulate(hj.Gains(), cfg, x0=jnp.array([0.03, -0.01, 0.0, 0.0]))
+    summary = hj.simulate_batch(
+        hj.Gains(),
+        cfg,
+        plant=jax.tree.map(lambda a: jnp.full((1,), a), hj.PlantParams()),
+        hysteresis=jax.tree.map(lambda a: jnp.full((1, 2), a), HysteresisParams()),
+        x0=jnp.array([[0.03, -0.01, 0.0, 0.0]]),
+    )
+    one = jax.tree.map(lambda a: a[0], summary)
+    z1, t, u = np.abs(np.asarray(traj.z1)), np.asarray(traj.t), np.asarray(traj.u)
+    late = t >= cfg.t_final / 2 - 1e-12
+    want = {
+        "bound": np.min(1 - z1.max(0) / Q),
+        "settle": np.min(1 - z1[late].max(0) / (0.25 * Q)),
+        "voltage": 0.05 - np.max(np.sum(np.abs(u[:-1]) >= 24.0, axis=0) * cfg.dt) / cfg.t_final,
+    }
+    assert sorted(SPECS) == sorted(want)
+    for name, value in want.items():
+        got = float(SPECS[name](one, jnp.asarray(Q), cfg))
+        assert got == pytest.approx(value, rel=1e-12, abs=1e-15), name
