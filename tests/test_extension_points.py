@@ -433,3 +433,18 @@ def test_params_and_states_of_any_pytree_give_the_same_loop():
     dict_state = hj.Controller("dict_state", lambda g, dtype: {"xi": jnp.zeros(2, dtype)}, law)
     got = hj.simulate(GAINS, dataclasses.replace(BARE_CFG, controller=dict_state))
     np.testing.assert_array_equal(np.asarray(got.u), np.asarray(want.u))
+
+
+def test_the_worst_case_box_covers_the_nested_and_the_actuator_leaves():
+    from heli_jax.worst_case import scenario_box
+
+    cfg = hj.SimConfig(t_final=0.05, plant_model=DEAD_ZONE, actuator=LAG)
+    box = scenario_box(hj.Uncertainty(), cfg, q=np.array([0.09, 0.03]), x_d0=np.zeros(2))
+    assert "plant.width" in box.names and "plant.base.Jp" in box.names
+    assert "hysteresis.tau[1]" in box.names and "plant.base.g" not in box.names
+    xi = np.zeros(len(box.names))
+    xi[box.names.index("plant.width")] = 1.0  # the upper face: +20%
+    plant, lag, x0 = box.scenario(jnp.asarray(xi))
+    assert isinstance(plant, DeadZoneParams) and isinstance(lag, LagParams)
+    assert float(plant.width) == pytest.approx(0.36, rel=1e-12)
+    np.testing.assert_allclose(np.asarray(lag.tau), [LagParams().tau] * 2, rtol=1e-15)
