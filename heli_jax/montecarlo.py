@@ -248,15 +248,13 @@ def plan_study(
     mesh = Mesh(np.array(devices), ("runs",))
     # Scenarios are always drawn in float64 (and rounded to cfg.dtype for the simulation),
     # so scenario i is the same helicopter in a float32 and in a float64 study.
-    draw = jax.jit(
-        functools.partial(
-            sample_scenarios,
-            seed,
-            uncertainty=uncertainty,
-            plant=plant,
-            plant_model=cfg.plant_model,
-            actuator=cfg.actuator,
-        )
+    draw = functools.partial(
+        _draw,
+        np.uint64(seed),
+        plant,
+        uncertainty=uncertainty,
+        plant_model=cfg.plant_model,
+        actuator=cfg.actuator,
     )
     return StudyPlan(
         seed=seed,
@@ -278,6 +276,23 @@ def plan_study(
         draw=draw,
         sharded=NamedSharding(mesh, PartitionSpec("runs")),
         replicated=NamedSharding(mesh, PartitionSpec()),
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("uncertainty", "plant_model", "actuator"))
+def _draw(seed, plant, indices, *, q, x_d0, uncertainty, plant_model, actuator):
+    """``sample_scenarios``, compiled once per distribution, plant and actuator (the seed,
+    nominal plant, bound and indices traced): a second study of one configuration draws
+    with the program of the first."""
+    return sample_scenarios(
+        seed,
+        indices,
+        uncertainty,
+        plant=plant,
+        q=q,
+        x_d0=x_d0,
+        plant_model=plant_model,
+        actuator=actuator,
     )
 
 

@@ -103,3 +103,16 @@ def test_a_bad_cache_folder_is_one_line_before_any_work(monkeypatch, tmp_path, c
     err = capsys.readouterr().err
     assert err.startswith("heli-jax: error: HELI_JAX_CACHE=") and err.count("\n") == 1
     assert not out.exists()
+
+
+def test_a_second_monte_carlo_study_of_the_same_configuration_compiles_nothing():
+    """Another seed and other gains values: the same draw and batch programs. (The draw was
+    a new program for every study: a jitted closure over its seed.)"""
+    cfg = hj.SimConfig(t_final=0.05)
+    first = hj.monte_carlo(0, 4, hj.Gains(), cfg, progress=False)
+    with Compilations() as second:
+        other = hj.monte_carlo(7, 4, hj.Gains(b1=0.2), cfg, progress=False)
+    assert second.lowered == 0 and second.compiled == 0
+    want = hj.sample_scenarios(7, np.arange(4), hj.Uncertainty(), q=np.asarray(hj.Gains().q))
+    np.testing.assert_array_equal(np.asarray(other.scenarios.x0), np.asarray(want.x0))
+    assert not np.array_equal(np.asarray(other.scenarios.x0), np.asarray(first.scenarios.x0))
