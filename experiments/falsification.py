@@ -329,6 +329,22 @@ def fresh_compile() -> None:
     importlib.import_module("heli_jax.worst_case")._PROGRAMS.clear()
 
 
+def stl_replays(problem: Problem, out: Path, seeds: int) -> None:
+    """Add to each of the search's records of ``problem`` in ``out`` that lacks it
+    ``stl_replay``: its worst scenario replayed as one PSY-TaLiRo evaluation (RTAMT's
+    robustness, the noise of scenario 0 of its seed)."""
+    peer = None
+    for s in range(seeds):
+        path = out / "runs" / f"{problem.name}_gradient_{s}.json"
+        rec = _read(path)
+        if rec is None or "stl_replay" in rec:
+            continue
+        peer = Peer(problem, s) if peer is None else peer
+        peer.set_seed(s)
+        z, t, _, status, valid = peer.run(rec["xi"])
+        _write(path, rec | {"stl_replay": stl_robustness(z, t, status, valid)})
+
+
 def warm_up(problem: Problem, method: str, args):
     """``(seconds, peer)`` of a first call that compiles the method's programs for
     ``problem`` (after ``fresh_compile``); ``peer`` the ``Peer`` it compiled (None for the
@@ -508,6 +524,15 @@ def _checks(records, summary, draws) -> list[str]:
             f"- (c) gradient's lowest <= PSY-TaLiRo's better at equal budget on {held}/"
             f"{len(c_rows)} rows ({detail})"
         )
+    replays = [(r["replayed"], r["stl_replay"]) for r in records if "stl_replay" in r]
+    if replays:
+        same = sum((a < 0) == (b < 0) for a, b in replays)
+        diff = max(abs(a - b) for a, b in replays)
+        out.append(
+            f"- the search's worst scenarios replayed as PSY-TaLiRo evaluations (RTAMT): "
+            f"{same}/{len(replays)} of the same sign as the search's replay, largest "
+            f"difference {diff:.2g}"
+        )
     disagree = sum(r.get("sign_disagreements", 0) for r in records)
     evals = sum(r["runs_used"] for r in records if r["method"] != "gradient")
     diff = max((r.get("max_abs_difference", 0.0) for r in records), default=0.0)
@@ -518,7 +543,7 @@ def _checks(records, summary, draws) -> list[str]:
     return out
 
 
-def _plot(records, problems, path) -> None:
+def _plot(records, problems, titles, path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(
@@ -541,7 +566,7 @@ def _plot(records, problems, path) -> None:
         ax.set_xscale("log")
         ax.set_yscale("symlog", linthresh=0.1)
         ax.set_xlabel("forward-run equivalents")
-        ax.set_title(f"problem {p}", fontsize=10)
+        ax.set_title(f"({p}) {titles[p]}", fontsize=10)
     axes[0][0].set_ylabel("lowest robustness so far")
     axes[0][0].legend(fontsize=7)
     save_figure(fig, path)
@@ -653,6 +678,8 @@ def main(argv=None) -> int:
                     f"{rec['replayed']:.4g}, {rec['wall_s']:.1f} s",
                     not args.quiet,
                 )
+    for p in problems if "gradient" in methods else ():
+        stl_replays(made[p], out, seeds[p])
     draws = None
     if "b" in problems and args.draws > 0:
         draws = _read(out / "draws_b.json")
@@ -680,6 +707,7 @@ def main(argv=None) -> int:
     _plot(
         records,
         [p for p in problems if any(r["problem"] == p for r in records)],
+        {p: made[p].title for p in problems},
         out / "falsification.png",
     )
     versions = {}

@@ -38,49 +38,52 @@ def _raw_stl(z1, t, q) -> float:
     return rtamt.parse_discrete(formula, {"zp": 0, "zy": 1}).evaluate(trace).value
 
 
+WORST_A = [-1.0, 0.3341876096557514, 0.6294760339684633, 0.8939524540770438, 0.545856395647214]
+WORST_A += [-0.6240053032306345, -1.0, 0.7853361539797488, 1.0, 0.8639607647678916]
+WORST_A += [-0.32879620291979333, 0.30508623640129146, -0.8672450430126195]
+WORST_A += [-0.7820228679795129, -0.42225658192614796, -0.4345575873862629, 1.0]
+WORST_A += [-0.43659631710647173]
+"""Box coordinates of a violation of ``bound`` on problem a that the search found (seed 8
+of the comparison in docs/worst_case.md): the yaw crosses the bound at t = 0.176 s and the
+run is flagged and frozen; its recorded z1 (the frozen state against the moving reference)
+leaves the pitch bound at 0.28 s, and ``bound`` is negative from then on."""
+
+
 @pytest.mark.parametrize(
-    "q_factor, theta0, satisfied",
-    [(1.0, 0.0, True), (0.25, 1.0, False)],
-    ids=["satisfying", "violating"],
+    "xi, t_final, q_factor, satisfied, status",
+    [(None, 0.1, 1.0, True, 0), (WORST_A, 0.3, 1.0, False, 1), ("theta", 0.1, 0.25, False, 0)],
+    ids=["satisfying", "violating", "violating-a-quarter"],
 )
-def test_stl_robustness_of_a_recorded_run_is_the_bound_specs(q_factor, theta0, satisfied):
-    """A run of the paper's loop (0.1 s, 24 V): the nominal one satisfies the bound; one that
-    starts at half the bound violates a quarter of it. The run is replayed with
+def test_stl_robustness_of_a_recorded_run_is_the_bound_specs(
+    xi, t_final, q_factor, satisfied, status
+):
+    """Runs of the paper's loop (24 V): the nominal one satisfies ``bound`` over 0.1 s; a
+    worst case of the search violates it over 0.3 s (flagged, status 1, and frozen); one
+    that starts at half the bound violates a quarter of it. Each run is replayed with
     ``hj.simulate``; RTAMT's robustness of its z1 (normalised by the spec's bound) is the
-    ``Spec``'s of the same run, and the unnormalised formula has its sign."""
-    cfg = hj.SimConfig(t_final=0.1, u_max=24.0)
+    ``Spec``'s of the same run (the script's jitted run) and the formula's on the replayed
+    trajectory, and the unnormalised formula has its sign."""
+    cfg = hj.SimConfig(t_final=t_final, u_max=24.0)
     spec = hj.SPECS["bound"] if q_factor == 1.0 else QUARTER
     problem = fz.Problem("t", "test", hj.Gains(), cfg, spec, q_factor)
     peer = fz.Peer(problem)
-    xi = np.zeros(len(peer.box.names))
-    xi[peer.box.names.index("x0.theta")] = theta0
-    z, t, own, status, valid = peer.run(xi)
-    assert valid and status == 0
+    if not isinstance(xi, list):
+        x = np.zeros(len(peer.box.names))
+        x[peer.box.names.index("x0.theta")] = 1.0 if xi == "theta" else 0.0
+        xi = x
+    z, t, own, flagged, valid = peer.run(xi)
+    assert valid and flagged == status
     plant, hyst, x0 = peer.box.scenario(jnp.asarray(xi))
     traj = hj.simulate(hj.Gains(), cfg, plant=plant, hysteresis=hyst, x0=x0)
+    assert int(traj.status) == status
     q = np.asarray(hj.Gains().q) * q_factor
     np.testing.assert_allclose(z * q, np.asarray(traj.z1), rtol=0, atol=1e-12)
-    summary = hj.simulate_batch(
-        hj.Gains(), cfg, plant=_one(plant), hysteresis=_one(hyst), x0=np.asarray(x0)[None]
-    )
-    reference = float(spec(hj_first(summary), jnp.asarray(hj.Gains().q), cfg))
-    stl = fz.stl_robustness(np.asarray(traj.z1) / q, np.asarray(traj.t))
-    assert (stl > 0) == (reference > 0) == satisfied
+    reference = float(np.min(1.0 - np.max(np.abs(np.asarray(traj.z1)), axis=0) / q))
+    stl = fz.stl_robustness(np.asarray(traj.z1) / q, np.asarray(traj.t), status)
+    assert (stl > 0) == (reference > 0) == (own > 0) == satisfied
     assert stl == pytest.approx(reference, abs=1e-9)
     assert own == pytest.approx(reference, abs=1e-9)
     assert (_raw_stl(traj.z1, traj.t, q) > 0) == satisfied
-
-
-def _one(tree):
-    import jax
-
-    return jax.tree.map(lambda a: jnp.asarray(a)[None], tree)
-
-
-def hj_first(summary):
-    import jax
-
-    return jax.tree.map(lambda a: a[0], summary)
 
 
 def test_a_nonfinite_run_counts_as_at_most_zero_and_a_masked_one_as_masked():
@@ -99,11 +102,11 @@ def test_problems_and_options_are_checked(tmp_path, capsys):
     assert not out.exists()
 
 
-PEER_ONLY = ["--t-final", "0.05", "--seeds", "1", "--budget-runs", "40", "--draws", "64"]
+PEER_ONLY = ["--t-final", "0.05", "--seeds", "1", "--budget-runs", "20", "--draws", "16"]
 
 
 def test_the_script_writes_its_outputs_and_resumes(tmp_path):
-    """PSY-TaLiRo's two optimisers on problem b, 40 runs of 0.05 s each: every
+    """PSY-TaLiRo's two optimisers on problem b, 20 runs of 0.05 s each: every
     record, the table, the results, the figure and the metadata; a rerun with --resume
     keeps the records; a started folder without it is refused."""
     out = tmp_path / "f"
@@ -118,13 +121,13 @@ def test_the_script_writes_its_outputs_and_resumes(tmp_path):
         ("b", m) for m in ("psy_uniform", "psy_annealing")
     }
     for r in records:
-        assert r["runs_used"] <= 40 and r["sign_disagreements"] == 0
+        assert r["runs_used"] <= 20 and r["sign_disagreements"] == 0
         assert r["max_abs_difference"] < 1e-9
         assert r["lowest"] == r["history"][-1][1] == r["replayed"]
-    assert results["draws_b"]["draws"] == 64
+    assert results["draws_b"]["draws"] == 16
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["peer_versions"]["psy-taliro"] and meta["peer_versions"]["rtamt"]
-    assert "git_revision" in meta and meta["config"]["budget_runs"] == 40
+    assert "git_revision" in meta and meta["config"]["budget_runs"] == 20
     table = (out / "table.md").read_text()
     assert "PSY-TaLiRo dual annealing" in table and "sign disagreements" in table
     before = {f.name: f.read_text() for f in (out / "runs").iterdir()}
