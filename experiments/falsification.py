@@ -38,14 +38,22 @@ programs (the search: a search of one step; PSY-TaLiRo: one run); ``wall + compi
 it to every seed, as if each seed ran in a fresh process. Run with ``HELI_JAX_CACHE=off``
 so that compiling is not a load from the persistent cache.
 
+Each of the search's worst scenarios is also replayed as one PSY-TaLiRo evaluation
+(``stl_replay`` in its record). ``--problem-seeds`` and ``--problem-budgets`` set a
+problem's seed count and budget apart from ``--seeds`` and ``--budget-runs``.
+
 Writes to ``--out``: ``runs/<problem>_<method>_<seed>.json`` as each finishes (a started
 folder continues with ``--resume``: the records there are kept, the missing ones run),
 ``compile/``, ``draws_b.json``, ``results.json`` (every record and the summary),
 ``table.md`` (median [min, max] over seeds, success counts, the issue's three checks),
 ``falsification.png`` (lowest robustness so far against runs, per problem) and
-``metadata.json``.
+``metadata.json``. The runs of docs/worst_case.md (19 and 3.5 min on 2 cores):
 
-    HELI_JAX_CACHE=off python experiments/falsification.py --out out/falsification
+    HELI_JAX_CACHE=off python experiments/falsification.py --out out/falsification \
+        --problems a,b --seeds 10 --problem-seeds b=3 --budget-runs 600 \
+        --problem-budgets a=2000 --draws 100000
+    HELI_JAX_CACHE=off python experiments/falsification.py --out out/falsification_c \
+        --problems c --seeds 2 --budget-runs 600 --full-budget --draws 0
 """
 
 from __future__ import annotations
