@@ -74,6 +74,7 @@ from heli_jax.outputs import atomic_write_text, check_out_dir, to_jsonable, writ
 from heli_jax.plotting import save_figure
 from heli_jax.progress import note
 from heli_jax.scripting import ArgumentParser, path_arg, script
+from heli_jax.specs import violates
 
 ROOT = Path(__file__).resolve().parents[1]
 METHODS = ("gradient", "psy_uniform", "psy_annealing")
@@ -227,9 +228,9 @@ def _states(z, status, valid) -> list:
 
 def bound_specification():
     """The bound spec through PSY-TaLiRo's RTAMT specification (``FORMULA`` on the columns
-    zp, zy of the trace); as in the search, a run that went non-finite (status 2 in column
-    3) counts as at most 0 (``hj.Spec``) and a point outside the model's assumptions (0 in
-    column 4) as ``MASKED``."""
+    zp, zy of the trace); as in the search, a run that failed (status 1 or 2 in column 3:
+    it left the bound, or went non-finite, and was frozen) counts as at most 0 (``hj.Spec``)
+    and a point outside the model's assumptions (0 in column 4) as ``MASKED``."""
     import staliro
     from staliro.specifications import rtamt
 
@@ -239,7 +240,7 @@ def bound_specification():
         def evaluate(self, trace):
             value = float(monitor.evaluate(trace).value)
             first = next(iter(trace.states))
-            if first[2] == 2:
+            if first[2] != 0:
                 value = min(value, 0.0)
             return staliro.Result(MASKED if first[3] == 0 else value, None)
 
@@ -265,7 +266,7 @@ def _running(values) -> list:
 
 
 def _first_violation(history):
-    return next((runs for runs, best in history if best < 0), None)
+    return next((runs for runs, best in history if violates(best)), None)
 
 
 def run_gradient(problem: Problem, seed: int, budget: int, args) -> dict:
@@ -310,7 +311,7 @@ def run_peer(peer: Peer, method: str, seed: int, budget: int, args) -> dict:
     evals = run.evaluations[:budget]
     costs = [float(e.cost) for e in evals]
     own = [e.extra.model for e in evals]
-    disagree = sum((c < 0) != (r < 0) for c, r in zip(costs, own, strict=True))
+    disagree = sum(violates(c) != violates(r) for c, r in zip(costs, own, strict=True))
     history = _running(costs)
     worst = int(np.argmin(costs))
     return {
@@ -407,7 +408,7 @@ def sample_draws(problem: Problem, draws: int, chunk: int = 4096) -> dict:
         r = jax.vmap(lambda s: spec(s, inputs.q, problem.cfg))(summary)
         values.extend(np.asarray(r).tolist())
     values = np.asarray(values)
-    hits = np.flatnonzero(values < 0)
+    hits = np.flatnonzero(violates(values))
     return {
         "draws": draws,
         "lowest": float(values.min()),
@@ -502,11 +503,11 @@ def _checks(records, summary, draws) -> list[str]:
         )
     rows_b = [r for r in records if r["problem"] == "b" and r["method"] == "gradient"]
     if rows_b:
-        violated = sum(r["replayed"] < 0 for r in rows_b)
+        violated = sum(violates(r["replayed"]) for r in rows_b)
         text = f"- (b) gradient search: {violated}/{len(rows_b)} seeds with a replayed violation"
         if draws is not None:
             low = draws["lowest"]
-            ok = sum(r["replayed"] < 0 or r["replayed"] <= low for r in rows_b)
+            ok = sum(violates(r["replayed"]) or r["replayed"] <= low for r in rows_b)
             frac = max(r["runs_used"] for r in rows_b) / draws["draws"]
             text += (
                 f"; lowest of {draws['draws']} uniform draws {low:.4g}; {ok}/{len(rows_b)} "
@@ -526,7 +527,7 @@ def _checks(records, summary, draws) -> list[str]:
                 best = min(r["replayed"] for r in peers)
                 c_rows.append((p, g["seed"], g["replayed"], best))
     if c_rows:
-        held = sum(g <= b or (g < 0 and b < 0) for _, _, g, b in c_rows)
+        held = sum(g <= b or (violates(g) and violates(b)) for _, _, g, b in c_rows)
         detail = ", ".join(f"{p} seed {s}: {g:.3g} vs {b:.3g}" for p, s, g, b in c_rows)
         out.append(
             f"- (c) gradient's lowest <= PSY-TaLiRo's better at equal budget on {held}/"
@@ -534,7 +535,7 @@ def _checks(records, summary, draws) -> list[str]:
         )
     replays = [(r["replayed"], r["stl_replay"]) for r in records if "stl_replay" in r]
     if replays:
-        same = sum((a < 0) == (b < 0) for a, b in replays)
+        same = sum(violates(a) == violates(b) for a, b in replays)
         diff = max(abs(a - b) for a, b in replays)
         out.append(
             f"- the search's worst scenarios replayed as PSY-TaLiRo evaluations (RTAMT): "

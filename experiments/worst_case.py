@@ -33,11 +33,12 @@ from heli_jax.outputs import atomic_write_text, check_out_dir, write_metadata
 from heli_jax.plotting import save_figure
 from heli_jax.progress import note
 from heli_jax.scripting import ArgumentParser, path_arg, script
+from heli_jax.specs import violates
 from heli_jax.worst_case import scenario_box
 
 
 def _first(values, runs):
-    hits = [r for v, r in zip(values, runs, strict=True) if v < 0]
+    hits = [r for v, r in zip(values, runs, strict=True) if violates(v)]
     return hits[0] if hits else math.inf
 
 
@@ -98,7 +99,7 @@ def main(argv=None) -> int:
                 "search_runs": found.runs,
                 "search_history": search,
                 "sampling_runs_to_violation": _first(margins, range(1, args.draws + 1)),
-                "sampling_violations": int(np.sum(margins < 0)),
+                "sampling_violations": int(np.sum(violates(margins))),
                 "sampling_lowest": float(margins.min()),
                 "sampling_running_min": np.minimum.accumulate(margins).tolist(),
             }

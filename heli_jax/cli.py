@@ -457,6 +457,7 @@ def _run_falsify(args) -> None:
     from heli_jax.outputs import atomic_write_text, claim_output, write_metadata
     from heli_jax.plotting import plot_worst_case, save_figure
     from heli_jax.rollout import output_bound, simulate
+    from heli_jax.specs import violates
     from heli_jax.worst_case import save_scenario, worst_case
 
     gains, cfg, spec, uncertainty = _box_setup(args)
@@ -484,7 +485,7 @@ def _run_falsify(args) -> None:
     s = found.scenario
     worst = simulate(gains, cfg, plant=s.plant, hysteresis=s.hysteresis, x0=s.x0)
     nominal = simulate(gains, cfg)
-    verdict = "violated" if found.robustness < 0 else "satisfied"
+    verdict = "violated" if violates(found.robustness) else "satisfied"
     title = f"{spec.name}: worst robustness {found.robustness:.4g} ({verdict}), {found.runs:g} runs"
     save_figure(
         plot_worst_case(worst, nominal, output_bound(gains), found.history, title),

@@ -37,8 +37,10 @@ class Spec:
             raise ValueError(f"Spec {self.name!r}: robustness must be callable")
 
     def __call__(self, summary, q, cfg):
-        """The robustness of a run; a run that went non-finite (status 2) counts as at most
-        0 (violated) whatever its statistics say.
+        """The robustness of a run; a run that failed (status 1, it left the bound; status
+        2, it went non-finite) counts as at most 0 (violated) whatever its statistics say:
+        the loop is frozen at its last valid state, so its recorded error after the failure
+        is not the plant's (it can stay inside the bound over a horizon that ends soon after).
 
         Raises:
           ValueError: ``robustness`` does not return a real scalar (naming the spec).
@@ -49,7 +51,14 @@ class Spec:
                 f"spec {self.name!r}: robustness must return a real scalar, got "
                 f"{jnp.result_type(value)} {jnp.shape(value)}"
             )
-        return jnp.where(summary.status == 2, jnp.minimum(value, 0.0), value)
+        return jnp.where(summary.status != 0, jnp.minimum(value, 0.0), value)
+
+
+def violates(robustness):
+    """Whether a robustness is a violation: ``<= 0`` (elementwise). A satisfied run is
+    positive; a failed run's robustness is at most 0 (``Spec.__call__``), and 0 exactly is
+    what a failed run whose recorded margin stayed positive gets."""
+    return robustness <= 0
 
 
 def bound_robustness(summary, q, cfg):

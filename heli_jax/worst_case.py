@@ -37,7 +37,7 @@ from heli_jax.chunked import ChunkedJob, run_chunked
 from heli_jax.config import SimConfig, check_int, check_real
 from heli_jax.outputs import claim_folder, to_jsonable
 from heli_jax.pytrees import map_named, named_leaves, replace
-from heli_jax.specs import Spec, resolve_spec
+from heli_jax.specs import Spec, resolve_spec, violates
 from heli_jax.tuning.recent import Recent
 from heli_jax.uncertainty import Scenarios, Uncertainty, in_assumptions, scenario_noise_keys
 from heli_jax.user_code import user_call
@@ -516,7 +516,7 @@ def worst_case(
     ]
     runs, step = history[-1]["runs"], len(history) - 1
     start_keys = scenario_noise_keys(seed, np.arange(starts)) if cfg.hardware.noisy else None
-    while runs + step_cost <= budget_runs and not (stop_at_violation and best_r < 0):
+    while runs + step_cost <= budget_runs and not (stop_at_violation and violates(best_r)):
         (r, _), g = programs.gradient(xi, start_keys, inputs)
         runs += step_cost
         step += 1

@@ -86,10 +86,25 @@ def test_stl_robustness_of_a_recorded_run_is_the_bound_specs(
     assert (_raw_stl(traj.z1, traj.t, q) > 0) == satisfied
 
 
+def test_a_run_flagged_before_its_recorded_error_leaves_the_bound_counts_as_violated():
+    """Over 0.2 s the search's worst case of problem a is flagged at 0.176 s (its next state
+    left the bound) while the frozen state's recorded error stays inside it until 0.28 s:
+    the formula on the recorded trace is positive, yet the run failed. Both ``hj.Spec`` and
+    the script's RTAMT specification count it as at most 0 (they used to call it satisfied)."""
+    cfg = hj.SimConfig(t_final=0.2, u_max=24.0)
+    peer = fz.Peer(fz.Problem("t", "test", hj.Gains(), cfg, hj.SPECS["bound"], 1.0))
+    z, t, own, status, _ = peer.run(WORST_A)
+    q = np.asarray(hj.Gains().q)
+    recorded = float(np.min(1.0 - np.max(np.abs(z * q), axis=0) / q))
+    assert status == 1 and recorded > 0  # the trace alone would say "satisfied"
+    assert own == 0.0 and fz.stl_robustness(z, t, status) == 0.0
+
+
 def test_a_nonfinite_run_counts_as_at_most_zero_and_a_masked_one_as_masked():
     z, t = np.zeros((3, 2)), np.arange(3) * 1e-3
     assert fz.stl_robustness(z, t) == pytest.approx(1.0)
     assert fz.stl_robustness(z, t, status=2) == 0.0
+    assert fz.stl_robustness(z, t, status=1) == 0.0
     assert fz.stl_robustness(z, t, valid=False) == fz.MASKED
 
 
