@@ -23,6 +23,7 @@ the folder and, for each chunk, loads its verified file or computes it with
 
 from __future__ import annotations
 
+import collections
 import functools
 import os
 import zipfile
@@ -427,21 +428,24 @@ def _flatten(scenarios: Scenarios, summary: Summary, t_record, z1_record) -> dic
 def _unflatten(flat, out: Path | None, templates=(None, None)) -> MonteCarloResult:
     """Inverse of ``_flatten``. The plant and actuator draws have the structures of
     ``templates`` (the plant model's and the actuator's params); by default
-    ``PlantParams`` / ``HysteresisParams`` when they have its fields, else dicts of the
-    leaf paths found (``"base.Jp"``) to their draws."""
+    ``PlantParams`` / ``HysteresisParams`` when they have its fields, else a NamedTuple
+    (``PlantDraws`` / ``ActuatorDraws``) of the fields found, or for nested params a dict
+    of the leaf paths found (``"base.Jp"``) to their draws."""
 
-    def draws(name, template, default):
+    def draws(name, template, default, kind):
         fields = tuple(k.split(".", 1)[1] for k in flat if k.startswith(f"{name}."))
         if template is None and set(fields) == set(type(default)._fields):
             template = default
+        if template is None and all(f.isidentifier() for f in fields):
+            template = collections.namedtuple(kind, fields)(*fields)
         if template is None:
             return {f: flat[f"{name}.{f}"] for f in fields}
         return map_named(lambda f, _: flat[f"{name}.{f}"], template)
 
     scenarios = Scenarios(
         index=flat["index"],
-        plant=draws("plant", templates[0], PlantParams()),
-        hysteresis=draws("hysteresis", templates[1], HysteresisParams()),
+        plant=draws("plant", templates[0], PlantParams(), "PlantDraws"),
+        hysteresis=draws("hysteresis", templates[1], HysteresisParams(), "ActuatorDraws"),
         x0=flat["x0"],
         in_assumptions=flat["in_assumptions"],
     )
