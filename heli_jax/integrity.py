@@ -201,3 +201,28 @@ def copy_checked(src: str | os.PathLike, dst: str | os.PathLike, *, study: str, 
         return False
     atomic_write_bytes(dst, raw)
     return True
+
+
+def read_or_previous(path: Path, read):
+    """``read(path)`` of a checkpoint (``state.npz``), or when it does not verify
+    ``read(state.prev.npz)``, the one kept before it (``copy_checked``).
+
+    Returns:
+      ``(value, None)``, or ``(value, err)`` with the ``IntegrityError`` of ``path`` when
+      the previous one was read instead.
+
+    Raises:
+      ValueError: neither verifies, naming both reasons and what to do.
+    """
+    prev = Path(path).with_name("state.prev.npz")
+    try:
+        return read(path), None
+    except IntegrityError as err:
+        try:
+            return read(prev), err
+        except IntegrityError as err_prev:
+            raise ValueError(
+                f"cannot resume from {str(Path(path).parent)!r}: {err} and {err_prev}; delete "
+                f"{Path(path).name} and {prev.name} and start again without --resume "
+                "(resume=False), or use a new folder"
+            ) from None

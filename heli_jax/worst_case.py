@@ -362,27 +362,18 @@ def _load_search(path: Path, job: dict, template: dict) -> dict | None:
     Raises:
       ValueError: neither verifies (named, with the reasons).
     """
-    from heli_jax.integrity import IntegrityError, study_id
+    from heli_jax.integrity import read_or_previous, study_id
     from heli_jax.progress import note
 
     prev = path.with_name("state.prev.npz")
     if not (path.exists() or prev.exists()):
         return None
     study = study_id(job)
-    try:
-        return _read_search(path, study, template)
-    except IntegrityError as err:
-        try:
-            data = _read_search(prev, study, template)
-        except IntegrityError as err_prev:
-            raise ValueError(
-                f"cannot resume from {str(path.parent)!r}: {err} and {err_prev}; delete "
-                f"{path.name} and {prev.name} and start again without --resume "
-                "(resume=False), or use a new folder"
-            ) from None
+    data, err = read_or_previous(path, lambda p: _read_search(p, study, template))
+    if err is not None:
         step = len(data["history_runs"]) - 1
         note(f"{_SEARCH.label} {path}: {err.reason}; resuming from {prev.name} (step {step})")
-        return data
+    return data
 
 
 def _first_sample(programs, cfg, inputs, xi0, starts, seed, chunk, init, job, out):

@@ -94,24 +94,15 @@ def load_state(path: Path, template: dict, spec: dict) -> Saved:
     Raises:
       ValueError: neither verifies (named, with the reasons).
     """
-    from heli_jax.integrity import IntegrityError, study_id
+    from heli_jax.integrity import read_or_previous, study_id
     from heli_jax.progress import note
 
     study = study_id(spec)
     leaves, treedef = jax.tree.flatten(template)
-    prev = path.with_name("state.prev.npz")
-    try:
-        data, history = _read_state(path, study, leaves)
-    except IntegrityError as err:
-        try:
-            data, history = _read_state(prev, study, leaves)
-        except IntegrityError as err_prev:
-            raise ValueError(
-                f"cannot resume from {str(path.parent)!r}: {err} and {err_prev}; delete "
-                f"{path.name} and {prev.name} and start again without --resume "
-                "(resume=False), or use a new folder"
-            ) from None
-        note(f"[tune] {path}: {err.reason}; resuming from {prev.name} (before step {len(history)})")
+    (data, history), err = read_or_previous(path, lambda p: _read_state(p, study, leaves))
+    if err is not None:
+        prev = path.with_name("state.prev.npz").name
+        note(f"[tune] {path}: {err.reason}; resuming from {prev} (before step {len(history)})")
     restored = [
         jax.device_put(data[f"state_{i}"]) if isinstance(leaf, jax.Array) else data[f"state_{i}"]
         for i, leaf in enumerate(leaves)
