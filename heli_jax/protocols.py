@@ -22,7 +22,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from heli_jax.checks import numeric_leaf
-from heli_jax.pytrees import named_leaves
+from heli_jax.pytrees import named_leaves, paths
 
 __all__ = ["Controller", "Plant", "Actuator", "DEFAULT_BOUND", "load_object"]
 
@@ -143,6 +143,11 @@ class Controller:
         """The type of this controller's gains (that of ``default_gains()``); None without
         defaults (any pytree is then accepted, the loop checks its use)."""
         return None if self.default_gains is None else type(self.defaults())
+
+    @functools.cached_property
+    def gain_paths(self) -> tuple[str, ...]:
+        """The leaf paths of ``default_gains()`` (``heli_jax.pytrees``)."""
+        return paths(self.defaults())
 
     def check_gains(self, gains) -> None:
         """Raise ``ValueError`` unless ``gains`` is of this controller's gains type."""

@@ -191,7 +191,10 @@ def prepare_inputs(
     )
     check_pytree("reference", reference.params, reference.shapes, reference.rules, dtype=dtype)
     for name, value, owner in (("plant", plant, plant_model), ("hysteresis", hysteresis, actuator)):
-        _check_paths(name, value, owner)
+        _check_paths(name, value, paths(owner.params), repr(owner))
+    _check_paths("model", model, paths(PlantParams()), "the nominal model")
+    if controller.default_gains is not None:
+        _check_paths("gains", gains, controller.gain_paths, repr(controller))
     if not batched and actuator.check is not None and not _traced(hysteresis):
         user_call(actuator, "check", actuator.check, hysteresis)
     x0 = numeric_leaf("x0", x0)
@@ -212,19 +215,22 @@ def prepare_inputs(
     return gains, plant, model, hysteresis, x0, reference
 
 
-def _check_paths(name: str, value, owner) -> None:
-    """``value`` has the leaves (paths) of ``owner.params``.
+def _check_paths(name: str, value, want: tuple[str, ...], owner) -> None:
+    """``value`` has the leaves (paths) ``want`` of ``owner``'s parameters.
 
     Raises:
-      ValueError: naming the first leaf that is missing or extra.
+      ValueError: naming the first leaf that is missing (or not one array) or extra.
     """
-    got, want = paths(value), paths(owner.params)
+    got = paths(value)
     if got == want:
         return
-    extra = [p for p in got if p not in want]
     missing = [p for p in want if p not in got]
-    problem = f"is not a parameter of {owner!r}" if extra else f"is missing (of {owner!r})"
-    raise ValueError(f"{name}.{(extra or missing)[0]} {problem}; its parameters are {list(want)}")
+    if missing:
+        problem = f"is missing or not one array of numbers (a parameter of {owner})"
+    else:
+        problem = f"is not a parameter of {owner}"
+    first = (missing or [p for p in got if p not in want])[0]
+    raise ValueError(f"{name}.{first} {problem}; its parameters are {list(want)}")
 
 
 def output_bound(gains):
