@@ -7,7 +7,9 @@ The harness (slow) sends ``INTERRUPTS`` SIGINTs to each of ``simulate``, ``monte
 and ``tune``, at times drawn from ``numpy.random.default_rng(seed)`` uniformly over the
 measured duration of an uninterrupted process of the command with its programs in the
 compilation cache, as every interrupted one but the first finds them (the import included,
-the interpreter's own first ``STARTUP`` s not); after
+the interpreter's own first ``STARTUP`` s not: a SIGINT that still lands in the
+interpreter's start, as on a loaded machine, is Python's fatal error before any line of
+the program runs; it is logged and the attempt is made again, uncounted); after
 each, the command is started again (``--resume`` where it resumes), and after the last it
 runs to its end. The default tests check the policy's parts in-process and one SIGINT
 during the import."""
@@ -30,6 +32,9 @@ from heli_jax import interrupts
 STARTUP = 0.1
 """s: the interpreter's own start (``site``, the editable install's path hook, ~20 ms here)
 comes before any line of heli_jax runs; a SIGINT there is Python's (its fatal error)."""
+
+IN_INTERPRETER_START = "Fatal Python error: init_import_site"
+"""What a process that a SIGINT stopped in the interpreter's own start prints."""
 INTERRUPTS = 17  # per command and seed: 3 commands x 2 seeds x 17 = 102
 SEEDS = (0, 1)
 
@@ -154,7 +159,7 @@ def test_sigint_at_random_times_then_resume_equals_an_uninterrupted_run(name, tm
         while True:
             out = tmp_path / f"seed_{seed}_{episode}"
             proc = _start(argv, out, resumable and started, tmp_path)
-            started = True
+            was_started, started = started, True
             delay = rng.uniform(STARTUP, total) if count < INTERRUPTS else None
             if delay is not None:
                 time.sleep(delay)
@@ -167,6 +172,10 @@ def test_sigint_at_random_times_then_resume_equals_an_uninterrupted_run(name, tm
                 if delay is None:
                     break
                 episode, started = episode + 1, False
+                continue
+            if proc.returncode != 130 and IN_INTERPRETER_START in stderr:
+                log.append((seed, episode, f"{delay:.2f} s, in the interpreter's start"))
+                started = was_started  # it wrote nothing: the same attempt again
                 continue
             log.append((seed, episode, f"{delay:.2f} s"))
             if proc.returncode != 130:
