@@ -141,20 +141,24 @@ def _parser() -> argparse.ArgumentParser:
             help="start from the gains in this JSON file (hj.save_gains / heli-jax tune)",
         )
 
-    def box(p):
-        """The options of a command over the uncertainty box (falsify, sensitivity)."""
-        common(p)
+    def loop(p):
+        """The options that choose the loop's parts and its voltage limit."""
         p.add_argument("--controller", default=None, help=_CONTROLLER_HELP)
         p.add_argument("--plant", default="aero", help=_PLANT_HELP)
         p.add_argument("--actuator", default="backlash", help=_ACTUATOR_HELP)
         p.add_argument(
             "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
         )
+
+    def box(p):
+        """The options of a command over the uncertainty box (falsify, sensitivity)."""
+        common(p)
+        loop(p)
         p.add_argument(
             "--spec",
             default="bound",
-            help="a specification of heli_jax.SPECS (bound, voltage) or package.module:attribute "
-            "naming a heli_jax.Spec (default bound)",
+            help="a specification of heli_jax.SPECS (bound, settle, voltage) or "
+            "package.module:attribute naming a heli_jax.Spec (default bound)",
         )
         p.add_argument(
             "--uncertainty",
@@ -179,12 +183,7 @@ def _parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser("simulate", help="one configurable closed-loop run")
     common(sim)
-    sim.add_argument("--controller", default=None, help=_CONTROLLER_HELP)
-    sim.add_argument("--plant", default="aero", help=_PLANT_HELP)
-    sim.add_argument("--actuator", default="backlash", help=_ACTUATOR_HELP)
-    sim.add_argument(
-        "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
-    )
+    loop(sim)
     sim.add_argument(
         "--substeps", type=int, default=None, help="RK4 steps per control period (preset's)"
     )
@@ -211,12 +210,7 @@ def _parser() -> argparse.ArgumentParser:
     common(mc)
     mc.add_argument("--runs", type=int, default=1024, help="number of scenarios (default 1024)")
     mc.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
-    mc.add_argument("--controller", default=None, help=_CONTROLLER_HELP)
-    mc.add_argument("--plant", default="aero", help=_PLANT_HELP)
-    mc.add_argument("--actuator", default="backlash", help=_ACTUATOR_HELP)
-    mc.add_argument(
-        "--u-max", type=float, default=None, help="voltage limit in V (default: the preset's)"
-    )
+    loop(mc)
     mc.add_argument(
         "--uncertainty",
         type=float,
