@@ -355,8 +355,9 @@ def _report(r, args, config) -> str:
 
 
 def _figure(path, costs, tail, floor, result, beta):
-    import matplotlib.pyplot as plt
+    from heli_jax.plotting import pyplot
 
+    plt = pyplot()
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4))
     order = np.argsort(costs["baseline"][tail])
     rank = np.arange(len(tail))

@@ -553,8 +553,9 @@ def _checks(records, summary, draws) -> list[str]:
 
 
 def _plot(records, problems, titles, path) -> None:
-    import matplotlib.pyplot as plt
+    from heli_jax.plotting import pyplot
 
+    plt = pyplot()
     fig, axes = plt.subplots(
         1, len(problems), figsize=(4.2 * len(problems), 3.8), layout="constrained", squeeze=False
     )

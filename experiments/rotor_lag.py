@@ -56,7 +56,7 @@ from heli_jax.plant import (
     extend_params,
     plant_rhs,
 )
-from heli_jax.plotting import plt, save_figure  # plotting selects the Agg backend
+from heli_jax.plotting import pyplot, save_figure
 from heli_jax.report import study_statistics
 from heli_jax.rollout import output_bound
 from heli_jax.scripting import ArgumentParser, path_arg, script
@@ -202,7 +202,7 @@ def _csv(rows) -> str:
 
 def plot_rotor_lag(rows, title: str):
     """Two panels against tau: failed-run fraction (95% interval) and median RMS z1."""
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.4), constrained_layout=True)
+    fig, axes = pyplot().subplots(1, 2, figsize=(12, 4.4), constrained_layout=True)
     notes = []
     for c, name in enumerate(CONTROLLERS):
         mine = [r for r in rows if r["controller"] == name]

@@ -138,8 +138,9 @@ def main(argv=None) -> int:
 
 
 def _plot(rows, args, path) -> None:
-    import matplotlib.pyplot as plt
+    from heli_jax.plotting import pyplot
 
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 4.2), layout="constrained")
     for i, row in enumerate(rows):
         runs, best = zip(*row["search_history"], strict=True)

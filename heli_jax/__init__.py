@@ -10,9 +10,19 @@ exists), over which ``simulate_batch`` and ``monte_carlo`` shard their runs; set
 ``heli_jax.devices``).
 """
 
-from heli_jax import interrupts as _interrupts
+import _signal  # built in and loaded with the interpreter: no import window
 
-_interrupts.install()  # a command or script: Ctrl-C is one line and 130, JAX's import included
+_held: list = []  # a SIGINT from here until interrupts.install, which decides what it means
+_before = _signal.getsignal(_signal.SIGINT)  # None: not Python's to change
+try:
+    if _before is not None:
+        _signal.signal(_signal.SIGINT, lambda signum, frame: _held.append(signum))
+except ValueError:  # imported first in another thread than the main one: nothing to hold
+    _before = None
+
+from heli_jax import interrupts as _interrupts  # noqa: E402
+
+_interrupts.install(_held, _before)  # a command or script: Ctrl-C is one line and 130
 
 import jax  # noqa: E402
 

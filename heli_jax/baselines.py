@@ -49,7 +49,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.linalg
 from jax.typing import ArrayLike
 
 from heli_jax.controller import Gains
@@ -192,6 +191,8 @@ def lqr_gains(
       ``LQRGains(K = R^{-1} B_a^T P, u0, q)`` with P from
       ``scipy.linalg.solve_continuous_are``.
     """
+    import scipy.linalg  # here, not with heli_jax: a third of a second of every start
+
     A, B, u0 = linearise(model, actuator_gain)
     A_a, B_a = augment_integral(A, B)
     Q, R = np.asarray(Q, float), np.asarray(R, float)

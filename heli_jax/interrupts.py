@@ -6,7 +6,7 @@ Inside JAX that can be in the middle of a C++ call back into Python (tracing, a 
 walk), which leaves XLA's state torn: the process may then die of signal 11, print a
 traceback from deep inside JAX, or keep compiling until XLA returns. So a command
 process handles SIGINT another way, set up by ``install`` when ``heli_jax`` is imported
-(before JAX is):
+(before JAX is; the package's first lines hold a SIGINT that comes before ``install``):
 
 * SIGINT's Python handler does nothing; Python's C-level handler still writes the signal
   number to the wake-up pipe (``signal.set_wakeup_fd``) at once, whatever the main thread
@@ -114,9 +114,16 @@ def _watch(read_fd: int) -> None:
             _interrupted()
 
 
-def install() -> bool:
+def install(held: list | None = None, before=None) -> bool:
     """Set up the interrupt policy of the module docstring in this process, once, if it
     is a command or script of the project (``entry_point``) and this is its main thread.
+
+    ``heli_jax/__init__.py`` holds SIGINT from its first line on, before this module is
+    even loaded: ``held`` lists the signals that came meanwhile and ``before`` is the
+    handler it replaced (``None``: nothing was held). A command interrupted meanwhile
+    ends here, as the watcher would have ended it; any other process gets ``before``
+    back, and a held SIGINT is raised again for it (a ``KeyboardInterrupt`` by Python's
+    default), so that a user's program sees no difference.
 
     Returns:
       Whether the policy is (now) in place.
@@ -125,6 +132,10 @@ def install() -> bool:
     if _installed:
         return True
     if not entry_point() or threading.current_thread() is not threading.main_thread():
+        if before is not None:
+            signal.signal(signal.SIGINT, before)
+            if held:
+                signal.raise_signal(signal.SIGINT)
         return False
     read_fd, write_fd = os.pipe()
     os.set_blocking(write_fd, False)
@@ -132,4 +143,6 @@ def install() -> bool:
     signal.signal(signal.SIGINT, _ignore)
     threading.Thread(target=_watch, args=(read_fd,), name="heli_jax-interrupt", daemon=True).start()
     _installed = True
+    if held:
+        _interrupted()
     return True

@@ -44,7 +44,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     file, never a mix."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=_TEMPORARY)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -65,6 +65,27 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         pass
     finally:
         os.close(folder)
+
+
+_TEMPORARY = ".tmp"
+
+
+def is_temporary(path: Path) -> bool:
+    """Whether ``path`` is the temporary file of an ``atomic_write_bytes`` that never
+    reached its rename (the process was killed or interrupted while writing): not content
+    of its folder."""
+    return path.name.startswith(".") and path.name.endswith(_TEMPORARY) and path.is_file()
+
+
+def _content(folder: Path) -> list[Path]:
+    """The entries of ``folder`` but the temporaries of interrupted writes."""
+    return [p for p in folder.iterdir() if not is_temporary(p)]
+
+
+def _remove_temporaries(folder: Path) -> None:
+    for p in folder.iterdir():
+        if is_temporary(p):
+            p.unlink(missing_ok=True)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
@@ -220,11 +241,12 @@ def claim_folder(
                 f"out_dir={str(out_dir)!r} already holds results of this {what}; "
                 "pass resume=True (--resume) to continue it, or use a new folder"
             )
-    elif out_dir.exists() and any(p.name != MARKER for p in out_dir.iterdir()):
+    elif out_dir.exists() and any(p.name != MARKER for p in _content(out_dir)):
         raise ValueError(f"out_dir={str(out_dir)!r} is not empty and holds no {spec_name}")
     if not write:
         return
     out_dir.mkdir(parents=True, exist_ok=True)
+    _remove_temporaries(out_dir)  # of a write this job's last process did not finish
     atomic_write_text(spec_file, json.dumps(spec, indent=2, sort_keys=True) + "\n")
 
 
@@ -299,7 +321,7 @@ def claim_output(
                 f"out_dir={str(out)!r} holds the results of heli-jax {held}, not of heli-jax "
                 f"{command}; use a new folder"
             )
-    elif out.exists() and any(out.iterdir()):
+    elif out.exists() and _content(out):
         raise ValueError(
             f"out_dir={str(out)!r} is not empty and was not made by heli-jax {command} (it "
             f"holds no {MARKER} file); use a new or an empty folder"

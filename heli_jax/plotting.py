@@ -5,13 +5,9 @@ from __future__ import annotations
 import io
 import os
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from heli_jax.rollout import Trajectory  # noqa: E402
+from heli_jax.rollout import Trajectory
 
 __all__ = [
     "plot_hysteresis_loop",
@@ -28,10 +24,23 @@ __all__ = [
     "plot_lyapunov",
     "plot_sensitivity",
     "plot_worst_case",
+    "pyplot",
     "save_figure",
 ]
 
 _AXES = (("pitch", r"\theta", "11"), ("yaw", r"\phi", "12"))
+
+
+def pyplot():
+    """``matplotlib.pyplot`` on the non-interactive Agg backend, imported at the first
+    figure rather than with ``heli_jax`` (it is about half a second of a process's
+    start, and most commands draw nothing before their results exist)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def save_figure(fig, path: str | os.PathLike) -> None:
@@ -45,7 +54,7 @@ def save_figure(fig, path: str | os.PathLike) -> None:
     try:
         fig.savefig(buffer, format=suffix, dpi=150, bbox_inches="tight")
     finally:
-        plt.close(fig)
+        pyplot().close(fig)
     atomic_write_bytes(path, buffer.getvalue())
 
 
@@ -57,7 +66,7 @@ def plot_hysteresis_loop(u, loops: dict, title: str):
       loops: label -> (T,) actuator output Phi(u) (V).
       title: figure title.
     """
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    fig, ax = pyplot().subplots(figsize=(5.5, 4.5))
     for label, u_act in loops.items():
         ax.plot(np.asarray(u), np.asarray(u_act), lw=1.2, label=label)
     ax.legend(fontsize=8)
@@ -78,7 +87,7 @@ def plot_case(traj: Trajectory, q, title: str):
     """
     t, x, x_d = np.asarray(traj.t), np.asarray(traj.x), np.asarray(traj.x_d)
     z1, u, q = np.asarray(traj.z1), np.asarray(traj.u), np.asarray(q)
-    fig, axes = plt.subplots(3, 2, figsize=(10, 8.5), constrained_layout=True)
+    fig, axes = pyplot().subplots(3, 2, figsize=(10, 8.5), constrained_layout=True)
     for i, (name, sym, idx) in enumerate(_AXES):
         ax = axes[0, i]
         ax.fill_between(
@@ -122,7 +131,7 @@ def plot_error_comparison(trajs: dict[str, Trajectory], q, title: str):
     differences from the first case (right), one row per axis."""
     names = list(trajs)
     base = np.asarray(trajs[names[0]].z1)
-    fig, axes = plt.subplots(2, 2, figsize=(12, 6), sharex=True, constrained_layout=True)
+    fig, axes = pyplot().subplots(2, 2, figsize=(12, 6), sharex=True, constrained_layout=True)
     for i, (name, _, idx) in enumerate(_AXES):
         left, right = axes[i]
         for j, label in enumerate(names):
@@ -148,7 +157,7 @@ def plot_error_overlay(trajs: dict[str, Trajectory], q, title: str):
     """Tracking errors of several runs overlaid, one panel per axis, with the bounds +-q;
     the runs may have different sample times (e.g. ideal and hardware control rates)."""
     q = np.asarray(q)
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True, constrained_layout=True)
+    fig, axes = pyplot().subplots(2, 1, figsize=(10, 6), sharex=True, constrained_layout=True)
     for i, (name, _, idx) in enumerate(_AXES):
         ax = axes[i]
         for j, (label, traj) in enumerate(trajs.items()):
@@ -174,7 +183,7 @@ def plot_quantile_bands(t, z1_record, q, title: str, quantiles=(0.05, 0.5, 0.95)
     """
     t, z1, q = np.asarray(t), np.asarray(z1_record), np.asarray(q)
     lo, mid, hi = np.quantile(z1, quantiles, axis=0)
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
+    fig, axes = pyplot().subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
     for i, (name, _, idx) in enumerate(_AXES):
         ax = axes[i]
         ax.fill_between(
@@ -210,7 +219,7 @@ def plot_histograms(summary, q, u_max, t_final: float, title: str):
         panels.append(
             ("fraction of time at the voltage limit", np.asarray(summary.sat_time)[ok] / t_final)
         )
-    fig, axes = plt.subplots(
+    fig, axes = pyplot().subplots(
         1, len(panels), figsize=(5.5 * len(panels), 4), constrained_layout=True
     )
     for ax, (label, values) in zip(axes, panels, strict=True):
@@ -236,7 +245,7 @@ def plot_failure_vs_level(levels, p_fail, ci, title: str):
       ci: (L, 2) interval bounds.
     """
     levels, p_fail, ci = np.asarray(levels), np.asarray(p_fail), np.asarray(ci)
-    fig, ax = plt.subplots(figsize=(6.5, 4.2), constrained_layout=True)
+    fig, ax = pyplot().subplots(figsize=(6.5, 4.2), constrained_layout=True)
     ax.errorbar(
         100 * levels,
         p_fail,
@@ -258,7 +267,7 @@ def plot_controller_comparison(summaries: dict, q, title: str):
     """Box plots of RMS z1 / q per axis and of the RMS input per controller, on the same
     scenarios (runs that stayed inside their bounds; the failure counts in the title)."""
     names = list(summaries)
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), constrained_layout=True)
+    fig, axes = pyplot().subplots(1, 3, figsize=(14, 4.2), constrained_layout=True)
     for i, (axis_name, _, _) in enumerate(_AXES):
         data = []
         for n in names:
@@ -298,7 +307,7 @@ def plot_tuning_history(history: list[dict], title: str):
     Args:
       history: rows of a tuning run (``step``, ``objective``, ``validation``, ``run_steps``).
     """
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), constrained_layout=True)
+    fig, axes = pyplot().subplots(1, 2, figsize=(12, 4.2), constrained_layout=True)
     for key, label, style in (
         ("objective", "training batch", "-"),
         ("validation", "held-out validation", "o-"),
@@ -320,7 +329,7 @@ def plot_tuning_history(history: list[dict], title: str):
 
 def plot_gain_trajectories(history: list[dict], labels: list[str], title: str):
     """Each tuned gain over the iterations, relative to its initial value (log scale)."""
-    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    fig, ax = pyplot().subplots(figsize=(8, 4.5), constrained_layout=True)
     steps = [r["step"] for r in history]
     for i, label in enumerate(labels):
         values = np.array([float(r[label]) for r in history])
@@ -342,7 +351,7 @@ def plot_tuner_comparison(curves: dict, title: str):
     Args:
       curves: name -> ``(run_steps (m,), wall_s (m,), best_objective (m,))``.
     """
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), constrained_layout=True)
+    fig, axes = pyplot().subplots(1, 2, figsize=(12, 4.2), constrained_layout=True)
     for name, (steps, wall, best) in curves.items():
         axes[0].plot(steps, best, label=name)
         axes[1].plot(wall, best, label=name)
@@ -359,7 +368,7 @@ def plot_tuner_comparison(curves: dict, title: str):
 
 def plot_lyapunov(results: dict, growth_limit: float, n_curves: int, title: str):
     """Empirical CDF of the exponents per gains set, and the log-growth of a few runs."""
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.4), constrained_layout=True)
+    fig, axes = pyplot().subplots(1, 2, figsize=(12, 4.4), constrained_layout=True)
     decade = np.log(10.0)
     for c, (name, r) in enumerate(results.items()):
         ok = np.asarray(r.status) == 0
@@ -408,7 +417,7 @@ def plot_worst_case(worst: Trajectory, nominal: Trajectory, q, history: list[dic
       title: figure title.
     """
     q = np.asarray(q)
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
+    fig, axes = pyplot().subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
     for i, (name, _, idx) in enumerate(_AXES):
         ax = axes[i]
         ax.plot(np.asarray(nominal.t), np.asarray(nominal.z1)[:, i], lw=1.0, label="nominal")
@@ -444,7 +453,7 @@ def plot_sensitivity(names, sobol, dgsm, title: str):
     order = np.argsort(-np.asarray(sobol.ST))
     labels = [names[j] for j in order]
     y = np.arange(len(order))
-    fig, axes = plt.subplots(
+    fig, axes = pyplot().subplots(
         1, 2, figsize=(11, 0.32 * len(order) + 1.8), sharey=True, constrained_layout=True
     )
     ax = axes[0]

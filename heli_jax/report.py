@@ -7,7 +7,6 @@ into NaN; failed runs are counted, not averaged.
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import beta
 
 from heli_jax.batch import Summary
 
@@ -24,6 +23,8 @@ def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
     """
     if n <= 0 or not 0 <= k <= n:
         raise ValueError(f"need 0 <= k <= n and n > 0, got k={k}, n={n}")
+    from scipy.stats import beta  # here: scipy.stats is ~1 s of a process's start
+
     a = 1.0 - confidence
     lower = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
     upper = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))

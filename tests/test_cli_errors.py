@@ -332,6 +332,22 @@ def test_a_folder_with_other_files_is_refused_an_empty_one_accepted(tmp_path, ca
     assert (empty / "trajectory.npz").exists()
 
 
+def test_a_folder_left_by_a_write_killed_before_its_rename_is_claimed(tmp_path, capsys):
+    """A process killed inside ``atomic_write_bytes`` of the folder's first file (its
+    marker) leaves only the temporary ``.NAME.XXXX.tmp``: the folder is still empty for
+    the next run, which removes the temporary; a real hidden file still counts."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / ".heli_jax.k3j_x9.tmp").write_text('{"comm')
+    assert main(["simulate", "--out", str(out), "--t-final", "0.01"]) == 0
+    assert not list(out.glob("*.tmp")) and (out / "trajectory.npz").exists()
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / ".notes").write_text("mine\n")
+    assert main(["simulate", "--out", str(other), "--t-final", "0.01"]) == 2
+    _one_error_line(capsys, str(other), "not empty")
+
+
 # ---------------------------------------------------------------- labels and units
 
 

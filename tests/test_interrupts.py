@@ -8,8 +8,9 @@ and ``tune``, at times drawn from ``numpy.random.default_rng(seed)`` uniformly o
 measured duration of an uninterrupted process of the command with its programs in the
 compilation cache, as every interrupted one but the first finds them (the import included,
 the interpreter's own first ``STARTUP`` s not: a SIGINT that still lands in the
-interpreter's start, as on a loaded machine, is Python's fatal error before any line of
-the program runs; it is logged and the attempt is made again, uncounted); after
+interpreter's start or before the package's first lines hold it, as on a loaded machine,
+is Python's before any line of the program runs (``before_the_hold``); it is logged and the
+attempt is made again, uncounted); after
 each, the command is started again (``--resume`` where it resumes), and after the last it
 runs to its end. The default tests check the policy's parts in-process and one SIGINT
 during the import."""
@@ -35,6 +36,35 @@ comes before any line of heli_jax runs; a SIGINT there is Python's (its fatal er
 
 IN_INTERPRETER_START = "Fatal Python error: init_import_site"
 """What a process that a SIGINT stopped in the interpreter's own start prints."""
+
+PACKAGE_INIT = Path(interrupts.__file__).with_name("__init__.py")
+HOLD_LINE = next(
+    n
+    for n, line in enumerate(PACKAGE_INIT.read_text().splitlines(), 1)
+    if "_signal.signal(_signal.SIGINT" in line
+)
+"""The line of ``heli_jax/__init__.py`` from which the package holds SIGINT."""
+
+
+def before_the_hold(returncode: int, stderr: str) -> bool:
+    """Whether a process ended by a SIGINT that came before any line of heli_jax could
+    hold it: Python's fatal error in its own start, or a ``KeyboardInterrupt`` raised in
+    the import machinery (no heli_jax frame) or in the first lines of the package's
+    ``__init__`` (up to ``HOLD_LINE``). Nothing of the program ran: not a failure of the
+    policy, and nothing was written."""
+    if returncode == 130:
+        return False
+    if IN_INTERPRETER_START in stderr:
+        return True
+    if not stderr.rstrip().endswith("KeyboardInterrupt"):
+        return False
+    package = str(PACKAGE_INIT.parent)
+    frames = [line.strip() for line in stderr.splitlines() if line.strip().startswith("File ")]
+    ours = [f for f in frames if package in f]
+    init = f'File "{PACKAGE_INIT}", line '
+    return all(f.startswith(init) and int(f[len(init) :].split(",")[0]) <= HOLD_LINE for f in ours)
+
+
 INTERRUPTS = 17  # per command and seed: 3 commands x 2 seeds x 17 = 102
 SEEDS = (0, 1)
 
@@ -107,6 +137,66 @@ def test_a_command_process_handles_sigint_and_a_test_process_does_not():
     assert interrupts.install() is False
 
 
+HOOK = """
+import os, signal, sys
+sys.argv = [{argv0!r}]
+class SignalAtTheImportOfInterrupts:  # the SIGINT comes before the policy is installed
+    def find_spec(self, name, path=None, target=None):
+        if name == "heli_jax.interrupts":
+            os.kill(os.getpid(), signal.SIGINT)
+        return None
+sys.meta_path.insert(0, SignalAtTheImportOfInterrupts())
+import heli_jax
+print("imported")
+"""
+
+
+@pytest.mark.parametrize("argv0", ["heli-jax", "mine.py"])
+def test_sigint_held_from_the_package_first_line(argv0, tmp_path):
+    """A SIGINT after the package's first lines but before ``interrupts.install``: a
+    command ends as interrupted (130, one line); a user's program gets Python's own
+    ``KeyboardInterrupt``, raised again once its handler is back."""
+    proc = subprocess.run(
+        [sys.executable, "-c", HOOK.format(argv0=argv0)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    assert "imported" not in proc.stdout
+    if argv0 == "heli-jax":
+        assert proc.returncode == 130 and proc.stderr == "heli-jax: interrupted\n", proc.stderr
+    else:
+        assert proc.returncode == -signal.SIGINT, proc.stderr
+        assert proc.stderr.rstrip().endswith("KeyboardInterrupt")
+        assert not before_the_hold(proc.returncode, proc.stderr)  # it came after the hold
+
+
+def test_install_gives_a_user_program_its_handler_back_and_the_held_signal():
+    calls = []
+    mine = lambda signum, frame: calls.append(signum)  # noqa: E731
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        assert interrupts.install([signal.SIGINT], mine) is False
+        assert signal.getsignal(signal.SIGINT) is mine and calls == [signal.SIGINT]
+        assert interrupts.install([], signal.SIG_IGN) is False
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before)
+
+
+def test_before_the_hold_tells_the_interpreter_start_from_the_program():
+    head = 'Traceback (most recent call last):\n  File "<frozen runpy>", line 189, in _run\n'
+    ours = f'  File "{PACKAGE_INIT}", line {{}}, in <module>\n    x\nKeyboardInterrupt\n'
+    assert before_the_hold(-2, head + "KeyboardInterrupt\n")
+    assert before_the_hold(-2, head + ours.format(HOLD_LINE))
+    assert not before_the_hold(-2, head + ours.format(HOLD_LINE + 1))
+    loop = f'  File "{PACKAGE_INIT.with_name("rollout.py")}", line 3, in f\n'
+    assert not before_the_hold(-2, head + loop + "KeyboardInterrupt\n")
+    assert before_the_hold(-6, "Fatal Python error: init_import_site: Failed to import")
+    assert not before_the_hold(130, "heli-jax: interrupted\n")
+
+
 def test_sigint_while_jax_imports_is_one_line_and_130(tmp_path):
     proc = _start(["simulate", "--t-final", "0.1"], tmp_path / "out", False, tmp_path)
     time.sleep(0.3)  # importing: before any output folder exists
@@ -173,8 +263,8 @@ def test_sigint_at_random_times_then_resume_equals_an_uninterrupted_run(name, tm
                     break
                 episode, started = episode + 1, False
                 continue
-            if proc.returncode != 130 and IN_INTERPRETER_START in stderr:
-                log.append((seed, episode, f"{delay:.2f} s, in the interpreter's start"))
+            if before_the_hold(proc.returncode, stderr):
+                log.append((seed, episode, f"{delay:.2f} s, before the package's first lines"))
                 started = was_started  # it wrote nothing: the same attempt again
                 continue
             log.append((seed, episode, f"{delay:.2f} s"))

@@ -472,8 +472,9 @@ def _median_curve(runs_of_tuner: list[list[dict]], key: str):
 def _plot(config, names, label, runs, seeds, path) -> None:
     """``comparison.png``: best so far against run-steps and wall time, log-x, the median
     over seeds and its min-max band, one line per tuner."""
-    import matplotlib.pyplot as plt  # the Agg backend: heli_jax.plotting set it
+    from heli_jax.plotting import pyplot
 
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.6), layout="constrained")
     drawn = []
     for i, t in enumerate(names):

@@ -130,8 +130,9 @@ def _table(rows, steps, names) -> str:
 
 
 def _figure(rows, names):
-    import matplotlib.pyplot as plt
+    from heli_jax.plotting import pyplot
 
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     for name in names:
         mine = [r for r in rows if r["estimator"] == name]

@@ -363,8 +363,9 @@ def report(out: Path, results: dict, compile_s: dict, args) -> str:
 
 
 def plot(results: dict, path: Path) -> None:
-    import matplotlib.pyplot as plt
+    from heli_jax.plotting import pyplot
 
+    plt = pyplot()
     problems = list(results["problems"])
     fig, axes = plt.subplots(
         len(problems), 2, figsize=(11, 4 * len(problems)), squeeze=False, constrained_layout=True
