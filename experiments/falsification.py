@@ -5,7 +5,8 @@ the box of ``heli_jax.worst_case.scenario_box`` (the uncertain plant and hystere
 parameters and the initial angles, each coordinate in ``[-w_j, w_j]``):
 
 * ``gradient``: ``hj.worst_case(..., budget_runs=--budget-runs, starts=--starts,
-  sample=--sample, learning_rate=--learning-rate, stop_at_violation=...)``, its cost in
+  sample=--sample, corners=--corners, learning_rate=--learning-rate, patience=--patience,
+  stop_at_violation=...)``, its cost in
   forward-run equivalents (a reverse pass counted as ``worst_case.REVERSE_COST``);
 * ``psy_uniform`` and ``psy_annealing``: PSY-TaLiRo (``staliro``) with its
   ``UniformRandom`` and ``DualAnnealing`` (scipy) optimisers, ``--budget-runs``
@@ -89,7 +90,7 @@ FORMULA = "always((abs(zp) < 1.0) and (abs(zy) < 1.0))"
 MASKED = 1e6
 """PSY-TaLiRo's cost of a point outside the model's assumptions (the search's +inf; no
 point of the +-20% box is one)."""
-RESULT_KEYS = ("t_final", "starts", "sample", "learning_rate", "full_budget")
+RESULT_KEYS = ("t_final", "starts", "sample", "corners", "learning_rate", "patience", "full_budget")
 """The options that shape every record (with each problem's budget, kept in its records): a
 folder of other values is refused."""
 
@@ -280,6 +281,8 @@ def run_gradient(problem: Problem, seed: int, budget: int, args) -> dict:
         starts=args.starts,
         sample=args.sample,
         learning_rate=args.learning_rate,
+        patience=args.patience,
+        corners=args.corners,
         seed=seed,
         stop_at_violation=not args.full_budget,
     )
@@ -373,6 +376,8 @@ def warm_up(problem: Problem, method: str, args):
             starts=args.starts,
             sample=args.sample,
             learning_rate=args.learning_rate,
+            patience=args.patience,
+            corners=args.corners,
             seed=10**6,
         )
     else:
@@ -619,8 +624,10 @@ def main(argv=None) -> int:
         "--problem-budgets", default="", help="per-problem budgets: a=2000 (c: both rows)"
     )
     parser.add_argument("--starts", type=int, default=4)
-    parser.add_argument("--sample", type=int, default=64)
-    parser.add_argument("--learning-rate", type=float, default=0.2)
+    parser.add_argument("--sample", type=int, default=32)
+    parser.add_argument("--learning-rate", type=float, default=1.0)
+    parser.add_argument("--patience", type=int, default=2)
+    parser.add_argument("--corners", type=float, default=0.5)
     parser.add_argument(
         "--full-budget", action="store_true", help="spend the whole budget after a violation"
     )
@@ -647,6 +654,8 @@ def main(argv=None) -> int:
             starts=args.starts,
             sample=args.sample,
             learning_rate=args.learning_rate,
+            patience=args.patience,
+            corners=args.corners,
             dry_run=True,
         )
     out = check_out_dir(args.out)
@@ -705,7 +714,7 @@ def main(argv=None) -> int:
         f"{args.t_final:g} s; the budget in forward-run equivalents per seed and method"
         f"{', all spent' if args.full_budget else ', stopping at a violation'}. "
         f"Search: {args.starts} starts from a sample of {args.sample}, Adam "
-        f"{args.learning_rate:g}. Seeds: "
+        f"{args.learning_rate:g}, restart after {args.patience} steps without progress. Seeds: "
         + ", ".join(f"{p} {seeds[p]} (0-{seeds[p] - 1})" for p in problems)
         + "."
     )

@@ -263,12 +263,27 @@ def _parser() -> argparse.ArgumentParser:
         default=2048,
         help="forward-run equivalents to spend (a reverse pass counts 7; default 2048)",
     )
-    fal.add_argument("--starts", type=int, default=8, help="searches run at once (default 8)")
+    fal.add_argument("--starts", type=int, default=4, help="searches run at once (default 4)")
     fal.add_argument(
-        "--sample", type=int, default=None, help="first sample of the box (default budget / 4)"
+        "--sample",
+        type=int,
+        default=None,
+        help="first sample of the box (default 8 x starts, at most budget / 4)",
     )
     fal.add_argument(
-        "--learning-rate", type=float, default=0.1, help="Adam's step in box units (default 0.1)"
+        "--learning-rate", type=float, default=0.1, help="Adam's step in box units (default 1)"
+    )
+    fal.add_argument(
+        "--corners",
+        type=float,
+        default=0.5,
+        help="fraction of the first sample at the box's vertices (default 0.5)",
+    )
+    fal.add_argument(
+        "--patience",
+        type=int,
+        default=2,
+        help="steps without progress before a start restarts from the sample (0: never; default 2)",
     )
     fal.add_argument("--seed", type=int, default=0, help="the sample's seed (default 0)")
     fal.add_argument(
@@ -461,6 +476,8 @@ def _run_falsify(args) -> None:
         "starts": args.starts,
         "sample": args.sample,
         "learning_rate": args.learning_rate,
+        "corners": args.corners,
+        "patience": args.patience,
         "seed": args.seed,
         "stop_at_violation": args.stop_at_violation,
     }

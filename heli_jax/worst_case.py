@@ -11,8 +11,10 @@ starts a population of searches at its lowest-robustness points (a point outside
 assumptions, ``uncertainty.in_assumptions``, counts as +inf) and moves them all at once
 by projected Adam steps along the gradient of the robustness with respect to xi (one
 reverse pass per start and step, through the checkpointed scan), keeping the lowest
-robustness seen. Its cost is counted in forward-run equivalents: a forward run 1, a
-reverse pass ``REVERSE_COST``.
+robustness seen. A start whose own lowest has not fallen by ``RESTART_TOLERANCE`` in
+``patience`` steps is stuck in its basin: it restarts, with a fresh Adam state, from the
+next-lowest point of the first sample not yet used. Its cost is counted in forward-run
+equivalents: a forward run 1, a reverse pass ``REVERSE_COST``.
 
 The robustness programs (``box_programs``, shared with ``heli_jax.sensitivity``) are
 compiled once per static configuration in a process. With an output folder the first
@@ -46,6 +48,11 @@ REVERSE_COST = 7.0
 """Forward-run equivalents of one reverse pass (value and gradient of one run): measured,
 7.05x a forward run (median of 3, 256 runs of 20 s, checkpointed;
 ``benchmarks/results_gradient.json``)."""
+
+
+RESTART_TOLERANCE = 1e-3
+"""The fall of a start's own lowest robustness (a fraction of the bound for ``bound``) that
+counts as progress; ``patience`` steps without it restart the start."""
 
 
 class Box(NamedTuple):
@@ -310,19 +317,64 @@ _SEARCH = ChunkedJob("[falsify]", "search.json", "worst-case search", "runs")
 _STATE_KIND = "search state"
 
 
-def _state_arrays(xi, adam, best_r: float, best_xi, history: list) -> dict:
+class _Population(NamedTuple):
+    """The searches' own state beside Adam's: per start its lowest robustness ``own``
+    (starts,) and the steps since it last fell (``stale``, (starts,)); the first sample's
+    points not yet used, lowest first (``queue`` (m, d), their robustness ``queue_r``
+    (m,)), and how many of them restarts have taken (``taken``)."""
+
+    own: np.ndarray
+    stale: np.ndarray
+    queue: np.ndarray
+    queue_r: np.ndarray
+    taken: int
+
+
+def _state_arrays(xi, adam, pop: _Population, best_r: float, best_xi, history: list) -> dict:
     """A search's state as the flat arrays of ``state.npz``: the population xi
-    (starts, d), Adam's state (its leaves, ``adam_<i>``), the best robustness and point so
-    far, and the history (``history_runs``, ``history_best``: one entry per step done, the
-    sample's first)."""
+    (starts, d), each start's Adam state (its leaves, ``adam_<i>``, a leading axis of
+    starts), the ``_Population`` fields, the best robustness and point so far, and the
+    history (``history_runs``, ``history_best``: one entry per step done, the sample's
+    first)."""
     arrays = {
         "xi": np.asarray(xi),
+        "own": np.asarray(pop.own, float),
+        "stale": np.asarray(pop.stale, np.int64),
+        "queue": np.asarray(pop.queue),
+        "queue_r": np.asarray(pop.queue_r, float),
+        "taken": np.int64(pop.taken),
         "best_r": np.float64(best_r),
         "best_xi": np.asarray(best_xi),
         "history_runs": np.array([h["runs"] for h in history], float),
         "history_best": np.array([h["best"] for h in history], float),
     }
     return arrays | {f"adam_{i}": np.asarray(leaf) for i, leaf in enumerate(jax.tree.leaves(adam))}
+
+
+def _restart(xi, adam, pop: _Population, r, patience: int, init):
+    """After a step whose robustness per start is ``r`` (starts,): each start's own
+    lowest and stale count, and the starts stale for ``patience`` steps moved to the next
+    points of the queue with a fresh Adam state (``init`` of one point). Returns
+    ``(xi, adam, pop)``."""
+    own, stale = pop.own.copy(), pop.stale.copy()
+    fell = r < own - RESTART_TOLERANCE
+    stale = np.where(fell, 0, stale + 1)
+    own = np.minimum(own, r)
+    if patience <= 0:
+        return xi, adam, pop._replace(own=own, stale=stale)
+    xi, taken = np.array(xi), pop.taken
+    moved = np.zeros(len(own), bool)
+    for j in np.flatnonzero(stale >= patience):
+        if taken >= len(pop.queue):
+            break
+        xi[j], own[j], stale[j], moved[j] = pop.queue[taken], pop.queue_r[taken], 0, True
+        taken += 1
+    if moved.any():
+        fresh = jax.vmap(init)(jnp.asarray(xi))
+        adam = jax.tree.map(
+            lambda a, f: jnp.where(moved.reshape((-1,) + (1,) * (a.ndim - 1)), f, a), adam, fresh
+        )
+    return jnp.asarray(xi), adam, _Population(own, stale, pop.queue, pop.queue_r, taken)
 
 
 def _save_search(path: Path, arrays: dict, job: dict, step: int) -> None:
@@ -376,6 +428,25 @@ def _load_search(path: Path, job: dict, template: dict) -> dict | None:
     return data
 
 
+def first_sample(seed: int, n: int, corners: float, half_width) -> jax.Array:
+    """The first sample of a search, (n, d) box coordinates: ``round(corners * n)`` vertices
+    of the box (each coordinate at -w_j or +w_j, with equal odds), then uniform points of
+    the box, from ``seed``.
+
+    The vertices are there because a worst case of a box of parameters tends to sit on its
+    faces (the tightest parameters of a found worst case, ``WorstCase.tight``): measured on
+    the paper's gains at 24 V, +-20%, 2 s, 10% of 1024 vertices violate the bound and none
+    of 1024 uniform points does (``docs/worst_case.md``). Breach's corner sampling is the
+    same idea.
+    """
+    width = jnp.asarray(half_width)
+    n_corners = int(round(corners * n))
+    key = jax.random.key(seed)
+    uniform = jax.random.uniform(key, (n - n_corners, width.shape[0]), width.dtype, -1.0, 1.0)
+    signs = jax.random.rademacher(jax.random.fold_in(key, 1), (n_corners, width.shape[0]))
+    return jnp.concatenate([signs.astype(width.dtype), uniform]) * width
+
+
 def _first_sample(programs, cfg, inputs, xi0, starts, seed, chunk, init, job, out):
     """The state (``_state_arrays``) of a search after its first sample ``xi0`` (n, d):
     its robustness evaluated in chunks (``heli_jax.chunked``: with ``out``, each chunk
@@ -392,9 +463,17 @@ def _first_sample(programs, cfg, inputs, xi0, starts, seed, chunk, init, job, ou
     r0 = np.concatenate([p["robustness"] for p in parts])
     finite = np.where(np.isfinite(r0), r0, np.inf)
     i = int(np.argmin(finite))
-    xi = xi0[np.argsort(finite)[:starts]]
+    order = np.argsort(finite, kind="stable")
+    xi = xi0[order[:starts]]
+    pop = _Population(
+        own=finite[order[:starts]],
+        stale=np.zeros(starts, np.int64),
+        queue=np.asarray(xi0[order[starts:]]),
+        queue_r=finite[order[starts:]],
+        taken=0,
+    )
     history = [{"runs": float(len(xi0)), "best": float(finite[i])}]
-    saved = _state_arrays(xi, init(xi), finite[i], xi0[i], history)
+    saved = _state_arrays(xi, jax.vmap(init)(xi), pop, finite[i], xi0[i], history)
     if out is not None:
         _save_search(out / "state.npz", saved, job, 0)
     return saved
@@ -407,9 +486,11 @@ def worst_case(
     spec="bound",
     *,
     budget_runs: int = 2048,
-    starts: int = 8,
+    starts: int = 4,
     sample: int | None = None,
-    learning_rate: float = 0.1,
+    corners: float = 0.5,
+    learning_rate: float = 1.0,
+    patience: int = 2,
     seed: int = 0,
     stop_at_violation: bool = False,
     chunk: int = 512,
@@ -429,11 +510,22 @@ def worst_case(
         angles within half the bound).
       spec: a ``Spec``, a name in ``SPECS`` or ``"package.module:attribute"``.
       budget_runs: forward-run equivalents to spend in all.
+
+    The defaults (4 starts, a sample of 32, half of it vertices, Adam 1, restart after 2
+    steps) were chosen on seeds 100-109 of the paper's gains and the robust gains at 24 V,
+    +-20%, 2 s, and are reported on other seeds (``docs/worst_case.md``).
       starts: searches run at once (one batch).
-      sample: the first sample of the box (default ``budget_runs // 4``, at least
-        ``starts``); the searches start at its ``starts`` lowest points.
+      sample: the first sample of the box (default ``8 * starts``, at most
+        ``budget_runs // 4`` and at least ``starts``); the searches start at its
+        ``starts`` lowest points.
+      corners: the fraction of the first sample drawn at the box's vertices (every
+        coordinate at one of its bounds, ``first_sample``); the rest is uniform.
       learning_rate: Adam's step in box coordinates (xi of a uniform parameter is in
-        [-1, 1]).
+        [-1, 1]): the default, 1, moves a start about a half-width per step, towards the
+        faces where worst cases sit.
+      patience: steps without progress (its own lowest falling by ``RESTART_TOLERANCE``)
+        after which a start restarts from the next-lowest unused point of the first
+        sample, with a fresh Adam state; 0 never restarts.
       seed: the sample's and the sensor noise's seed.
       stop_at_violation: stop once a robustness below 0 is found.
       chunk: runs of the first sample per compiled batch at most (the last padded), and
@@ -463,7 +555,9 @@ def worst_case(
     check_int("seed", seed, "must be a non-negative integer", 0)
     check_int("chunk", chunk, "must be a positive integer", 1)
     check_real("learning_rate", learning_rate, "must be a positive number", lambda v: v > 0)
-    sample = max(starts, budget_runs // 4) if sample is None else sample
+    check_int("patience", patience, "must be a non-negative integer", 0)
+    check_real("corners", corners, "must be a number in [0, 1]", lambda v: 0 <= v <= 1)
+    sample = max(starts, min(8 * starts, budget_runs // 4)) if sample is None else sample
     check_int("sample", sample, f"must be an integer >= starts={starts}", starts)
     step_cost = starts * REVERSE_COST
     if budget_runs < sample + step_cost:
@@ -481,6 +575,7 @@ def worst_case(
     if out is not None:
         search = {"budget_runs": budget_runs, "starts": starts, "sample": sample, "seed": seed}
         search |= {"learning_rate": learning_rate, "stop_at_violation": stop_at_violation}
+        search |= {"patience": patience, "corners": corners}
         job = box_job(
             programs, cfg, uncertainty, spec, reference, inputs, box, search | {"chunk": chunk}
         )
@@ -489,17 +584,24 @@ def worst_case(
     width = jnp.asarray(box.half_width, cfg.dtype)
     opt = optax.adam(learning_rate)
     xi = jnp.zeros((starts, d), cfg.dtype)
-    fresh = opt.init(xi)
-    template = _state_arrays(xi, fresh, 0.0, xi[0], [{"runs": 0.0, "best": 0.0}])
+    fresh = jax.vmap(opt.init)(xi)  # one Adam per start: a restart resets its row
+    rest = sample - starts
+    pop = _Population(
+        np.zeros(starts), np.zeros(starts, np.int64), np.zeros((rest, d)), np.zeros(rest), 0
+    )
+    template = _state_arrays(xi, fresh, pop, 0.0, xi[0], [{"runs": 0.0, "best": 0.0}])
     treedef = jax.tree.structure(fresh)
     state_file = None if out is None else out / "state.npz"
     saved = _load_search(state_file, job, template) if out is not None and resume else None
     if saved is None:
-        xi0 = jax.random.uniform(jax.random.key(seed), (sample, d), cfg.dtype, -1.0, 1.0) * width
+        xi0 = first_sample(seed, sample, corners, width)
         saved = _first_sample(programs, cfg, inputs, xi0, starts, seed, chunk, opt.init, job, out)
     xi = jnp.asarray(saved["xi"])
     adam = [jnp.asarray(saved[f"adam_{i}"]) for i in range(treedef.num_leaves)]
     state = jax.tree.unflatten(treedef, adam)
+    pop = _Population(
+        *(saved[k] for k in ("own", "stale", "queue", "queue_r")), int(saved["taken"])
+    )
     best_r, best_xi = float(saved["best_r"]), np.asarray(saved["best_xi"])
     history = [
         {"step": k, "runs": float(r), "best": float(b)}
@@ -517,10 +619,11 @@ def worst_case(
             best_r, best_xi = float(r[j]), np.asarray(xi[j])
         history.append({"step": step, "runs": runs, "best": best_r})
         g = jnp.where(jnp.isfinite(g), g, 0.0)
-        updates, state = opt.update(g, state, xi)
+        updates, state = jax.vmap(opt.update)(g, state, xi)
         xi = jnp.clip(optax.apply_updates(xi, updates), -width, width)
+        xi, state, pop = _restart(xi, state, pop, r, patience, opt.init)
         if out is not None:
-            current = _state_arrays(xi, state, best_r, best_xi, history)
+            current = _state_arrays(xi, state, pop, best_r, best_xi, history)
             _save_search(state_file, current, job, step)
     plant, hyst, x0 = box.scenario(jnp.asarray(best_xi, cfg.dtype))
     one = jax.tree.map(lambda a: a[None], (plant, hyst, x0))

@@ -30,6 +30,7 @@ search = importlib.import_module("heli_jax.worst_case")  # the module (hj.worst_
 
 # the shapes of the hardening tests' runs (tests/test_hardening.py): their programs
 FALSIFY = ["falsify", "--t-final", "0.05", "--budget-runs", "40", "--starts", "2", "--sample", "8"]
+FALSIFY += ["--patience", "1"]  # both starts restart after step 1: the resume carries it
 SENSITIVITY = ["sensitivity", "--t-final", "0.05", "--n", "2", "--n-gradient", "2"]
 
 

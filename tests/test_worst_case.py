@@ -20,8 +20,12 @@ from heli_jax.rollout import prepare_inputs
 from heli_jax.specs import SPECS, Spec
 from heli_jax.worst_case import (
     _PROGRAMS,
+    RESTART_TOLERANCE,
     REVERSE_COST,
+    _Population,
+    _restart,
     box_programs,
+    first_sample,
     scenario_box,
     worst_case,
 )
@@ -86,6 +90,7 @@ def test_the_search_finds_a_violation_that_sampling_misses_and_simulate_confirms
     budget, out = 600, tmp_path / "fal"
     argv = ["falsify", "--t-final", "2", "--u-max", "24", "--budget-runs", str(budget)]
     argv += ["--starts", "4", "--sample", "64", "--learning-rate", "0.2", "--out", str(out)]
+    argv += ["--corners", "0"]  # a uniform first sample: the gradient finds the violation
     assert cli.main(argv) == 0
     assert capsys.readouterr().out.startswith("worst robustness of bound: ")
     assert {p.name for p in out.iterdir()} >= {
@@ -119,7 +124,15 @@ def test_the_search_spends_its_budget_and_stops_at_a_violation():
     """The library call: the budget honoured, the history's first entry the sample."""
     # the shapes of the command's search above (4 starts, a sample of 64): its programs
     found = worst_case(
-        None, SAT, hj.Uncertainty(), budget_runs=130, starts=4, sample=64, stop_at_violation=True
+        None,
+        SAT,
+        hj.Uncertainty(),
+        budget_runs=130,
+        starts=4,
+        sample=64,
+        corners=0.0,  # no vertex: the sample holds no violation, two steps are taken
+        learning_rate=0.1,
+        stop_at_violation=True,
     )
     assert found.runs <= 130 and found.history[-1]["runs"] == found.runs
     assert found.history[0]["runs"] == 64
@@ -164,6 +177,8 @@ def test_a_second_search_compiles_nothing_and_other_gains_share_its_programs():
         ),
         ({"starts": 0}, "starts=0"),
         ({"sample": 2, "starts": 4}, "sample=2"),
+        ({"corners": 1.5}, "corners=1.5"),
+        ({"patience": -1}, "patience=-1"),
     ],
 )
 def test_bad_input_is_refused_by_name(kwargs, says):
@@ -212,3 +227,49 @@ def test_each_built_in_spec_is_its_formula_on_the_simulated_trajectory():
     for name, value in want.items():
         got = float(SPECS[name](one, jnp.asarray(Q), cfg))
         assert got == pytest.approx(value, rel=1e-12, abs=1e-15), name
+
+
+def test_the_first_sample_puts_its_corners_on_vertices_and_the_rest_inside():
+    w = np.array([1.0, 0.5, 2.0])
+    xi = np.asarray(first_sample(3, 10, 0.5, w))
+    assert xi.shape == (10, 3)
+    np.testing.assert_array_equal(np.abs(xi[:5]), np.broadcast_to(w, (5, 3)))  # vertices
+    assert np.all(np.abs(xi[5:]) < w) and len({tuple(r) for r in np.sign(xi[:5])}) > 1
+    np.testing.assert_array_equal(xi, np.asarray(first_sample(3, 10, 0.5, w)))  # seeded
+    assert not np.array_equal(xi, np.asarray(first_sample(4, 10, 0.5, w)))
+    uniform = np.asarray(first_sample(3, 10, 0.0, w))
+    assert np.all(np.abs(uniform) < w)
+    assert np.all(np.abs(np.asarray(first_sample(3, 4, 1.0, w))) == w)
+
+
+def test_a_start_without_progress_restarts_from_the_next_point_with_a_fresh_adam_state():
+    """``patience`` steps whose robustness did not fall below the start's own lowest by
+    ``RESTART_TOLERANCE`` move the start to the next unused point of the sample (lowest
+    first) with Adam's state of a new point; a start that progressed keeps its point and
+    its state; an empty queue moves nothing."""
+    import optax
+
+    opt = optax.adam(0.5)
+    xi = jnp.array([[0.1, 0.2], [0.3, 0.4]])
+    state = jax.vmap(opt.init)(xi)
+    _, state = jax.vmap(opt.update)(jnp.ones((2, 2)), state, xi)  # one step taken
+    queue = np.array([[-0.5, 0.5], [0.9, -0.9]])
+    pop = _Population(np.array([0.5, 0.3]), np.array([0, 0]), queue, np.array([0.31, 0.33]), 0)
+    r = np.array([0.4, 0.3 - RESTART_TOLERANCE / 2])  # start 0 fell; start 1 barely moved
+    moved_xi, moved_state, after = _restart(xi, state, pop, r, 1, opt.init)
+    np.testing.assert_array_equal(np.asarray(moved_xi), [[0.1, 0.2], [-0.5, 0.5]])
+    assert after.taken == 1 and list(after.stale) == [0, 0]
+    np.testing.assert_allclose(after.own, [0.4, 0.31])
+    fresh = opt.init(jnp.zeros(2))
+    for leaf, kept, new in zip(
+        jax.tree.leaves(moved_state), jax.tree.leaves(state), jax.tree.leaves(fresh), strict=True
+    ):
+        np.testing.assert_array_equal(np.asarray(leaf)[0], np.asarray(kept)[0])
+        np.testing.assert_array_equal(np.asarray(leaf)[1], np.asarray(new))
+    waiting = _restart(xi, state, pop, r, 2, opt.init)  # patience 2: one stale step waits
+    np.testing.assert_array_equal(np.asarray(waiting[0]), np.asarray(xi))
+    assert list(waiting[2].stale) == [0, 1] and waiting[2].taken == 0
+    empty = pop._replace(queue=queue[:0], queue_r=np.zeros(0))
+    np.testing.assert_array_equal(np.asarray(_restart(xi, state, empty, r, 1, opt.init)[0]), xi)
+    never = _restart(xi, state, pop, r, 0, opt.init)
+    np.testing.assert_array_equal(np.asarray(never[0]), np.asarray(xi))
