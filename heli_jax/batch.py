@@ -117,19 +117,32 @@ def simulate_batch(
 
     devices = shard_devices(gains, plant, model, hysteresis, x0, reference, keys)
     n_pad = padded_size(n, 1 if devices is None else len(devices))
-    plant, hysteresis, x0, keys = jax.tree.map(
-        lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], n_pad - n, axis=0)]),
-        (plant, hysteresis, x0, keys),
-    )
+    plant, hysteresis, x0, keys = _pad_runs((plant, hysteresis, x0, keys), n_pad)
     if devices is not None:
         (plant, hysteresis, x0, keys), (gains, model, reference) = place_batch(
             devices, (plant, hysteresis, x0, keys), (gains, model, reference)
         )
     out = _batch_rollout(cfg, record_every, gains, plant, model, hysteresis, x0, reference, keys)
     if record_every is None:
-        return jax.tree.map(lambda a: a[:n], out)
+        return _first_runs(out, n)
     summary, (t, z1, u) = out
-    return jax.tree.map(lambda a: a[:n], summary), (t, z1[:n], u[:n])
+    summary, z1, u = _first_runs((summary, z1, u), n)
+    return summary, (t, z1, u)
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _pad_runs(tree, n_pad: int):
+    """Every leaf of ``tree`` (leading axis n) padded to ``n_pad`` rows by repeating its
+    last: one program for the whole tree, not one per leaf."""
+    return jax.tree.map(
+        lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], n_pad - a.shape[0], axis=0)]), tree
+    )
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _first_runs(tree, n: int):
+    """The first ``n`` rows of every leaf of ``tree``, in one program."""
+    return jax.tree.map(lambda a: a[:n], tree)
 
 
 def padded_size(n: int, devices: int = 1) -> int:

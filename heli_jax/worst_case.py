@@ -218,6 +218,8 @@ class BoxPrograms(NamedTuple):
     gradient: Callable
     """Its value and gradient with respect to xi, jitted: ``((values (n,), in_assumptions
     (n,)), gradients (n, d))``, one reverse pass per run through the checkpointed scan."""
+    scenario: Callable
+    """``(xi (d,), inputs) -> (plant, hysteresis, x0)`` of the box, jitted (the replay)."""
 
 
 _PROGRAMS = Recent(8)
@@ -263,9 +265,35 @@ def _build_programs(cfg: SimConfig, uncertainty: Uncertainty, spec: Spec, masked
         return (jnp.where(valid, value, jnp.inf) if masked else value), valid
 
     axes = (0, 0 if cfg.hardware.noisy else None, None)
+
+    def scenario(xi, inputs: BoxInputs):
+        return scenario_box(uncertainty, cfg, inputs.q, inputs.x_d0).scenario(xi)
+
     forward = jax.jit(jax.vmap(robustness, axes))
     gradient = jax.jit(jax.vmap(jax.value_and_grad(robustness, has_aux=True), axes))
-    return BoxPrograms(robustness, forward, gradient)
+    return BoxPrograms(robustness, forward, gradient, jax.jit(scenario))
+
+
+def _adam():
+    import optax
+
+    return optax.scale_by_adam()
+
+
+@jax.jit
+def _adam_init(xi):
+    """One Adam state per start (``optax.scale_by_adam``), for xi (starts, d)."""
+    return jax.vmap(_adam().init)(xi)
+
+
+@jax.jit
+def _adam_step(g, state, xi, width, learning_rate):
+    """A projected Adam step of every start (``optax.adam``'s update, descending): a
+    non-finite gradient entry counts as 0; the result clipped to the box ``[-width,
+    width]``. Returns ``(xi, state)``. One program for every search of these shapes."""
+    g = jnp.where(jnp.isfinite(g), g, 0.0)
+    direction, state = jax.vmap(_adam().update)(g, state, xi)
+    return jnp.clip(xi - learning_rate * direction, -width, width), state
 
 
 def box_job(programs: BoxPrograms, cfg, uncertainty, spec, reference, inputs, box, options):
@@ -354,8 +382,8 @@ def _state_arrays(xi, adam, pop: _Population, best_r: float, best_xi, history: l
 def _restart(xi, adam, pop: _Population, r, patience: int, init):
     """After a step whose robustness per start is ``r`` (starts,): each start's own
     lowest and stale count, and the starts stale for ``patience`` steps moved to the next
-    points of the queue with a fresh Adam state (``init`` of one point). Returns
-    ``(xi, adam, pop)``."""
+    points of the queue with a fresh Adam state (a row of ``init`` of the starts' points,
+    ``(starts, d) -> state``). Returns ``(xi, adam, pop)``."""
     own, stale = pop.own.copy(), pop.stale.copy()
     fell = r < own - RESTART_TOLERANCE
     stale = np.where(fell, 0, stale + 1)
@@ -370,10 +398,14 @@ def _restart(xi, adam, pop: _Population, r, patience: int, init):
         xi[j], own[j], stale[j], moved[j] = pop.queue[taken], pop.queue_r[taken], 0, True
         taken += 1
     if moved.any():
-        fresh = jax.vmap(init)(jnp.asarray(xi))
-        adam = jax.tree.map(
-            lambda a, f: jnp.where(moved.reshape((-1,) + (1,) * (a.ndim - 1)), f, a), adam, fresh
-        )
+        fresh = init(jnp.asarray(xi))
+
+        def reset(a, f):
+            a = np.array(a)
+            a[moved] = np.asarray(f)[moved]
+            return a
+
+        adam = jax.tree.map(reset, adam, fresh)
     return jnp.asarray(xi), adam, _Population(own, stale, pop.queue, pop.queue_r, taken)
 
 
@@ -439,8 +471,11 @@ def first_sample(seed: int, n: int, corners: float, half_width) -> jax.Array:
     of 1024 uniform points does (``docs/worst_case.md``). Breach's corner sampling is the
     same idea.
     """
-    width = jnp.asarray(half_width)
-    n_corners = int(round(corners * n))
+    return _first_sample_program(seed, jnp.asarray(half_width), n, int(round(corners * n)))
+
+
+@jax.jit(static_argnums=(2, 3))
+def _first_sample_program(seed, width, n: int, n_corners: int):
     key = jax.random.key(seed)
     uniform = jax.random.uniform(key, (n - n_corners, width.shape[0]), width.dtype, -1.0, 1.0)
     signs = jax.random.rademacher(jax.random.fold_in(key, 1), (n_corners, width.shape[0]))
@@ -473,7 +508,7 @@ def _first_sample(programs, cfg, inputs, xi0, starts, seed, chunk, init, job, ou
         taken=0,
     )
     history = [{"runs": float(len(xi0)), "best": float(finite[i])}]
-    saved = _state_arrays(xi, jax.vmap(init)(xi), pop, finite[i], xi0[i], history)
+    saved = _state_arrays(xi, init(xi), pop, finite[i], xi0[i], history)
     if out is not None:
         _save_search(out / "state.npz", saved, job, 0)
     return saved
@@ -545,8 +580,6 @@ def worst_case(
         unknown spec, a box of zero width, an ``out_dir`` holding another search (or this
         one, without ``resume``).
     """
-    import optax
-
     from heli_jax.batch import simulate_batch
 
     cfg, uncertainty, spec = checked_search(cfg, uncertainty, spec)
@@ -582,9 +615,8 @@ def worst_case(
         started = any((out / "chunks").glob("chunk_*.npz")) or (out / "state.npz").exists()
         claim_folder(out, _SEARCH.spec_name, job, resume, started, _SEARCH.what)
     width = jnp.asarray(box.half_width, cfg.dtype)
-    opt = optax.adam(learning_rate)
     xi = jnp.zeros((starts, d), cfg.dtype)
-    fresh = jax.vmap(opt.init)(xi)  # one Adam per start: a restart resets its row
+    fresh = _adam_init(xi)  # one Adam per start: a restart resets its row
     rest = sample - starts
     pop = _Population(
         np.zeros(starts), np.zeros(starts, np.int64), np.zeros((rest, d)), np.zeros(rest), 0
@@ -594,8 +626,8 @@ def worst_case(
     state_file = None if out is None else out / "state.npz"
     saved = _load_search(state_file, job, template) if out is not None and resume else None
     if saved is None:
-        xi0 = first_sample(seed, sample, corners, width)
-        saved = _first_sample(programs, cfg, inputs, xi0, starts, seed, chunk, opt.init, job, out)
+        xi0 = np.asarray(first_sample(seed, sample, corners, width))  # host: no gathers
+        saved = _first_sample(programs, cfg, inputs, xi0, starts, seed, chunk, _adam_init, job, out)
     xi = jnp.asarray(saved["xi"])
     adam = [jnp.asarray(saved[f"adam_{i}"]) for i in range(treedef.num_leaves)]
     state = jax.tree.unflatten(treedef, adam)
@@ -618,15 +650,13 @@ def worst_case(
         if r[j] < best_r:
             best_r, best_xi = float(r[j]), np.asarray(xi[j])
         history.append({"step": step, "runs": runs, "best": best_r})
-        g = jnp.where(jnp.isfinite(g), g, 0.0)
-        updates, state = jax.vmap(opt.update)(g, state, xi)
-        xi = jnp.clip(optax.apply_updates(xi, updates), -width, width)
-        xi, state, pop = _restart(xi, state, pop, r, patience, opt.init)
+        xi, state = _adam_step(g, state, xi, width, learning_rate)
+        xi, state, pop = _restart(xi, state, pop, r, patience, _adam_init)
         if out is not None:
             current = _state_arrays(xi, state, pop, best_r, best_xi, history)
             _save_search(state_file, current, job, step)
-    plant, hyst, x0 = box.scenario(jnp.asarray(best_xi, cfg.dtype))
-    one = jax.tree.map(lambda a: a[None], (plant, hyst, x0))
+    plant, hyst, x0 = programs.scenario(jnp.asarray(best_xi, cfg.dtype), inputs)
+    one = jax.tree.map(lambda a: np.asarray(a)[None], (plant, hyst, x0))
     replay = simulate_batch(
         inputs.gains,
         cfg,
@@ -637,7 +667,7 @@ def worst_case(
         model=model,
         noise_key=scenario_noise_keys(seed, np.arange(1)) if cfg.hardware.noisy else None,
     )
-    summary = jax.tree.map(lambda a: a[0], replay)
+    summary = jax.tree.map(lambda a: np.asarray(a)[0], replay)
     replayed = float(user_call(spec, "robustness", spec, summary, inputs.q, cfg))
     scenario = Scenarios(index=-1, plant=plant, hysteresis=hyst, x0=x0, in_assumptions=True)
     tight = [

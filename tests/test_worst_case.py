@@ -256,7 +256,8 @@ def test_a_start_without_progress_restarts_from_the_next_point_with_a_fresh_adam
     queue = np.array([[-0.5, 0.5], [0.9, -0.9]])
     pop = _Population(np.array([0.5, 0.3]), np.array([0, 0]), queue, np.array([0.31, 0.33]), 0)
     r = np.array([0.4, 0.3 - RESTART_TOLERANCE / 2])  # start 0 fell; start 1 barely moved
-    moved_xi, moved_state, after = _restart(xi, state, pop, r, 1, opt.init)
+    init = jax.vmap(opt.init)
+    moved_xi, moved_state, after = _restart(xi, state, pop, r, 1, init)
     np.testing.assert_array_equal(np.asarray(moved_xi), [[0.1, 0.2], [-0.5, 0.5]])
     assert after.taken == 1 and list(after.stale) == [0, 0]
     np.testing.assert_allclose(after.own, [0.4, 0.31])
@@ -266,10 +267,10 @@ def test_a_start_without_progress_restarts_from_the_next_point_with_a_fresh_adam
     ):
         np.testing.assert_array_equal(np.asarray(leaf)[0], np.asarray(kept)[0])
         np.testing.assert_array_equal(np.asarray(leaf)[1], np.asarray(new))
-    waiting = _restart(xi, state, pop, r, 2, opt.init)  # patience 2: one stale step waits
+    waiting = _restart(xi, state, pop, r, 2, init)  # patience 2: one stale step waits
     np.testing.assert_array_equal(np.asarray(waiting[0]), np.asarray(xi))
     assert list(waiting[2].stale) == [0, 1] and waiting[2].taken == 0
     empty = pop._replace(queue=queue[:0], queue_r=np.zeros(0))
-    np.testing.assert_array_equal(np.asarray(_restart(xi, state, empty, r, 1, opt.init)[0]), xi)
-    never = _restart(xi, state, pop, r, 0, opt.init)
+    np.testing.assert_array_equal(np.asarray(_restart(xi, state, empty, r, 1, init)[0]), xi)
+    never = _restart(xi, state, pop, r, 0, init)
     np.testing.assert_array_equal(np.asarray(never[0]), np.asarray(xi))
