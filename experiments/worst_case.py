@@ -3,9 +3,11 @@
 The paper's gains on the 24 V loop, +-20% plant and hysteresis uncertainty, initial angles
 within half the bound (``hj.Uncertainty()``), a ``--t-final`` horizon. For each seed:
 
-* the search, ``hj.worst_case(..., spec="bound", budget_runs=--budget, starts=--starts,
-  sample=--sample, stop_at_violation=True)``: forward-run equivalents to its first
-  violation (a reverse pass counted as ``worst_case.REVERSE_COST`` forward runs);
+* the search, ``hj.worst_case(..., spec="bound", budget_runs=--budget,
+  stop_at_violation=True)`` with its defaults unless ``--starts``, ``--sample``,
+  ``--corners``, ``--learning-rate``, ``--patience`` say otherwise: forward-run equivalents
+  to its first violation (a reverse pass counted as ``worst_case.REVERSE_COST`` forward
+  runs);
 * sampling: ``--draws`` uniform draws of the same box (the seed's own), simulated as one
   batch; the index of the first violating draw (runs to the first violation).
 
@@ -57,9 +59,11 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(10)))
     parser.add_argument("--t-final", type=float, default=2.0)
     parser.add_argument("--budget", type=int, default=600)
-    parser.add_argument("--starts", type=int, default=4)
-    parser.add_argument("--sample", type=int, default=64)
-    parser.add_argument("--learning-rate", type=float, default=0.2)
+    parser.add_argument("--starts", type=int, default=None, help="default: the library's")
+    parser.add_argument("--sample", type=int, default=None, help="default: the library's")
+    parser.add_argument("--corners", type=float, default=None, help="default: the library's")
+    parser.add_argument("--learning-rate", type=float, default=None, help="default: the library's")
+    parser.add_argument("--patience", type=int, default=None, help="default: the library's")
     parser.add_argument("--draws", type=int, default=8192)
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
@@ -72,17 +76,14 @@ def main(argv=None) -> int:
     box = scenario_box(unc, cfg, q, (0.0, 0.0))
     out.mkdir(parents=True, exist_ok=True)
     rows = []
+    options = {
+        k: getattr(args, k)
+        for k in ("starts", "sample", "corners", "learning_rate", "patience")
+        if getattr(args, k) is not None
+    }
     for seed in args.seeds:
         found = hj.worst_case(
-            None,
-            cfg,
-            unc,
-            budget_runs=args.budget,
-            starts=args.starts,
-            sample=args.sample,
-            learning_rate=args.learning_rate,
-            seed=seed,
-            stop_at_violation=True,
+            None, cfg, unc, budget_runs=args.budget, seed=seed, stop_at_violation=True, **options
         )
         search = [(h["runs"], h["best"]) for h in found.history]
         xi = jax.random.uniform(
@@ -117,8 +118,8 @@ def main(argv=None) -> int:
         [
             f"Paper's gains, 24 V, +-20% plant and hysteresis, {args.t_final:g} s, spec `bound`; "
             f"{n} seeds ({' '.join(map(str, args.seeds))}). Search: budget {args.budget} "
-            f"forward-run equivalents, {args.starts} starts from a sample of {args.sample}, "
-            f"Adam {args.learning_rate:g}; sampling: {args.draws} uniform draws a seed.",
+            f"forward-run equivalents, options {options or 'the defaults'}; sampling: "
+            f"{args.draws} uniform draws a seed.",
             "",
             "| method | runs to the first violation, median [min, max] | seeds with a violation |",
             "|---|---|---|",

@@ -466,7 +466,7 @@ def first_sample(seed: int, n: int, corners: float, half_width) -> jax.Array:
     the box, from ``seed``.
 
     The vertices are there because a worst case of a box of parameters tends to sit on its
-    faces (the tightest parameters of a found worst case, ``WorstCase.tight``): measured on
+    faces (the tightest parameters of a found worst case, ``WorstCase.tightest``): measured on
     the paper's gains at 24 V, +-20%, 2 s, 10% of 1024 vertices violate the bound and none
     of 1024 uniform points does (``docs/worst_case.md``). Breach's corner sampling is the
     same idea.

@@ -30,8 +30,20 @@ def _rows(out):
 
 
 def test_main_writes_the_comparison_and_resumes(tmp_path):
+    """Both CMA-ES implementations, two seeds: the files, whole generations, the target and
+    reaching columns, resume. ``switch`` and ``blend`` through the same harness: the slow
+    test below; their budgets and records: ``test_strategies.py``'s contract test, which
+    fails when either breaks them."""
+    _comparison(tmp_path, ["cmaes", "pycma"])
+
+
+@pytest.mark.slow
+def test_main_compares_gradient_and_population_tuners(tmp_path):
+    _comparison(tmp_path, ["switch", "blend", "cmaes", "pycma"])
+
+
+def _comparison(tmp_path, tuners):
     out = tmp_path / "cmp"
-    tuners = ["switch", "blend", "cmaes", "pycma"]
     argv = ["--out", str(out), *ARGV, "--budget-run-steps", str(BUDGET), "--seeds", "0", "1"]
     argv.append("--warm")  # programs kept between runs; the cold default: the test below
     assert ct.main([*argv, "--tuners", *tuners, "--quiet"]) == 0
@@ -52,8 +64,8 @@ def test_main_writes_the_comparison_and_resumes(tmp_path):
         spent = [int(r["run_steps"]) for r in mine]
         assert spent == sorted(spent)
     assert len(by["cmaes", 0]) == 22 and len(by["pycma", 0]) == 22  # whole generations
-    # blend: 3 runs a step (the pairs and the scoring batch): 7 steps of 306 run-steps
-    assert len(by["blend", 0]) == BUDGET // 306
+    if "blend" in tuners:  # 3 runs a step (the pairs and the scoring batch): 306 run-steps
+        assert len(by["blend", 0]) == BUDGET // 306
     # a seed is the strategy's own randomness: CMA-ES samples differently
     assert [r["objective"] for r in by["cmaes", 0]] != [r["objective"] for r in by["cmaes", 1]]
     meta = json.loads((out / "metadata.json").read_text())
