@@ -155,13 +155,16 @@ print("imported")
 def test_sigint_held_from_the_package_first_line(argv0, tmp_path):
     """A SIGINT after the package's first lines but before ``interrupts.install``: a
     command ends as interrupted (130, one line); a user's program gets Python's own
-    ``KeyboardInterrupt``, raised again once its handler is back."""
+    ``KeyboardInterrupt``, raised again once its handler is back. The child starts with
+    SIGINT's default action (a pytest-xdist worker ignores SIGINT, and a child inherits
+    that: Python then leaves it ignored, and so does heli_jax)."""
     proc = subprocess.run(
         [sys.executable, "-c", HOOK.format(argv0=argv0)],
         capture_output=True,
         text=True,
         cwd=tmp_path,
         timeout=120,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     assert "imported" not in proc.stdout
     if argv0 == "heli-jax":
