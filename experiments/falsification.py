@@ -90,7 +90,9 @@ FORMULA = "always((abs(zp) < 1.0) and (abs(zy) < 1.0))"
 MASKED = 1e6
 """PSY-TaLiRo's cost of a point outside the model's assumptions (the search's +inf; no
 point of the +-20% box is one)."""
-RESULT_KEYS = ("t_final", "starts", "sample", "corners", "learning_rate", "patience", "full_budget")
+SEARCH_OPTIONS = ("starts", "sample", "corners", "learning_rate", "patience")
+"""The options of the search (``hj.worst_case``'s keywords) that the command line sets."""
+RESULT_KEYS = ("t_final", *SEARCH_OPTIONS, "full_budget")
 """The options that shape every record (with each problem's budget, kept in its records): a
 folder of other values is refused."""
 
@@ -270,6 +272,11 @@ def _first_violation(history):
     return next((runs for runs, best in history if violates(best)), None)
 
 
+def search_options(args) -> dict:
+    """``hj.worst_case``'s search keywords from the parsed arguments."""
+    return {k: getattr(args, k) for k in SEARCH_OPTIONS}
+
+
 def run_gradient(problem: Problem, seed: int, budget: int, args) -> dict:
     t0 = time.perf_counter()
     found = hj.worst_case(
@@ -278,11 +285,7 @@ def run_gradient(problem: Problem, seed: int, budget: int, args) -> dict:
         problem.uncertainty,
         spec=problem.spec,
         budget_runs=budget,
-        starts=args.starts,
-        sample=args.sample,
-        learning_rate=args.learning_rate,
-        patience=args.patience,
-        corners=args.corners,
+        **search_options(args),
         seed=seed,
         stop_at_violation=not args.full_budget,
     )
@@ -373,11 +376,7 @@ def warm_up(problem: Problem, method: str, args):
             problem.uncertainty,
             spec=problem.spec,
             budget_runs=args.sample + math.ceil(args.starts * REVERSE_COST),
-            starts=args.starts,
-            sample=args.sample,
-            learning_rate=args.learning_rate,
-            patience=args.patience,
-            corners=args.corners,
+            **search_options(args),
             seed=10**6,
         )
     else:
@@ -651,11 +650,7 @@ def main(argv=None) -> int:
             made[p].cfg,
             spec=made[p].spec,
             budget_runs=budgets[p],
-            starts=args.starts,
-            sample=args.sample,
-            learning_rate=args.learning_rate,
-            patience=args.patience,
-            corners=args.corners,
+            **search_options(args),
             dry_run=True,
         )
     out = check_out_dir(args.out)
@@ -713,8 +708,9 @@ def main(argv=None) -> int:
         f"Spec bound (c: q halved), +-20% plant and hysteresis, initial angles within q/2, "
         f"{args.t_final:g} s; the budget in forward-run equivalents per seed and method"
         f"{', all spent' if args.full_budget else ', stopping at a violation'}. "
-        f"Search: {args.starts} starts from a sample of {args.sample}, Adam "
-        f"{args.learning_rate:g}, restart after {args.patience} steps without progress. Seeds: "
+        f"Search: {args.starts} starts from a sample of {args.sample} ({args.corners:g} of it at "
+        f"vertices), Adam {args.learning_rate:g}, restart after {args.patience} steps without "
+        "progress. Seeds: "
         + ", ".join(f"{p} {seeds[p]} (0-{seeds[p] - 1})" for p in problems)
         + "."
     )

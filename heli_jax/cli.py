@@ -271,7 +271,7 @@ def _parser() -> argparse.ArgumentParser:
         help="first sample of the box (default 8 x starts, at most budget / 4)",
     )
     fal.add_argument(
-        "--learning-rate", type=float, default=0.1, help="Adam's step in box units (default 1)"
+        "--learning-rate", type=float, default=1.0, help="Adam's step in box units (default 1)"
     )
     fal.add_argument(
         "--corners",

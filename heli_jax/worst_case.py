@@ -538,6 +538,10 @@ def worst_case(
     """The scenario of ``uncertainty``'s box with the lowest robustness of ``spec`` for
     ``gains`` in the loop ``cfg`` (module docstring).
 
+    The defaults (4 starts, a sample of 32, half of it vertices, Adam 1, restart after 2
+    steps) were chosen on seeds 100-109 of the paper's gains and the robust gains at 24 V,
+    +-20%, 2 s, and are reported on other seeds (``docs/worst_case.md``).
+
     Args:
       gains: the controller's gains (default: its defaults).
       cfg: the loop (default ``SimConfig(u_max=24.0)``).
@@ -546,9 +550,6 @@ def worst_case(
       spec: a ``Spec``, a name in ``SPECS`` or ``"package.module:attribute"``.
       budget_runs: forward-run equivalents to spend in all.
 
-    The defaults (4 starts, a sample of 32, half of it vertices, Adam 1, restart after 2
-    steps) were chosen on seeds 100-109 of the paper's gains and the robust gains at 24 V,
-    +-20%, 2 s, and are reported on other seeds (``docs/worst_case.md``).
       starts: searches run at once (one batch).
       sample: the first sample of the box (default ``8 * starts``, at most
         ``budget_runs // 4`` and at least ``starts``); the searches start at its

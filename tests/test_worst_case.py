@@ -274,3 +274,15 @@ def test_a_start_without_progress_restarts_from_the_next_point_with_a_fresh_adam
     np.testing.assert_array_equal(np.asarray(_restart(xi, state, empty, r, 1, init)[0]), xi)
     never = _restart(xi, state, pop, r, 0, init)
     np.testing.assert_array_equal(np.asarray(never[0]), np.asarray(xi))
+
+
+def test_falsify_defaults_are_the_library_defaults():
+    """``heli-jax falsify`` without search options runs ``hj.worst_case``'s defaults."""
+    import inspect
+
+    from heli_jax import cli
+
+    args = cli._parser().parse_args(["falsify", "--out", "x"])
+    library = inspect.signature(worst_case).parameters
+    for name in ("budget_runs", "starts", "sample", "corners", "learning_rate", "patience"):
+        assert getattr(args, name) == library[name].default, name
