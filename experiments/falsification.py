@@ -76,6 +76,7 @@ from heli_jax.plotting import save_figure
 from heli_jax.progress import note
 from heli_jax.scripting import ArgumentParser, path_arg, script
 from heli_jax.specs import violates
+from heli_jax.worst_case import temperature_arg
 
 ROOT = Path(__file__).resolve().parents[1]
 METHODS = ("gradient", "psy_uniform", "psy_annealing")
@@ -90,9 +91,9 @@ FORMULA = "always((abs(zp) < 1.0) and (abs(zy) < 1.0))"
 MASKED = 1e6
 """PSY-TaLiRo's cost of a point outside the model's assumptions (the search's +inf; no
 point of the +-20% box is one)."""
-SEARCH_OPTIONS = ("starts", "sample", "corners", "learning_rate", "patience")
+SEARCH_OPTIONS = ("starts", "sample", "corners", "learning_rate", "patience", "temperature")
 """The options of the search (``hj.worst_case``'s keywords) that the command line sets."""
-RESULT_KEYS = ("t_final", *SEARCH_OPTIONS, "full_budget")
+RESULT_KEYS = ("t_final", *SEARCH_OPTIONS, "full_budget", "first_seed")
 """The options that shape every record (with each problem's budget, kept in its records): a
 folder of other values is refused."""
 
@@ -296,10 +297,32 @@ def run_gradient(problem: Problem, seed: int, budget: int, args) -> dict:
         "runs_to_violation": _first_violation(history),
         "lowest": history[-1][1],
         "replayed": found.robustness,
+        "simulated": simulated_margin(problem, found, seed),
+        "dtype": problem.cfg.dtype,
         "wall_s": wall,
         "history": history,
         "xi": np.asarray(found.xi).tolist(),
     }
+
+
+def simulated_margin(problem: Problem, found, seed: int) -> float:
+    """The robustness of ``found``'s worst scenario replayed by ``hj.simulate`` (in the
+    loop's dtype, float64; the sensor noise of scenario 0 of ``seed``, the search's): the
+    margin ``min_t,i 1 - |z1_i(t)| / (q_factor q_i)`` of its trajectory, at most 0 for a
+    flagged run (``hj.Spec``)."""
+    from heli_jax.uncertainty import scenario_noise_keys
+    from heli_jax.worst_case import prepared_box
+
+    cfg, s = problem.cfg, found.scenario
+    key = scenario_noise_keys(seed, np.arange(1))[0] if cfg.hardware.noisy else None
+    traj = hj.simulate(
+        problem.gains, cfg, plant=s.plant, hysteresis=s.hysteresis, x0=s.x0, noise_key=key
+    )
+    q = problem.q_factor * np.asarray(
+        prepared_box(problem.gains, cfg, problem.uncertainty, None, None)[1].q
+    )
+    margin = float(np.min(1.0 - np.max(np.abs(np.asarray(traj.z1)), axis=0) / q))
+    return min(margin, 0.0) if int(traj.status) != 0 else margin
 
 
 def run_peer(peer: Peer, method: str, seed: int, budget: int, args) -> dict:
@@ -344,12 +367,12 @@ def fresh_compile() -> None:
     importlib.import_module("heli_jax.worst_case")._PROGRAMS.clear()
 
 
-def stl_replays(problem: Problem, out: Path, seeds: int) -> None:
+def stl_replays(problem: Problem, out: Path, seeds: range) -> None:
     """Add to each of the search's records of ``problem`` in ``out`` that lacks it
     ``stl_replay``: its worst scenario replayed as one PSY-TaLiRo evaluation (RTAMT's
     robustness, the noise of scenario 0 of its seed)."""
     peer = None
-    for s in range(seeds):
+    for s in seeds:
         path = out / "runs" / f"{problem.name}_gradient_{s}.json"
         rec = _read(path)
         if rec is None or "stl_replay" in rec:
@@ -505,6 +528,16 @@ def _checks(records, summary, draws) -> list[str]:
             f"{grad['wall_median_s']:.3g} s / {better['wall_median_s']:.3g} s = "
             f"{grad['wall_median_s'] / better['wall_median_s']:.3g}"
         )
+    simulated = [r for r in records if r["method"] == "gradient" and "simulated" in r]
+    for p in sorted({r["problem"] for r in simulated}):
+        rows = [r for r in simulated if r["problem"] == p]
+        both = sum(violates(r["simulated"]) and violates(r["replayed"]) for r in rows)
+        diff = max(abs(r["simulated"] - r["replayed"]) for r in rows)
+        out.append(
+            f"- ({p}) the search's worst scenarios replayed by hj.simulate ({rows[0]['dtype']}): "
+            f"{both}/{len(rows)} violate there and in the search's replay; largest "
+            f"difference of the two robustnesses {diff:.2g}"
+        )
     rows_b = [r for r in records if r["problem"] == "b" and r["method"] == "gradient"]
     if rows_b:
         violated = sum(violates(r["replayed"]) for r in rows_b)
@@ -613,7 +646,10 @@ def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=path_arg, required=True)
     parser.add_argument("--problems", default="a,b,c", help="a, b, c (c-lqr, c-proposed)")
-    parser.add_argument("--seeds", type=int, default=10, help="seeds 0 .. N-1 per problem")
+    parser.add_argument("--seeds", type=int, default=10, help="N seeds per problem")
+    parser.add_argument(
+        "--first-seed", type=int, default=0, help="the first seed (seeds F .. F+N-1)"
+    )
     parser.add_argument(
         "--problem-seeds", default="", help="per-problem seed counts: b=3,c=2 (c: both rows)"
     )
@@ -628,6 +664,9 @@ def main(argv=None) -> int:
     parser.add_argument("--patience", type=int, default=2)
     parser.add_argument("--corners", type=float, default=0.5)
     parser.add_argument(
+        "--temperature", type=temperature_arg, default=None, help="0: exact gradient"
+    )
+    parser.add_argument(
         "--full-budget", action="store_true", help="spend the whole budget after a violation"
     )
     parser.add_argument("--methods", default=",".join(METHODS))
@@ -641,7 +680,10 @@ def main(argv=None) -> int:
         raise ValueError(f"--methods must name some of {', '.join(METHODS)}")
     if args.draws < 0:
         raise ValueError(f"--draws={args.draws} must be non-negative")
-    seeds = _per_problem(problems, args.seeds, args.problem_seeds, "--problem-seeds")
+    if args.first_seed < 0:
+        raise ValueError(f"--first-seed={args.first_seed} must be non-negative")
+    counts = _per_problem(problems, args.seeds, args.problem_seeds, "--problem-seeds")
+    seeds = {p: range(args.first_seed, args.first_seed + n) for p, n in counts.items()}
     budgets = _per_problem(problems, args.budget_runs, args.problem_budgets, "--problem-budgets")
     made = {p: make_problem(p, args.t_final) for p in problems}
     for p in problems if "gradient" in methods else ():
@@ -666,13 +708,13 @@ def main(argv=None) -> int:
     for p in problems:
         problem = made[p]
         for m in methods:
-            done = [_read(out / "runs" / f"{p}_{m}_{s}.json") for s in range(seeds[p])]
+            done = [_read(out / "runs" / f"{p}_{m}_{s}.json") for s in seeds[p]]
             other = [d["seed"] for d in done if d is not None and d["budget"] != budgets[p]]
             if other:
                 raise ValueError(
                     f"--out {str(out)!r}: problem {p}, {m}, seeds {other} ran with another budget"
                 )
-            todo = [s for s, d in enumerate(done) if d is None]
+            todo = [s for s, d in zip(seeds[p], done, strict=True) if d is None]
             if not todo:
                 continue
             compile_s, peer = warm_up(problem, m, args)
@@ -710,8 +752,8 @@ def main(argv=None) -> int:
         f"{', all spent' if args.full_budget else ', stopping at a violation'}. "
         f"Search: {args.starts} starts from a sample of {args.sample} ({args.corners:g} of it at "
         f"vertices), Adam {args.learning_rate:g}, restart after {args.patience} steps without "
-        "progress. Seeds: "
-        + ", ".join(f"{p} {seeds[p]} (0-{seeds[p] - 1})" for p in problems)
+        f"progress, surrogate temperature {args.temperature or 0:g} (0: exact). Seeds: "
+        + ", ".join(f"{p} {len(seeds[p])} ({seeds[p][0]}-{seeds[p][-1]})" for p in problems)
         + "."
     )
     atomic_write_text(out / "table.md", head + "\n\n" + table + "\n")

@@ -19,7 +19,14 @@ from jax.typing import ArrayLike
 
 from heli_jax.config import SimConfig
 from heli_jax.controller import Gains
-from heli_jax.rollout import LANES, closed_loop, noise_keys, prepare_inputs, scan_periods
+from heli_jax.rollout import (
+    LANES,
+    closed_loop,
+    noise_keys,
+    output_bound,
+    prepare_inputs,
+    scan_periods,
+)
 
 __all__ = ["Summary", "simulate_batch", "padded_size", "summary_rollout"]
 
@@ -62,6 +69,17 @@ class _Acc(NamedTuple):
     max_u: ArrayLike
     n_sat: ArrayLike
     sum_du: ArrayLike
+    soft_z1: ArrayLike = None
+    """(2,) with ``soft_max``: sum_t exp((|z1(t)| - max_z1) / tau), the running max
+    factored out (``_soft_add``)."""
+    soft_z1_settled: ArrayLike = None
+    """(2,) the same over the settled samples, against ``max_z1_settled``."""
+
+
+def _soft_add(total, peak, new_peak, value, tau):
+    """``sum exp((a - new_peak) / tau)`` over the samples a so far and ``value``, from the sum
+    ``total`` against the previous ``peak``: the log-sum-exp kept without overflow."""
+    return total * jnp.exp((peak - new_peak) / tau) + jnp.exp((value - new_peak) / tau)
 
 
 def simulate_batch(
@@ -203,6 +221,7 @@ def summary_rollout(
     record_every: int | None = None,
     checkpoint_every: int | None = None,
     truncate_every: int | None = None,
+    soft_max: float | None = None,
 ):
     """One run's ``Summary`` (unbatched fields) from prepared inputs (``prepare_inputs``).
 
@@ -230,9 +249,17 @@ def summary_rollout(
       noise_key: the run's sensor-noise key (with ``cfg.hardware`` noise only).
       record_every: also return ``(t, z1, u)`` sampled every ``record_every`` periods;
         not combined with the two gradient options.
+      soft_max: a temperature T > 0 (a fraction of the bound q, ``output_bound(gains)``):
+        also return the ``Summary`` whose peaks ``max_abs_z1`` and ``max_abs_z1_settled``
+        are smooth, the log-sum-exp ``tau log sum_t exp(|z1_i(t)| / tau)`` over the same
+        samples with ``tau = T q_i``: a surrogate of the peak that is >= it and within
+        ``tau log(n_samples)`` of it, whose gradient weighs every sample within a few tau
+        of the peak instead of the peak's sample alone (a worst-case search's surrogate,
+        ``heli_jax.worst_case``). The other fields are the exact ones.
 
     Returns:
-      ``Summary`` with scalar / (2,) fields, or ``(Summary, record)``.
+      ``Summary`` with scalar / (2,) fields, or ``(Summary, record)``, or with
+      ``soft_max`` ``(Summary, smooth Summary)``.
     """
     dtype = jnp.dtype(cfg.dtype)
     init, inputs, step = closed_loop(cfg, gains, plant, model, hysteresis, reference, noise_key)
@@ -241,30 +268,48 @@ def summary_rollout(
     u_lim = jnp.inf if cfg.u_max is None else cfg.u_max
     k_settled = -(-cfg.n_steps // 2)  # the first sample at t_k >= t_final / 2
 
+    if soft_max is not None and (record_every is not None or not soft_max > 0):
+        raise ValueError(f"soft_max={soft_max!r} must be > 0, and without record_every")
+    tau = None if soft_max is None else soft_max * output_bound(gains).astype(dtype)
+
     def accumulate(carry, shared):
         state, acc = carry
         u_prev = state.u
         state, s = step(state, shared)
         k = shared.k
         valid = k < n_samples
+        settled = valid & (k >= k_settled)
         applied = k < cfg.n_steps  # the command of the last sample is computed, not applied
-        z1sq, usq = s.z1**2, s.u**2
+        z1sq, usq, abs_z1 = s.z1**2, s.u**2, jnp.abs(s.z1)
+        max_z1 = jnp.where(valid, jnp.maximum(acc.max_z1, abs_z1), acc.max_z1)
+        max_z1_settled = jnp.where(
+            settled, jnp.maximum(acc.max_z1_settled, abs_z1), acc.max_z1_settled
+        )
+        soft = {}
+        if tau is not None:
+            add = _soft_add(acc.soft_z1, acc.max_z1, max_z1, abs_z1, tau)
+            add_settled = _soft_add(
+                acc.soft_z1_settled, acc.max_z1_settled, max_z1_settled, abs_z1, tau
+            )
+            soft = {
+                "soft_z1": jnp.where(valid, add, acc.soft_z1),
+                "soft_z1_settled": jnp.where(settled, add_settled, acc.soft_z1_settled),
+            }
         acc = _Acc(
             sum_z1sq=acc.sum_z1sq + jnp.where(valid, z1sq, 0.0),
-            max_z1=jnp.where(valid, jnp.maximum(acc.max_z1, jnp.abs(s.z1)), acc.max_z1),
-            max_z1_settled=jnp.where(
-                valid & (k >= k_settled),
-                jnp.maximum(acc.max_z1_settled, jnp.abs(s.z1)),
-                acc.max_z1_settled,
-            ),
+            max_z1=max_z1,
+            max_z1_settled=max_z1_settled,
             sum_usq=acc.sum_usq + jnp.where(valid, usq, 0.0),
             max_u=jnp.where(valid, jnp.maximum(acc.max_u, jnp.abs(s.u)), acc.max_u),
             n_sat=acc.n_sat + jnp.where(applied & (jnp.abs(s.u) >= u_lim), 1, 0),
             sum_du=acc.sum_du + jnp.where(applied, jnp.abs(s.u - u_prev), 0.0),
+            **soft,
         )
         return (state, acc), s
 
     acc0 = _Acc(zeros2, zeros2, zeros2, zeros2, zeros2, jnp.zeros(2, jnp.int32), zeros2)
+    if tau is not None:
+        acc0 = acc0._replace(soft_z1=zeros2, soft_z1_settled=zeros2)
     carry0 = (init(x0), acc0)
     record = None
     if record_every is not None:
@@ -289,6 +334,12 @@ def summary_rollout(
         status=state.status,
         t_fail=state.t_fail,
     )
+    if tau is not None:
+        smooth = summary._replace(
+            max_abs_z1=acc.max_z1 + tau * jnp.log(acc.soft_z1),
+            max_abs_z1_settled=acc.max_z1_settled + tau * jnp.log(acc.soft_z1_settled),
+        )
+        return summary, smooth
     return summary if record is None else (summary, record)
 
 

@@ -23,6 +23,7 @@ from heli_jax.config import PRESETS, SimConfig, preset
 from heli_jax.controllers import CONTROLLERS, default_gains
 from heli_jax.pytrees import get, paths, replace
 from heli_jax.scripting import ArgumentParser, path_arg, run
+from heli_jax.worst_case import temperature_arg
 
 __all__ = ["main"]
 
@@ -285,6 +286,13 @@ def _parser() -> argparse.ArgumentParser:
         default=2,
         help="steps without progress before a start restarts from the sample (0: never; default 2)",
     )
+    fal.add_argument(
+        "--temperature",
+        type=temperature_arg,
+        default=None,
+        help="the smooth surrogate's temperature for the gradient, a fraction of q "
+        "(default 0: the exact robustness's gradient)",
+    )
     fal.add_argument("--seed", type=int, default=0, help="the sample's seed (default 0)")
     fal.add_argument(
         "--stop-at-violation", action="store_true", help="stop at the first violation found"
@@ -478,6 +486,7 @@ def _run_falsify(args) -> None:
         "learning_rate": args.learning_rate,
         "corners": args.corners,
         "patience": args.patience,
+        "temperature": args.temperature,
         "seed": args.seed,
         "stop_at_violation": args.stop_at_violation,
     }

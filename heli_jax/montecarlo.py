@@ -44,7 +44,7 @@ from heli_jax.hysteresis import HysteresisParams
 from heli_jax.outputs import atomic_write_text, save_npz, to_jsonable, write_metadata
 from heli_jax.plant import PLANT_RULES, PlantParams, nominal_plant
 from heli_jax.pytrees import map_named, named_leaves
-from heli_jax.reference import SineReference
+from heli_jax.reference import SineReference, initial_angles
 from heli_jax.rollout import output_bound, prepare_inputs
 from heli_jax.uncertainty import Scenarios, Uncertainty, sample_scenarios, scenario_noise_keys
 
@@ -223,7 +223,7 @@ def plan_study(
     batch = padded_size(chunk, len(devices))  # the chunk padded to whole SIMD groups
     # Validate everything (gains, model, reference, initial-state range) before any work.
     q = np.asarray(output_bound(gains))
-    x_d0 = np.asarray(reference(0.0)[0])
+    x_d0 = initial_angles(reference)
     probe = sample_scenarios(
         seed,
         np.arange(1),

@@ -34,6 +34,7 @@ __all__ = [
     "SETPOINT",
     "REFERENCES",
     "as_reference",
+    "initial_angles",
 ]
 
 
@@ -199,3 +200,15 @@ def as_reference(value) -> Reference:
             f"SetpointReference), got {type(value).__name__}"
         )
     return builtin.replace(value)
+
+
+def initial_angles(reference) -> np.ndarray:
+    """x_d(0) (2,) (rad) of ``reference`` (a ``Reference``, or a ``SineReference`` /
+    ``SetpointReference``), on the host: one compiled program per kind of reference, not
+    one per operation of its ``sample`` (which each compile on their first eager call)."""
+    return np.asarray(_initial_angles(reference))
+
+
+@jax.jit
+def _initial_angles(reference):
+    return reference(0.0)[0]

@@ -37,7 +37,7 @@ from heli_jax.plotting import (
     save_figure,
 )
 from heli_jax.progress import note
-from heli_jax.reference import SineReference
+from heli_jax.reference import SineReference, initial_angles
 from heli_jax.report import SUMMARY_COLUMNS, report_markdown, study_statistics, uncertain_lines
 from heli_jax.rollout import check_loop, output_bound, prepare_inputs
 from heli_jax.uncertainty import Uncertainty, sample_scenarios
@@ -95,7 +95,7 @@ def _check_study(seed: int, n_runs: int, gains, cfg: SimConfig, uncertainty, chu
         uncertainty.for_plant(cfg.plant_model, cfg.actuator),
         plant=nominal_plant(cfg.plant_model, PlantParams()),
         q=np.asarray(output_bound(gains)),
-        x_d0=np.asarray(reference(0.0)[0]),
+        x_d0=initial_angles(reference),
         plant_model=cfg.plant_model,
         actuator=cfg.actuator,
     )

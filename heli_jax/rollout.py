@@ -51,7 +51,7 @@ from heli_jax.integrator import rk4
 from heli_jax.plant import PLANT_RULES, PlantParams
 from heli_jax.protocols import DEFAULT_BOUND
 from heli_jax.pytrees import get, map_named, paths
-from heli_jax.reference import SINE, as_reference
+from heli_jax.reference import SINE, as_reference, initial_angles
 from heli_jax.user_code import user_call
 
 __all__ = [
@@ -266,7 +266,7 @@ def _check_initial_state(x0, reference, q) -> None:
     if _traced(x0, q, reference):
         return
     x0_np = np.asarray(x0).reshape(-1, np.shape(x0)[-1])
-    z1_0 = x0_np[:, :2] - np.asarray(reference(0.0)[0])
+    z1_0 = x0_np[:, :2] - initial_angles(reference)
     for ok, problem in (
         (np.all(np.isfinite(x0_np), axis=1), "must be finite"),
         (

@@ -9,11 +9,12 @@ angles ``x_d(0) + x0_fraction q xi`` and rates ``x0_rate xi``: the support that
 ``sample_scenarios`` draws from. ``worst_case`` draws a first sample of the box (one batch),
 starts a population of searches at its lowest-robustness points (a point outside the model's
 assumptions, ``uncertainty.in_assumptions``, counts as +inf) and moves them all at once
-by projected Adam steps along the gradient of the robustness with respect to xi (one
-reverse pass per start and step, through the checkpointed scan), keeping the lowest
-robustness seen. A start whose own lowest has not fallen by ``RESTART_TOLERANCE`` in
-``patience`` steps is stuck in its basin: it restarts, with a fresh Adam state, from the
-next-lowest point of the first sample not yet used. Its cost is counted in forward-run
+by projected Adam steps along the gradient of the robustness with respect to xi (or of
+its smooth surrogate, ``temperature``; one reverse pass per start and step, through the
+checkpointed scan), keeping the lowest exact robustness seen. A start whose own lowest
+has not fallen by ``RESTART_TOLERANCE`` in ``patience`` steps is stuck in its basin: it
+restarts, with a fresh Adam state, from the next-lowest point of the first sample not yet
+used. Its cost is counted in forward-run
 equivalents: a forward run 1, a reverse pass ``REVERSE_COST``.
 
 The robustness programs (``box_programs``, shared with ``heli_jax.sensitivity``) are
@@ -48,6 +49,20 @@ REVERSE_COST = 7.0
 """Forward-run equivalents of one reverse pass (value and gradient of one run): measured,
 7.05x a forward run (median of 3, 256 runs of 20 s, checkpointed;
 ``benchmarks/results_gradient.json``)."""
+
+
+def temperature_arg(text: str) -> float | None:
+    """A command line's ``--temperature``: a number >= 0, 0 for the exact robustness's
+    gradient (``worst_case``'s None)."""
+    import argparse
+
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not value >= 0 or not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a number >= 0 (0: exact), got {text!r}")
+    return value or None
 
 
 RESTART_TOLERANCE = 1e-3
@@ -143,7 +158,11 @@ class WorstCase(NamedTuple):
     """The worst scenario found, one run (unbatched ``plant``, ``hysteresis``, ``x0``):
     ``hj.simulate(gains, cfg, plant=..., hysteresis=..., x0=...)`` replays it."""
     robustness: float
-    """The spec's robustness of the replayed scenario (``simulate_batch``)."""
+    """The spec's robustness of the worst scenario, run again from its box coordinates by
+    the first sample's program (the sensor noise of scenario 0 of ``seed``); ``hj.simulate``
+    of ``scenario`` agrees with it to rounding in a smooth loop; in a saturated, chaotic one
+    the two part after some hundred periods, and agree on a violation crossed early
+    (``docs/worst_case.md``)."""
     xi: np.ndarray
     """(d,) its coordinates in the box."""
     names: tuple
@@ -193,7 +212,7 @@ def prepared_box(gains, cfg: SimConfig, uncertainty: Uncertainty, reference, mod
     """``(reference, inputs, box)`` of a search over the box: the reference (default
     ``SineReference()``), the prepared ``BoxInputs`` (``rollout.prepare_inputs``,
     checked) and the ``scenario_box``."""
-    from heli_jax.reference import SineReference
+    from heli_jax.reference import SineReference, initial_angles
     from heli_jax.rollout import output_bound, prepare_inputs
 
     reference = SineReference() if reference is None else reference
@@ -201,7 +220,7 @@ def prepared_box(gains, cfg: SimConfig, uncertainty: Uncertainty, reference, mod
         gains, cfg, None, model, None, None, reference, record=False
     )
     q = output_bound(gains_p)
-    x_d0 = jnp.asarray(reference(0.0)[0], cfg.dtype)
+    x_d0 = jnp.asarray(initial_angles(reference), cfg.dtype)
     box = scenario_box(uncertainty, cfg, q, x_d0)
     return reference, BoxInputs(gains_p, model_p, ref_p, jnp.asarray(q, cfg.dtype), x_d0), box
 
@@ -217,7 +236,8 @@ class BoxPrograms(NamedTuple):
     (values (n,), in_assumptions (n,))``."""
     gradient: Callable
     """Its value and gradient with respect to xi, jitted: ``((values (n,), in_assumptions
-    (n,)), gradients (n, d))``, one reverse pass per run through the checkpointed scan."""
+    (n,)), gradients (n, d))``, one reverse pass per run through the checkpointed scan (the
+    gradient of the smooth surrogate with a ``temperature``, the values exact)."""
     scenario: Callable
     """``(xi (d,), inputs) -> (plant, hysteresis, x0)`` of the box, jitted (the replay)."""
 
@@ -226,7 +246,9 @@ _PROGRAMS = Recent(8)
 """Programs of the most recent static specs (``box_programs``)."""
 
 
-def box_programs(cfg: SimConfig, uncertainty: Uncertainty, spec: Spec, masked: bool):
+def box_programs(
+    cfg: SimConfig, uncertainty: Uncertainty, spec: Spec, masked: bool, temperature=None
+):
     """The ``BoxPrograms`` of the spec's robustness over the box of ``uncertainty`` in the
     loop ``cfg``, built once per ``(cfg, uncertainty, spec, masked)`` in a process: a second
     search (``worst_case``, ``sensitivity``) of the same static configuration reuses the
@@ -237,19 +259,26 @@ def box_programs(cfg: SimConfig, uncertainty: Uncertainty, spec: Spec, masked: b
         has robustness +inf (``worst_case``: as in a Monte Carlo study, such a point is no
         plant of the model and is not a worst case); unmasked, its robustness as simulated
         (``sensitivity``, which counts them).
+      temperature: the gradient is that of the smooth surrogate of the spec (its
+        robustness of ``batch.summary_rollout``'s smooth peaks at this temperature, a
+        fraction of q), its values the exact robustness; None: the exact one's gradient.
     """
-    key = (cfg, uncertainty, spec, bool(masked))
-    return _PROGRAMS.get(key, lambda: _build_programs(cfg, uncertainty, spec, bool(masked)))
+    key = (cfg, uncertainty, spec, bool(masked), temperature)
+    return _PROGRAMS.get(
+        key, lambda: _build_programs(cfg, uncertainty, spec, bool(masked), temperature)
+    )
 
 
-def _build_programs(cfg: SimConfig, uncertainty: Uncertainty, spec: Spec, masked: bool):
+def _build_programs(cfg: SimConfig, uncertainty, spec: Spec, masked: bool, temperature):
     from heli_jax.batch import summary_rollout
 
     blocks = math.isqrt(cfg.n_steps) + 1
 
-    def robustness(xi, key, inputs: BoxInputs):
+    def run(xi, key, inputs: BoxInputs, soft_max=None):
+        """``(summaries, valid)``: the run's ``Summary`` (with ``soft_max``, the pair of the
+        exact and the smooth one) and whether the scenario is in the model's assumptions."""
         plant, hyst, x0 = scenario_box(uncertainty, cfg, inputs.q, inputs.x_d0).scenario(xi)
-        summary = summary_rollout(
+        summaries = summary_rollout(
             cfg,
             inputs.gains,
             plant,
@@ -259,10 +288,25 @@ def _build_programs(cfg: SimConfig, uncertainty: Uncertainty, spec: Spec, masked
             inputs.reference,
             key,
             checkpoint_every=blocks,
+            soft_max=soft_max,
         )
+        return summaries, in_assumptions(plant, hyst, cfg.plant_model, cfg.actuator)
+
+    def score(summary, valid, inputs: BoxInputs):
         value = user_call(spec, "robustness", spec, summary, inputs.q, cfg)
-        valid = in_assumptions(plant, hyst, cfg.plant_model, cfg.actuator)
-        return (jnp.where(valid, value, jnp.inf) if masked else value), valid
+        return jnp.where(valid, value, jnp.inf) if masked else value
+
+    def robustness(xi, key, inputs: BoxInputs):
+        summary, valid = run(xi, key, inputs)
+        return score(summary, valid, inputs), valid
+
+    def surrogate(xi, key, inputs: BoxInputs):
+        (summary, smooth), valid = run(xi, key, inputs, temperature)
+        return score(smooth, valid, inputs), (score(summary, valid, inputs), valid)
+
+    def smooth_gradient(xi, key, inputs: BoxInputs):
+        g, exact = jax.grad(surrogate, has_aux=True)(xi, key, inputs)
+        return exact, g
 
     axes = (0, 0 if cfg.hardware.noisy else None, None)
 
@@ -270,7 +314,10 @@ def _build_programs(cfg: SimConfig, uncertainty: Uncertainty, spec: Spec, masked
         return scenario_box(uncertainty, cfg, inputs.q, inputs.x_d0).scenario(xi)
 
     forward = jax.jit(jax.vmap(robustness, axes))
-    gradient = jax.jit(jax.vmap(jax.value_and_grad(robustness, has_aux=True), axes))
+    if temperature is None:
+        gradient = jax.jit(jax.vmap(jax.value_and_grad(robustness, has_aux=True), axes))
+    else:
+        gradient = jax.jit(jax.vmap(smooth_gradient, axes))
     return BoxPrograms(robustness, forward, gradient, jax.jit(scenario))
 
 
@@ -526,6 +573,7 @@ def worst_case(
     corners: float = 0.5,
     learning_rate: float = 1.0,
     patience: int = 2,
+    temperature: float | None = None,
     seed: int = 0,
     stop_at_violation: bool = False,
     chunk: int = 512,
@@ -562,6 +610,13 @@ def worst_case(
       patience: steps without progress (its own lowest falling by ``RESTART_TOLERANCE``)
         after which a start restarts from the next-lowest unused point of the first
         sample, with a fresh Adam state; 0 never restarts.
+      temperature: the gradient steps follow the smooth surrogate of the spec, its
+        robustness with each peak |z1_i| a log-sum-exp over the horizon at temperature
+        ``temperature * q_i`` (``batch.summary_rollout``'s ``soft_max``: every sample
+        within a few temperatures of the peak pulls, not the peak's alone); the verdict,
+        the history and the best point are the exact robustness's. None (the default):
+        the exact robustness's (sub)gradient, which did as well or better on seeds 100-109
+        of problems (a) and (b) at every temperature tried (``docs/worst_case.md``).
       seed: the sample's and the sensor noise's seed.
       stop_at_violation: stop once a robustness below 0 is found.
       chunk: runs of the first sample per compiled batch at most (the last padded), and
@@ -581,8 +636,6 @@ def worst_case(
         unknown spec, a box of zero width, an ``out_dir`` holding another search (or this
         one, without ``resume``).
     """
-    from heli_jax.batch import simulate_batch
-
     cfg, uncertainty, spec = checked_search(cfg, uncertainty, spec)
     check_int("budget_runs", budget_runs, "must be a positive integer", 1)
     check_int("starts", starts, "must be a positive integer", 1)
@@ -590,6 +643,9 @@ def worst_case(
     check_int("chunk", chunk, "must be a positive integer", 1)
     check_real("learning_rate", learning_rate, "must be a positive number", lambda v: v > 0)
     check_int("patience", patience, "must be a non-negative integer", 0)
+    if temperature is not None:
+        check_real("temperature", temperature, "must be a positive number or None", lambda v: v > 0)
+        temperature = float(temperature)
     check_real("corners", corners, "must be a number in [0, 1]", lambda v: 0 <= v <= 1)
     sample = max(starts, min(8 * starts, budget_runs // 4)) if sample is None else sample
     check_int("sample", sample, f"must be an integer >= starts={starts}", starts)
@@ -603,13 +659,13 @@ def worst_case(
     if dry_run:
         return None
     d = len(box.names)
-    programs = box_programs(cfg, uncertainty, spec, masked=True)
+    programs = box_programs(cfg, uncertainty, spec, masked=True, temperature=temperature)
     out = None if out_dir is None else Path(out_dir)
     job = {}
     if out is not None:
         search = {"budget_runs": budget_runs, "starts": starts, "sample": sample, "seed": seed}
         search |= {"learning_rate": learning_rate, "stop_at_violation": stop_at_violation}
-        search |= {"patience": patience, "corners": corners}
+        search |= {"patience": patience, "corners": corners, "temperature": temperature}
         job = box_job(
             programs, cfg, uncertainty, spec, reference, inputs, box, search | {"chunk": chunk}
         )
@@ -657,19 +713,9 @@ def worst_case(
             current = _state_arrays(xi, state, pop, best_r, best_xi, history)
             _save_search(state_file, current, job, step)
     plant, hyst, x0 = programs.scenario(jnp.asarray(best_xi, cfg.dtype), inputs)
-    one = jax.tree.map(lambda a: np.asarray(a)[None], (plant, hyst, x0))
-    replay = simulate_batch(
-        inputs.gains,
-        cfg,
-        plant=one[0],
-        hysteresis=one[1],
-        x0=one[2],
-        reference=reference,
-        model=model,
-        noise_key=scenario_noise_keys(seed, np.arange(1)) if cfg.hardware.noisy else None,
-    )
-    summary = jax.tree.map(lambda a: np.asarray(a)[0], replay)
-    replayed = float(user_call(spec, "robustness", spec, summary, inputs.q, cfg))
+    batch = chunk_layout(sample, chunk)[0]  # the first sample's program: compiled already
+    values, _ = run_rows(programs.forward, best_xi[None], 0, batch, seed, cfg, inputs)
+    replayed = float(values[0])
     scenario = Scenarios(index=-1, plant=plant, hysteresis=hyst, x0=x0, in_assumptions=True)
     tight = [
         n for n, v, w in zip(box.names, best_xi, box.half_width, strict=True) if abs(v) >= 0.99 * w

@@ -70,13 +70,49 @@ def test_the_robustness_gradient_matches_central_differences():
         s = summary_rollout(cfg, gains, plant, model, hyst, x0, ref, None, checkpoint_every=32)
         return SPECS["bound"](s, jnp.asarray(Q), cfg)
 
+    def smooth(xi):  # the search's surrogate: the peaks as log-sum-exps
+        plant, hyst, x0 = box.scenario(xi)
+        _, s = summary_rollout(
+            cfg, gains, plant, model, hyst, x0, ref, None, checkpoint_every=32, soft_max=0.03
+        )
+        return SPECS["bound"](s, jnp.asarray(Q), cfg)
+
     xi = jnp.asarray(np.random.default_rng(0).uniform(-0.8, 0.8, len(box.names)))
-    grad = jax.grad(margin)(xi)
     h = 1e-6
-    for j in (0, len(box.names) - 2, len(box.names) - 1):
-        e = jnp.zeros_like(xi).at[j].set(h)
-        fd = (margin(xi + e) - margin(xi - e)) / (2 * h)
-        np.testing.assert_allclose(grad[j], fd, rtol=1e-4, atol=1e-8)
+    for f in (margin, smooth):
+        grad = jax.grad(f)(xi)
+        for j in (0, len(box.names) - 2, len(box.names) - 1):
+            e = jnp.zeros_like(xi).at[j].set(h)
+            fd = (f(xi + e) - f(xi - e)) / (2 * h)
+            np.testing.assert_allclose(grad[j], fd, rtol=1e-4, atol=1e-8)
+
+
+def test_the_smooth_peaks_are_the_log_sum_exp_of_the_simulated_error():
+    """``summary_rollout(soft_max=T)``'s smooth peaks against NumPy's log-sum-exp of
+    ``hj.simulate``'s |z1| (tau = T q_i), over the horizon and over its second half; they
+    lie within ``tau log(n)`` above the exact peaks, and the exact summary beside them is
+    the one without ``soft_max``, bitwise."""
+    from scipy.special import logsumexp
+
+    cfg = hj.SimConfig(t_final=0.3, u_max=24.0)
+    x0 = np.array([0.05, -0.02, 0.0, 0.0])
+    inputs = prepare_inputs(hj.Gains(), cfg, None, None, None, x0, None, record=False)
+    exact = summary_rollout(cfg, *inputs)
+    traj = hj.simulate(hj.Gains(), cfg, x0=x0)
+    z1, t = np.abs(np.asarray(traj.z1)), np.asarray(traj.t)
+    late = t >= cfg.t_final / 2 - 1e-12
+    for temperature in (0.01, 0.1):
+        both, smooth = summary_rollout(cfg, *inputs, soft_max=temperature)
+        tau = temperature * Q
+        for field, rows in (("max_abs_z1", slice(None)), ("max_abs_z1_settled", late)):
+            want = tau * logsumexp(z1[rows] / tau, axis=0)
+            got, peak = np.asarray(getattr(smooth, field)), np.asarray(getattr(exact, field))
+            np.testing.assert_allclose(got, want, rtol=1e-12)
+            assert np.all(got >= peak) and np.all(got <= peak + tau * np.log(len(z1[rows])))
+        for a, b in zip(both, exact, strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(ValueError, match="soft_max=0"):
+        summary_rollout(cfg, *inputs, soft_max=0)
 
 
 def test_the_search_finds_a_violation_that_sampling_misses_and_simulate_confirms(tmp_path, capsys):
@@ -179,6 +215,7 @@ def test_a_second_search_compiles_nothing_and_other_gains_share_its_programs():
         ({"sample": 2, "starts": 4}, "sample=2"),
         ({"corners": 1.5}, "corners=1.5"),
         ({"patience": -1}, "patience=-1"),
+        ({"temperature": 0.0}, "temperature=0.0"),
     ],
 )
 def test_bad_input_is_refused_by_name(kwargs, says):
@@ -284,5 +321,10 @@ def test_falsify_defaults_are_the_library_defaults():
 
     args = cli._parser().parse_args(["falsify", "--out", "x"])
     library = inspect.signature(worst_case).parameters
-    for name in ("budget_runs", "starts", "sample", "corners", "learning_rate", "patience"):
+    names = ("budget_runs", "starts", "sample", "corners", "learning_rate", "patience")
+    for name in (*names, "temperature"):
         assert getattr(args, name) == library[name].default, name
+    assert (
+        cli._parser().parse_args(["falsify", "--out", "x", "--temperature", "0"]).temperature
+        is None
+    )

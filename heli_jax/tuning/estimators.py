@@ -16,7 +16,7 @@ from heli_jax.fingerprint import program_fingerprint
 from heli_jax.objective import CostWeights, aggregate, run_cost
 from heli_jax.plant import nominal_plant
 from heli_jax.pytrees import get, replace
-from heli_jax.reference import SineReference
+from heli_jax.reference import SineReference, initial_angles
 from heli_jax.rollout import output_bound, prepare_inputs
 from heli_jax.tuning.config import TuneConfig
 from heli_jax.tuning.recent import Recent
@@ -188,7 +188,7 @@ class Objective:
         self.reference = SineReference() if reference is None else reference
         self.model = model
         cfg = config.sim
-        self._x_d0 = np.asarray(self.reference(0.0)[0])
+        self._x_d0 = initial_angles(self.reference)
         base, _, model_p, _, _, ref_p = prepare_inputs(
             config.initial, cfg, None, model, None, None, self.reference, record=False
         )
