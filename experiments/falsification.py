@@ -91,7 +91,16 @@ FORMULA = "always((abs(zp) < 1.0) and (abs(zy) < 1.0))"
 MASKED = 1e6
 """PSY-TaLiRo's cost of a point outside the model's assumptions (the search's +inf; no
 point of the +-20% box is one)."""
-SEARCH_OPTIONS = ("starts", "sample", "corners", "learning_rate", "patience", "temperature")
+SEARCH_OPTIONS = (
+    "starts",
+    "sample",
+    "corners",
+    "learning_rate",
+    "patience",
+    "temperature",
+    "smoothing_pairs",
+    "smoothing_sigma",
+)
 """The options of the search (``hj.worst_case``'s keywords) that the command line sets."""
 RESULT_KEYS = ("t_final", *SEARCH_OPTIONS, "full_budget", "first_seed")
 """The options that shape every record (with each problem's budget, kept in its records): a
@@ -666,6 +675,8 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--temperature", type=temperature_arg, default=None, help="0: exact gradient"
     )
+    parser.add_argument("--smoothing-pairs", type=int, default=0)
+    parser.add_argument("--smoothing-sigma", type=float, default=0.1)
     parser.add_argument(
         "--full-budget", action="store_true", help="spend the whole budget after a violation"
     )

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
@@ -456,6 +457,48 @@ def _restart(xi, adam, pop: _Population, r, patience: int, init):
     return jnp.asarray(xi), adam, _Population(own, stale, pop.queue, pop.queue_r, taken)
 
 
+def informative(g) -> np.ndarray:
+    """(starts,) whether each start's gradient (starts, d) is informative: finite, with a
+    norm of at most ``lyapunov.GROWTH_LIMIT``. The robustness is a fraction of the bound and
+    the box's coordinates are of order 1, so a smooth loop's gradient is of order 1 (0.1-30
+    measured in the loop without a voltage limit, ``docs/worst_case.md``); a larger one
+    measures how the chaotic, saturated loop amplifies a perturbation, not a slope."""
+    from heli_jax.lyapunov import GROWTH_LIMIT
+
+    g = np.asarray(g, float)
+    norms = np.sqrt(np.sum(np.where(np.isfinite(g), g, np.inf) ** 2, axis=1))
+    return norms <= GROWTH_LIMIT
+
+
+def _smoothed_gradients(programs, xi, g, chaotic, pairs, sigma, key, batch, cfg, inputs):
+    """``g`` (starts, d) with the rows of the ``chaotic`` starts replaced by the gradient of
+    the Gaussian-smoothed robustness (``tuning.estimators.smoothed_run_gradients``: the mean
+    over ``pairs`` antithetic pairs ``xi +- sigma eps``, eps ~ N(0, I) drawn from ``key``,
+    ``(seed, step)``), their runs in batches of the first sample's forward program; a pair
+    with a value that is not finite (outside the model's assumptions) is left out."""
+    from heli_jax.tuning.estimators import smoothed_run_gradients
+
+    rows = np.flatnonzero(chaotic)
+    seed, step = key
+    k = jax.random.fold_in(jax.random.key(seed), step)
+    eps = np.asarray(jax.random.normal(k, (len(rows), pairs, xi.shape[1]), cfg.dtype))
+    points = np.concatenate([xi[rows, None] + sigma * eps, xi[rows, None] - sigma * eps])
+    points = points.reshape(-1, xi.shape[1])
+    values = np.concatenate(
+        [run_rows(programs.forward, points, i, batch, seed, cfg, inputs)[0]
+         for i in range(0, len(points), batch)]
+    ).reshape(2, len(rows), pairs)  # fmt: skip
+    plus, minus = (v.reshape(-1) for v in values)
+    _, grads = smoothed_run_gradients(plus, minus, {"xi": eps.reshape(len(plus), -1)}, sigma)
+    grads = np.where(np.isfinite(plus - minus)[:, None], np.asarray(grads["xi"]), np.nan)
+    grads = grads.reshape(len(rows), pairs, -1)
+    out = g.copy()
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a row without a finite pair
+        out[rows] = np.nan_to_num(np.nanmean(grads, axis=1), nan=0.0)
+    return out
+
+
 def _save_search(path: Path, arrays: dict, job: dict, step: int) -> None:
     """``state.npz`` of the search ``job`` after ``step`` (a checked file,
     ``heli_jax.integrity``, index ``step``); the state it replaces, if it verifies, is
@@ -574,6 +617,8 @@ def worst_case(
     learning_rate: float = 1.0,
     patience: int = 2,
     temperature: float | None = None,
+    smoothing_pairs: int = 0,
+    smoothing_sigma: float = 0.1,
     seed: int = 0,
     stop_at_violation: bool = False,
     chunk: int = 512,
@@ -617,6 +662,11 @@ def worst_case(
         the history and the best point are the exact robustness's. None (the default):
         the exact robustness's (sub)gradient, which did as well or better on seeds 100-109
         of problems (a) and (b) at every temperature tried (``docs/worst_case.md``).
+      smoothing_pairs: where a start's gradient is not informative (``informative``: not
+        finite, or above ``lyapunov.GROWTH_LIMIT``, the chaotic saturated loop's), its step
+        follows the smoothing estimator instead: this many antithetic pairs of forward runs
+        at ``xi +- smoothing_sigma eps`` (2 runs each, counted in ``runs``); 0 never.
+      smoothing_sigma: the pairs' perturbation, in box coordinates.
       seed: the sample's and the sensor noise's seed.
       stop_at_violation: stop once a robustness below 0 is found.
       chunk: runs of the first sample per compiled batch at most (the last padded), and
@@ -647,6 +697,8 @@ def worst_case(
         check_real("temperature", temperature, "must be a positive number or None", lambda v: v > 0)
         temperature = float(temperature)
     check_real("corners", corners, "must be a number in [0, 1]", lambda v: 0 <= v <= 1)
+    check_int("smoothing_pairs", smoothing_pairs, "must be a non-negative integer", 0)
+    check_real("smoothing_sigma", smoothing_sigma, "must be a positive number", lambda v: v > 0)
     sample = max(starts, min(8 * starts, budget_runs // 4)) if sample is None else sample
     check_int("sample", sample, f"must be an integer >= starts={starts}", starts)
     step_cost = starts * REVERSE_COST
@@ -666,6 +718,7 @@ def worst_case(
         search = {"budget_runs": budget_runs, "starts": starts, "sample": sample, "seed": seed}
         search |= {"learning_rate": learning_rate, "stop_at_violation": stop_at_violation}
         search |= {"patience": patience, "corners": corners, "temperature": temperature}
+        search |= {"smoothing_pairs": smoothing_pairs, "smoothing_sigma": smoothing_sigma}
         job = box_job(
             programs, cfg, uncertainty, spec, reference, inputs, box, search | {"chunk": chunk}
         )
@@ -698,6 +751,7 @@ def worst_case(
     ]
     runs, step = history[-1]["runs"], len(history) - 1
     start_keys = scenario_noise_keys(seed, np.arange(starts)) if cfg.hardware.noisy else None
+    batch = chunk_layout(sample, chunk)[0]  # the first sample's forward program
     while runs + step_cost <= budget_runs and not (stop_at_violation and violates(best_r)):
         (r, _), g = programs.gradient(xi, start_keys, inputs)
         runs += step_cost
@@ -706,6 +760,14 @@ def worst_case(
         j = int(np.argmin(r))
         if r[j] < best_r:
             best_r, best_xi = float(r[j]), np.asarray(xi[j])
+        chaotic = ~informative(g)
+        cost = 2 * smoothing_pairs * int(chaotic.sum())
+        if cost and runs + cost <= budget_runs:
+            g = _smoothed_gradients(
+                programs, np.asarray(xi), np.asarray(g), chaotic, smoothing_pairs,
+                smoothing_sigma, (seed, step), batch, cfg, inputs,
+            )  # fmt: skip
+            runs += cost
         history.append({"step": step, "runs": runs, "best": best_r})
         xi, state = _adam_step(g, state, xi, width, learning_rate)
         xi, state, pop = _restart(xi, state, pop, r, patience, _adam_init)
@@ -713,7 +775,6 @@ def worst_case(
             current = _state_arrays(xi, state, pop, best_r, best_xi, history)
             _save_search(state_file, current, job, step)
     plant, hyst, x0 = programs.scenario(jnp.asarray(best_xi, cfg.dtype), inputs)
-    batch = chunk_layout(sample, chunk)[0]  # the first sample's program: compiled already
     values, _ = run_rows(programs.forward, best_xi[None], 0, batch, seed, cfg, inputs)
     replayed = float(values[0])
     scenario = Scenarios(index=-1, plant=plant, hysteresis=hyst, x0=x0, in_assumptions=True)

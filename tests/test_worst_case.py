@@ -6,6 +6,7 @@ replayed trajectory), the budget honoured, and bad input refused by name."""
 from __future__ import annotations
 
 import json
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -24,8 +25,10 @@ from heli_jax.worst_case import (
     REVERSE_COST,
     _Population,
     _restart,
+    _smoothed_gradients,
     box_programs,
     first_sample,
+    informative,
     scenario_box,
     worst_case,
 )
@@ -79,8 +82,8 @@ def test_the_robustness_gradient_matches_central_differences():
 
     xi = jnp.asarray(np.random.default_rng(0).uniform(-0.8, 0.8, len(box.names)))
     h = 1e-6
-    for f in (margin, smooth):
-        grad = jax.grad(f)(xi)
+    for f in (jax.jit(margin), jax.jit(smooth)):  # one program per function, not per call
+        grad = jax.jit(jax.grad(f))(xi)
         for j in (0, len(box.names) - 2, len(box.names) - 1):
             e = jnp.zeros_like(xi).at[j].set(h)
             fd = (f(xi + e) - f(xi - e)) / (2 * h)
@@ -175,6 +178,39 @@ def test_the_search_spends_its_budget_and_stops_at_a_violation():
     steps = len(found.history) - 1
     assert steps == 2 and found.runs == 64 + steps * 4 * REVERSE_COST
     assert found.robustness >= 0 or found.history[-1]["best"] < 0
+
+
+def test_informative_gradients_are_finite_and_of_the_order_of_a_slope():
+    g = np.array([[0.5, -0.3], [np.inf, 0.0], [np.nan, 1.0], [2e3, 0.0], [999.0, 0.0]])
+    np.testing.assert_array_equal(informative(g), [True, False, False, False, True])
+
+
+def test_the_smoothing_fallback_estimates_the_gradient_of_the_smoothed_robustness():
+    """``_smoothed_gradients`` on a linear robustness ``a . xi`` (the smoothed gradient of a
+    linear function is ``a``): the rows of the chaotic starts become the mean of the
+    antithetic estimates, within 4 standard errors of ``a``; the other rows are kept; a
+    pair with a value that is not finite is left out, and a row whose pairs all are gets
+    0; the draws are those of ``(seed, step)``."""
+    a = np.array([0.3, -1.2, 0.7])
+
+    def forward(x, keys, inputs):
+        values = x @ jnp.asarray(a)
+        return jnp.where(x[:, 0] > 5.0, jnp.inf, values), jnp.ones(len(x), bool)
+
+    programs = SimpleNamespace(forward=forward)
+    cfg, pairs, sigma = hj.SimConfig(), 2048, 0.1
+    xi = np.array([[0.1, 0.2, 0.3], [0.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
+    g = np.full((3, 3), 7.0)
+    chaotic = np.array([False, True, True])
+    got = _smoothed_gradients(programs, xi, g, chaotic, pairs, sigma, (3, 1), 512, cfg, None)
+    np.testing.assert_array_equal(got[0], g[0])
+    error = np.sqrt((np.sum(a**2) + a**2) / pairs)  # the spread of (a . eps) eps_j
+    assert np.all(np.abs(got[1] - a) < 4 * error)
+    np.testing.assert_array_equal(got[2], 0.0)  # every pair of row 2 is outside (inf)
+    again = _smoothed_gradients(programs, xi, g, chaotic, pairs, sigma, (3, 1), 512, cfg, None)
+    np.testing.assert_array_equal(got, again)
+    other = _smoothed_gradients(programs, xi, g, chaotic, pairs, sigma, (3, 2), 512, cfg, None)
+    assert not np.array_equal(got[1], other[1])
 
 
 def test_a_second_search_compiles_nothing_and_other_gains_share_its_programs():
