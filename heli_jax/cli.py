@@ -207,6 +207,13 @@ def _parser() -> argparse.ArgumentParser:
         default=(0.0, 0.0, 0.0, 0.0),
         help="initial state 'theta,phi,theta_dot,phi_dot'",
     )
+    sim.add_argument(
+        "--scenario",
+        type=path_arg,
+        default=None,
+        help="replay a scenario file (heli-jax falsify's worst_scenario.json): its true "
+        "plant, hysteresis and initial state (not with --x0)",
+    )
     mc = sub.add_parser("montecarlo", help="Monte Carlo robustness study with report and plots")
     common(mc)
     mc.add_argument("--runs", type=int, default=1024, help="number of scenarios (default 1024)")
@@ -422,6 +429,7 @@ def _run_simulate(args) -> None:
     from heli_jax.protocols import load_object
     from heli_jax.reference import REFERENCES, SINE, Reference, SetpointReference
     from heli_jax.rollout import check_loop, output_bound, prepare_inputs, simulate
+    from heli_jax.worst_case import load_scenario
 
     gains = _gains(args)
     cfg = _sim_config(args)
@@ -430,13 +438,20 @@ def _run_simulate(args) -> None:
     else:
         reference = load_object(args.reference, Reference, REFERENCES, "--reference")
         reference = reference.params if reference is SINE else reference
-    prepare_inputs(gains, cfg, None, None, None, args.x0, reference)  # validate before writing
-    check_loop(gains, cfg, x0=args.x0, reference=reference)  # and the user's code
-    config = {"sim_config": cfg, "gains": gains, "reference": reference, "x0": args.x0}
+    true = {"x0": args.x0}  # the scenario: the nominal plant unless a file gives it
+    if args.scenario is not None:
+        if args.x0 != (0.0, 0.0, 0.0, 0.0):
+            raise ValueError("--x0 does not apply with --scenario (the file holds x0)")
+        s = load_scenario(args.scenario, cfg)
+        true = {"plant": s.plant, "hysteresis": s.hysteresis, "x0": s.x0}
+    plant, hysteresis = true.get("plant"), true.get("hysteresis")
+    prepare_inputs(gains, cfg, plant, None, hysteresis, true["x0"], reference)  # before writing
+    check_loop(gains, cfg, x0=true["x0"], reference=reference)  # and the user's code
+    config = {"sim_config": cfg, "gains": gains, "reference": reference} | true
     claim_output(args.out, "simulate", config)
     write_metadata(args.out, config)
-    announce_run("[simulate]", gains, cfg, x0=args.x0, reference=reference)
-    traj = simulate(gains, cfg, x0=args.x0, reference=reference)
+    announce_run("[simulate]", gains, cfg, x0=true["x0"], reference=reference)
+    traj = simulate(gains, cfg, reference=reference, **true)
     save_npz(args.out / "trajectory.npz", **traj.arrays())
     metrics = trajectory_metrics(traj, t_steady=args.t_final / 2)
     atomic_write_text(args.out / "metrics.json", json.dumps(metrics, indent=2) + "\n")

@@ -821,14 +821,19 @@ def _floats(values: dict) -> dict:
     return {k: np.asarray(v, float) for k, v in values.items()}
 
 
-def load_scenario(path) -> Scenarios:
+def load_scenario(path, cfg: SimConfig | None = None) -> Scenarios:
     """The scenario of a file of ``save_scenario`` (``heli-jax falsify``'s
     ``worst_scenario.json``), one run: ``plant`` and ``hysteresis`` (the params of the plant
     model and the actuator the file names; leaves by path), ``x0`` (4,), ready for
     ``hj.simulate``.
 
+    Args:
+      cfg: the loop that will replay it (``heli-jax simulate --scenario``): the file's plant
+        model and actuator must be this loop's.
+
     Raises:
-      ValueError: naming the path, for a file that is missing, not JSON, or not a scenario.
+      ValueError: naming the path, for a file that is missing, not JSON, or not a scenario,
+        or a scenario of another plant model or actuator than ``cfg``'s.
     """
     import json
     from pathlib import Path
@@ -850,6 +855,17 @@ def load_scenario(path) -> Scenarios:
         x0 = np.asarray(doc["x0"], float)
     except (KeyError, TypeError, ValueError, AttributeError) as err:
         raise ValueError(f"{str(path)!r}: a scenario field is missing or wrong ({err})") from None
+    if cfg is not None:
+        from heli_jax.controllers import spec_of
+
+        for what, theirs, ours in (
+            ("plant model", doc["plant_model"], spec_of(cfg.plant_model)),
+            ("actuator", doc.get("actuator", "backlash"), spec_of(cfg.actuator)),
+        ):
+            if theirs != ours:
+                raise ValueError(
+                    f"{str(path)!r} is a scenario of the {what} {theirs!r}; this loop's is {ours!r}"
+                )
     return Scenarios(index=-1, plant=plant, hysteresis=hysteresis, x0=x0, in_assumptions=True)
 
 

@@ -122,8 +122,10 @@ def test_the_search_finds_a_violation_that_sampling_misses_and_simulate_confirms
     """Paper's gains, 24 V, +-20%, 2 s, through ``heli-jax falsify``: the search's budget of
     uniform draws finds no violation (their lowest margin is positive); the search finds
     one, and the scenario it writes (``worst_scenario.json``, read by ``hj.load_scenario``)
-    replayed by ``hj.simulate`` has the reported robustness as its own margin; its
-    history counts a reverse pass as ``REVERSE_COST`` runs within the budget."""
+    replayed by ``hj.simulate`` has the reported robustness as its own margin, and
+    ``heli-jax simulate --scenario`` replays the same run (a loop of another plant model is
+    refused in one line); its history counts a reverse pass as ``REVERSE_COST`` runs within
+    the budget."""
     from heli_jax import cli
 
     budget, out = 600, tmp_path / "fal"
@@ -150,13 +152,25 @@ def test_the_search_finds_a_violation_that_sampling_misses_and_simulate_confirms
     summary = hj.simulate_batch(hj.Gains(), SAT, plant=plants, hysteresis=hysts, x0=x0s)
     sampled = np.min(1 - np.asarray(summary.max_abs_z1) / Q, axis=1)
     assert sampled.min() > 0  # the budget spent on uniform draws: no violation
-    doc = json.loads((out / "worst_scenario.json").read_text())
+    doc_name = "worst_scenario.json"
+    doc = json.loads((out / doc_name).read_text())
     assert doc["robustness"] < 0 and doc["robustness"] == pytest.approx(best[-1])
     s = hj.load_scenario(out / "worst_scenario.json")
     traj = hj.simulate(hj.Gains(), SAT, plant=s.plant, hysteresis=s.hysteresis, x0=s.x0)
     margin = float(np.min(1 - np.abs(np.asarray(traj.z1)).max(axis=0) / Q))
     assert margin < 0 and int(traj.status) == 1
     np.testing.assert_allclose(doc["robustness"], margin, rtol=1e-9)
+    replay = tmp_path / "replay"  # the command's replay of the file is the same run
+    argv = ["simulate", "--t-final", "2", "--u-max", "24", "--scenario", str(out / doc_name)]
+    assert cli.main([*argv, "--out", str(replay)]) == 0
+    capsys.readouterr()
+    with np.load(replay / "trajectory.npz") as saved:
+        np.testing.assert_array_equal(saved["z1"], np.asarray(traj.z1))
+    other = tmp_path / "other"
+    argv += ["--plant", "examples.coulomb_plant:COULOMB", "--out", str(other)]
+    assert cli.main(argv) == 2 and not other.exists()
+    err = capsys.readouterr().err
+    assert "is a scenario of the plant model 'aero'" in err and len(err.splitlines()) == 1
 
 
 def test_the_search_spends_its_budget_and_stops_at_a_violation():
