@@ -131,7 +131,7 @@ def test_the_search_finds_a_violation_that_sampling_misses_and_simulate_confirms
     budget, out = 600, tmp_path / "fal"
     argv = ["falsify", "--t-final", "2", "--u-max", "24", "--budget-runs", str(budget)]
     argv += ["--starts", "4", "--sample", "64", "--learning-rate", "0.2", "--out", str(out)]
-    argv += ["--corners", "0"]  # a uniform first sample: the gradient finds the violation
+    argv += ["--corners", "0", "--stop-at-violation"]  # uniform: the gradient finds it
     assert cli.main(argv) == 0
     assert capsys.readouterr().out.startswith("worst robustness of bound: ")
     assert {p.name for p in out.iterdir()} >= {
