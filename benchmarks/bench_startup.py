@@ -5,8 +5,9 @@ Each trial starts ``heli-jax tune --config CONFIG --out <tmp>`` in a new process
 it once ``history.csv`` appears (written after the first iteration: the step-0 validation
 batch and the first gradient estimate, both compiled in that process). A cold trial uses a
 new, empty ``HELI_JAX_CACHE`` folder; a warm trial one that a previous process of the same
-command filled. The first warm trial's folder is the one the last cold trial filled.
-Prints a table and writes ``--json``:
+command filled. The first warm trial's folder is the one the last cold trial filled. A
+floor process (``FLOOR``) measures what no cache can remove: the import and step 0's own
+computation. Prints a table and writes ``--json``:
 
     python benchmarks/bench_startup.py --trials 3 --json benchmarks/results_startup.json
 """
@@ -56,6 +57,40 @@ def first_step_seconds(config: Path, cache: Path, timeout: float) -> float:
             proc.wait()
 
 
+FLOOR = """
+import time
+t0 = time.perf_counter()
+import heli_jax
+from heli_jax.tuning.config import load_tune_config
+from heli_jax.tuning.problem import Problem
+t1 = time.perf_counter()
+problem = Problem(load_tune_config({config!r})).at(0)
+x = problem.x0
+problem.validation(x), problem.value_and_grad(x)  # compiled (or loaded) here
+t2 = time.perf_counter()
+problem.validation(x), problem.value_and_grad(x)  # step 0's computation alone
+t3 = time.perf_counter()
+print(t1 - t0, t3 - t2)
+"""
+"""A process's floor: ``import heli_jax``, then step 0's two calls (the validation batch, the
+first gradient estimate) timed the second time, when nothing is left to compile or load."""
+
+
+def floor_seconds(config: Path, cache: Path) -> tuple[float, float]:
+    """``(import, compute)`` seconds of the ``FLOOR`` process."""
+    env = dict(os.environ, HELI_JAX_CACHE=str(cache))
+    proc = subprocess.run(
+        [sys.executable, "-c", FLOOR.format(config=str(config))],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    if proc.returncode != 0:
+        raise ValueError(f"the floor process exited {proc.returncode}: {proc.stderr}")
+    import_s, compute_s = map(float, proc.stdout.split()[-2:])
+    return import_s, compute_s
+
+
 @script("bench_startup")
 def main(argv=None) -> int:
     parser = ArgumentParser(description=__doc__.splitlines()[0])
@@ -79,10 +114,17 @@ def main(argv=None) -> int:
         for i in range(args.trials):  # the last cold trial's folder, now warm
             times["warm"].append(first_step_seconds(args.config, cache, args.timeout))
             print(f"warm trial {i + 1}: {times['warm'][-1]:.1f} s", flush=True)
+        floors = [floor_seconds(args.config, cache) for _ in range(args.trials)]
     cold, warm = (statistics.median(times[k]) for k in ("cold", "warm"))
+    floor_import = statistics.median(f[0] for f in floors)
+    floor_compute = statistics.median(f[1] for f in floors)
     print("\n| cache | median to first step (s) | trials |\n|---|---|---|")
     print(f"| cold | {cold:.1f} | {args.trials} |\n| warm | {warm:.1f} | {args.trials} |")
     print(f"warm / cold = {warm / cold:.2f}")
+    print(
+        f"floor: import {floor_import:.1f} s + step 0's computation {floor_compute:.1f} s = "
+        f"{(floor_import + floor_compute) / cold:.2f} of cold"
+    )
     if args.json is not None:
         result = {
             "config": str(
@@ -92,6 +134,7 @@ def main(argv=None) -> int:
             "median_cold_s": cold,
             "median_warm_s": warm,
             "ratio": warm / cold,
+            "floor": {"import_s": floor_import, "compute_s": floor_compute, "trials": floors},
             "provenance": provenance(),
         }
         atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
