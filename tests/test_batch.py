@@ -1,6 +1,8 @@
 """simulate_batch: its in-scan statistics against NumPy on single runs, isolation of failed
 runs, decimated records, gradients through the batch, validation."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -15,12 +17,18 @@ T_FINAL = 0.3
 GAINS0 = hj.Gains(*(jnp.asarray(v, jnp.float64) for v in hj.Gains()))
 
 
-def _scenarios(n=N, seed=1, x0_rate=0.2):
-    """n sampled scenarios as NumPy (writable copies)."""
-    s = sample_scenarios(seed, np.arange(n), Uncertainty(x0_rate=x0_rate))
-    plant = hj.PlantParams(*(np.array(v) for v in s.plant))
-    hyst = hj.HysteresisParams(*(np.array(v) for v in s.hysteresis))
-    return plant, hyst, np.array(s.x0)
+@functools.cache
+def _drawn():
+    """N scenarios sampled once for the module (seed 1)."""
+    return sample_scenarios(1, np.arange(N), Uncertainty(x0_rate=0.2))
+
+
+def _scenarios(n=N):
+    """The first n <= N sampled scenarios as NumPy (writable copies)."""
+    s = _drawn()
+    plant = hj.PlantParams(*(np.array(v)[:n] for v in s.plant))
+    hyst = hj.HysteresisParams(*(np.array(v)[:n] for v in s.hysteresis))
+    return plant, hyst, np.array(s.x0)[:n]
 
 
 def _run(tree, i):
@@ -143,12 +151,15 @@ def test_sat_time_never_exceeds_the_horizon():
     np.testing.assert_allclose(sat, cfg.t_final, rtol=1e-12)
 
 
+RECORD_EVERY = 4
+
+
 def test_record_every_decimates_the_trajectory():
-    """The record holds z1 and u at k = 0, r, 2r, ... : equal to simulate's [::r] (r = 7 does
-    not divide T = 201, so the last block ends past the horizon: ceil(T / r) samples)."""
-    record_every = 7
-    cfg = hj.SimConfig(t_final=0.2)
-    plant, hyst, x0 = _scenarios(n=3)
+    """The record holds z1 and u at k = 0, r, 2r, ... : equal to simulate's [::r] (r = 4 does
+    not divide T = 301, so the last block ends past the horizon: ceil(T / r) samples)."""
+    record_every = RECORD_EVERY
+    cfg = hj.SimConfig(t_final=T_FINAL)
+    plant, hyst, x0 = _scenarios()
     summary, (t, z1, u) = simulate_batch(
         hj.Gains(), cfg, plant=plant, hysteresis=hyst, x0=x0, record_every=record_every
     )
@@ -162,11 +173,12 @@ def test_record_every_decimates_the_trajectory():
             rtol=1e-13,
             err_msg=name,
         )
+    assert T % record_every != 0
     t_want = np.arange(0, T, record_every) * cfg.dt
     assert len(t_want) == n_rec
     np.testing.assert_allclose(np.asarray(t), t_want, rtol=1e-15, atol=0)
-    assert np.shape(z1) == (3, n_rec, 2) and np.shape(u) == (3, n_rec, 2)
-    for i in range(3):
+    assert np.shape(z1) == (N, n_rec, 2) and np.shape(u) == (N, n_rec, 2)
+    for i in range(N):
         traj = hj.simulate(
             hj.Gains(), cfg, plant=_run(plant, i), hysteresis=_run(hyst, i), x0=x0[i]
         )
@@ -182,10 +194,10 @@ def test_record_every_decimates_the_trajectory():
 
 def test_record_time_axis_is_shared():
     """The docstring returns ``(t (T',), z1 (n, T', 2), u (n, T', 2))``: one time axis."""
-    cfg = hj.SimConfig(t_final=0.2)
-    plant, hyst, x0 = _scenarios(n=3)
+    cfg = hj.SimConfig(t_final=T_FINAL)
+    plant, hyst, x0 = _scenarios()
     _, (t, z1, _) = simulate_batch(
-        hj.Gains(), cfg, plant=plant, hysteresis=hyst, x0=x0, record_every=7
+        hj.Gains(), cfg, plant=plant, hysteresis=hyst, x0=x0, record_every=RECORD_EVERY
     )
     assert np.shape(t) == (np.shape(z1)[1],)
 
@@ -241,17 +253,18 @@ def test_non_finite_run_is_flagged_and_the_summary_has_no_nan():
 def test_hysteresis_outside_eq_8_is_simulated_in_a_batch():
     """A batch may hold a draw with p_d <= k_v (outside eq. (8)'s assumption; a single
     simulate refuses it): it runs, its Summary is finite, the other runs are unaffected."""
-    cfg = hj.SimConfig(t_final=0.2)
-    plant, hyst, x0 = _scenarios(n=3)
+    cfg = hj.SimConfig(t_final=T_FINAL)
+    plant, hyst, x0 = _scenarios()
     odd = hyst._replace(p_d=hyst.p_d.copy())
     odd.p_d[1] = [1.5, 1.5]  # k_v ~ 2
     ref_ = simulate_batch(hj.Gains(), cfg, plant=plant, hysteresis=hyst, x0=x0)
     got = simulate_batch(hj.Gains(), cfg, plant=plant, hysteresis=odd, x0=x0)
+    others = [0, 2, 3, 4]
     for name in Summary._fields:
         value = np.asarray(getattr(got, name))
         assert not np.any(np.isnan(value)), name
         np.testing.assert_array_equal(
-            value[[0, 2]], np.asarray(getattr(ref_, name))[[0, 2]], err_msg=name
+            value[others], np.asarray(getattr(ref_, name))[others], err_msg=name
         )
     with pytest.raises(ValueError, match="p_d"):
         hj.simulate(hj.Gains(), cfg, hysteresis=_run(odd, 1))

@@ -126,6 +126,23 @@ def check_statistics(got, want):
             np.testing.assert_allclose(got[key], value, rtol=1e-12, atol=1e-300, err_msg=key)
 
 
+def undrawn_figures(monkeypatch):
+    """Figures made but not drawn, for the tests of what a command prints, claims or refuses:
+    ``save_figure`` (of ``heli_jax.plotting``, ``paper`` and ``robustness``) closes each
+    figure and writes an empty file in its place. Drawing is most of the time of a short
+    command; the figures themselves are checked by the output tests (this file's,
+    ``test_cli_runs.py``'s, ``test_atomic_figures.py``)."""
+    from heli_jax import paper, plotting, robustness
+    from heli_jax.outputs import atomic_write_bytes
+
+    def save_undrawn(fig, path):
+        plotting.pyplot().close(fig)
+        atomic_write_bytes(path, b"")
+
+    for module in (plotting, paper, robustness):
+        monkeypatch.setattr(module, "save_figure", save_undrawn)
+
+
 def _fails_cleanly(argv, capsys, match):
     """Exit status 2, exactly one line on stderr naming the problem, no traceback."""
     assert main(argv) == 2
@@ -205,7 +222,10 @@ def test_simulate_writes_trajectory_figure_metrics_metadata(tmp_path, capsys):
     assert meta["config"]["x0"] == [0.0, 0.0, 0.0, 0.0]
 
 
-def test_montecarlo_into_a_folder_of_another_study_fails_cleanly(tmp_path, capsys):
+def test_montecarlo_into_a_folder_of_another_study_fails_cleanly(tmp_path, capsys, monkeypatch):
+    """A study's files read back (its figures not drawn: ``test_cli_runs.py`` draws them),
+    then another study into its folder: one line, exit 2."""
+    undrawn_figures(monkeypatch)
     out = str(tmp_path / "mc")
     common = ["montecarlo", "--out", out, "--runs", "4", "--t-final", "0.05", "--quiet"]
     assert main([*common, "--seed", "1"]) == 0
@@ -279,9 +299,11 @@ def test_paper_command_writes_every_figure_and_table(tmp_path):
 
 
 def test_console_script_error_has_no_traceback(tmp_path):
-    """The installed entry point (run as a module here) turns a ValueError into one line."""
+    """The installed ``heli-jax`` entry point (the README's commands run it) turns a
+    ValueError into one line. (``python -m heli_jax.cli``: ``test_cli_errors.py``.)"""
+    heli_jax = Path(sys.executable).parent / "heli-jax"
     proc = subprocess.run(
-        [sys.executable, "-m", "heli_jax.cli", "simulate", "--out", str(tmp_path), "--dt", "-1"],
+        [str(heli_jax), "simulate", "--out", str(tmp_path), "--dt", "-1"],
         capture_output=True,
         text=True,
         timeout=120,

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from test_cli import undrawn_figures
 
 import heli_jax.cli as cli
 from heli_jax.cli import main
@@ -248,15 +249,17 @@ def test_sigint_during_a_study_then_resume_gives_the_uninterrupted_summary(tmp_p
 
 @pytest.fixture(scope="module")
 def folders(tmp_path_factory):
-    """A montecarlo, a simulate and a paper folder (tiny runs)."""
+    """A montecarlo, a simulate and a paper folder (tiny runs; their figures not drawn)."""
     root = tmp_path_factory.mktemp("folders")
     made = {
         "montecarlo": ["montecarlo", *TINY_MC],
         "simulate": ["simulate", "--t-final", "0.01"],
         "paper": ["paper", "--t-final", "0.4"],  # test_cli.py's horizon: shared programs
     }
-    for name, argv in made.items():
-        assert main([argv[0], "--out", str(root / name), *argv[1:]]) == 0
+    with pytest.MonkeyPatch.context() as patch:
+        undrawn_figures(patch)
+        for name, argv in made.items():
+            assert main([argv[0], "--out", str(root / name), *argv[1:]]) == 0
     return root
 
 
@@ -308,8 +311,9 @@ def test_the_same_command_with_another_configuration_is_refused(folders, capsys)
         assert _listing(folder) == before
 
 
-def test_the_same_command_and_configuration_is_accepted(folders, capsys):
+def test_the_same_command_and_configuration_is_accepted(folders, capsys, monkeypatch):
     """simulate rewrites its identical results; montecarlo needs --resume."""
+    undrawn_figures(monkeypatch)
     assert main(["simulate", "--out", str(folders / "simulate"), "--t-final", "0.01"]) == 0
     mc = ["montecarlo", "--out", str(folders / "montecarlo"), *TINY_MC]
     capsys.readouterr()

@@ -9,7 +9,13 @@ import shutil
 
 import numpy as np
 import pytest
-from test_cli import check_metadata, check_statistics, check_summary_csv, numpy_study_statistics
+from test_cli import (
+    check_metadata,
+    check_statistics,
+    check_summary_csv,
+    numpy_study_statistics,
+    undrawn_figures,
+)
 
 import heli_jax as hj
 import heli_jax.montecarlo as mc
@@ -58,15 +64,17 @@ def _numpy_validation(row, t_final=0.1, n_validation=3, seed=1):
     """The validation objective of a history row's gains, recomputed without the tuner: the
     held-out scenarios drawn as a Monte Carlo study draws them, simulate_batch, and the
     documented per-run cost (default CostWeights, u_ref = 24 V without a limit, q the
-    default bound) averaged in NumPy."""
+    default bound) averaged in NumPy. The batch also records z1 every 20 periods, as the
+    run's report does for its bands: the two share one compiled program."""
     gains = hj.Gains(k=np.array([row["k_pitch"], row["k_yaw"]]), Gamma_w=row["Gamma_w"])
     scen = sample_scenarios(seed, np.arange(n_validation), hj.Uncertainty(), q=Q, x_d0=(0, 0))
-    s = hj.simulate_batch(
+    s, _ = hj.simulate_batch(
         gains,
         hj.SimConfig(t_final=t_final),
         plant=scen.plant,
         hysteresis=scen.hysteresis,
         x0=scen.x0,
+        record_every=20,
     )
     s = hj.batch.Summary(*(np.asarray(v, float) for v in s))
     near = np.maximum(s.max_abs_z1 / Q - 0.5, 0.0)
@@ -232,7 +240,8 @@ def test_montecarlo_compare(tmp_path):
 def test_montecarlo_resume_recomputes_the_missing_chunk_only(tmp_path, capsys, monkeypatch):
     """An interrupted study (a chunk file and the final outputs missing) resumed with
     --resume computes one chunk and rewrites summary.csv byte for byte; without --resume
-    the folder is refused."""
+    the folder is refused. (The figures are not drawn: test_montecarlo_sweep draws them.)"""
+    undrawn_figures(monkeypatch)
     out = tmp_path / "mc"
     argv = ["montecarlo", "--out", str(out), "--runs", "10", "--chunk-size", "4", "--seed", "3"]
     argv += [*MC, "--uncertainty", "0.3"]
@@ -277,10 +286,12 @@ def test_montecarlo_resume_recomputes_the_missing_chunk_only(tmp_path, capsys, m
 # ---------------------------------------------------------------- simulate
 
 
-def test_simulate_setpoint_reference(tmp_path):
+def test_simulate_setpoint_reference(tmp_path, monkeypatch):
     """--reference setpoint --target 0.1,0.05 --t-rise 0.04: x_d follows the quintic
     smoothstep from 0 to the target (closed form) and holds it after t_rise; the run is that
-    of hj.simulate with the same reference; metadata.json records the reference."""
+    of hj.simulate with the same reference; metadata.json records the reference. (The
+    figure is not drawn: test_cli.py's simulate test draws it.)"""
+    undrawn_figures(monkeypatch)
     out = tmp_path / "sp"
     argv = ["simulate", "--out", str(out), "--t-final", "0.1", "--reference", "setpoint"]
     assert main([*argv, "--target", "0.1,0.05", "--t-rise", "0.04"]) == 0
@@ -311,10 +322,11 @@ def test_simulate_setpoint_reference(tmp_path):
     )
 
 
-def test_simulate_with_a_gains_file(tmp_path):
+def test_simulate_with_a_gains_file(tmp_path, monkeypatch):
     """--gains FILE (written by hj.save_gains) then --gain overrides: metadata.json holds those
     gains and the trajectory is hj.simulate's with them (not the default gains'); a file of
-    the PD baseline's gains selects that controller."""
+    the PD baseline's gains selects that controller. (The figures are not drawn.)"""
+    undrawn_figures(monkeypatch)
     path = tmp_path / "mine.json"
     mine = hj.Gains(k=np.array([37.0, 44.0]), Gamma_w=12.5, b1=0.15)
     hj.save_gains(path, mine)

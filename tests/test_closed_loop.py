@@ -36,12 +36,16 @@ def test_gains_defaults_are_section_iv():
     assert hj.SimConfig().t_final == 20.0 and hj.SimConfig().u_max is None
 
 
-@pytest.mark.parametrize("u_max", [None, 24.0])
+@pytest.mark.parametrize("u_max", [pytest.param(None, marks=pytest.mark.slow), 24.0])
 @pytest.mark.parametrize(
     "controller", ["proposed", "no_hysteresis_comp", "adaptive", "no_compensation"]
 )
 def test_rollout_matches_numpy_closed_loop(controller, u_max):
-    """0.5 s of the Section IV scenario: the JAX rollout equals the per-step NumPy loop."""
+    """0.5 s of the Section IV scenario: the JAX rollout equals the per-step NumPy loop.
+
+    The runs without a voltage limit are slow; default counterpart: the same controller's
+    ``test_rollout_matches_numpy_closed_loop[<controller>-24.0]`` (the same loop, the 24 V
+    clip acting in some periods only)."""
     cfg = hj.SimConfig(t_final=0.5, controller=controller, u_max=u_max)
     traj = hj.simulate(hj.Gains(**ref.SECTION_IV_GAINS), cfg, plant=hj.PlantParams(**ref.TABLE_I))
     want = ref.closed_loop(
@@ -131,7 +135,7 @@ def test_bound_violation_is_flagged_and_frozen():
 
 def test_violation_in_the_first_period():
     """Starting next to the bound at 20 rad/s leaves it within one period: t_fail = dt."""
-    cfg = hj.SimConfig(t_final=0.1)
+    cfg = hj.SimConfig(t_final=0.3)
     traj = hj.simulate(hj.Gains(), cfg, x0=jnp.asarray([0.085, 0.0, 20.0, 0.0]))
     assert int(traj.status) == 1 and float(traj.t_fail) == cfg.dt
     assert _all_finite(traj)
@@ -139,7 +143,7 @@ def test_violation_in_the_first_period():
 
 def test_non_finite_state_is_status_2():
     """An overflowing control (K2 = 1e305) makes the state non-finite: status 2, finite record."""
-    cfg = hj.SimConfig(t_final=0.1)
+    cfg = hj.SimConfig(t_final=0.3)
     traj = hj.simulate(hj.Gains(K2=1e305), cfg, x0=jnp.asarray([0.0, 0.0, 0.1, 0.0]))
     assert int(traj.status) == 2 and np.isfinite(float(traj.t_fail))
     assert _all_finite(traj)
@@ -153,7 +157,7 @@ def test_non_finite_command_is_rejected_or_kept_out_of_the_record():
     NaN poisoning a batch) then requires either a ValueError up front or a status-2
     run whose recorded arrays are all finite.
     """
-    cfg = hj.SimConfig(t_final=0.1)
+    cfg = hj.SimConfig(t_final=0.3)
     model = hj.PlantParams(Kpp=0.0, Kpy=0.0)
     try:
         traj = hj.simulate(hj.Gains(gamma=0.0), cfg, model=model)
@@ -179,10 +183,10 @@ def test_section_iv_cases_stay_inside_the_bound(controller):
 
 def test_trajectory_shapes_and_exact_time_grid():
     """T = n_steps + 1 samples, t[k] == k * dt exactly (integer index, no float accumulation)."""
-    cfg = hj.SimConfig(t_final=0.7, dt=1e-3)
+    cfg = hj.SimConfig(t_final=0.5, dt=1e-3, u_max=24.0)
     traj = hj.simulate(hj.Gains(), cfg)
     T = cfg.n_steps + 1
-    assert cfg.n_steps == 700
+    assert cfg.n_steps == 500
     shapes = {
         "t": (T,),
         "x": (T, 4),
@@ -286,9 +290,10 @@ def test_monte_carlo_batch_equals_loop():
 
 def test_monte_carlo_batch_mixed_hysteresis_shapes():
     """Batched hysteresis may mix per-run scalars (B,) and per-axis values (B, 2), as the shape
-    check of prepare_inputs allows; the run must equal the loop of single runs."""
+    check of prepare_inputs allows; the run must equal the loop of single runs (each given
+    its scalars on both axes)."""
     B, rng = 3, np.random.default_rng(9)
-    cfg = hj.SimConfig(t_final=0.2)
+    cfg = hj.SimConfig(t_final=0.3)
     plant = hj.PlantParams(*(np.full(B, v) for v in ref.TABLE_I.values()))
     hyst = hj.HysteresisParams(
         k_l=np.ones(B), p_d=rng.uniform(3.0, 3.3, (B, 2)), k_v=np.full(B, 2.0)
@@ -296,7 +301,8 @@ def test_monte_carlo_batch_mixed_hysteresis_shapes():
     x0 = np.zeros((B, 4))
     batch = _monte_carlo(cfg, plant, hyst, x0)
     for i in range(B):
-        single = hj.simulate(hj.Gains(), cfg, hysteresis=_per_run(hyst, i))
+        per_axis = hj.HysteresisParams(*(np.broadcast_to(v, (2,)) for v in _per_run(hyst, i)))
+        single = hj.simulate(hj.Gains(), cfg, hysteresis=per_axis)
         np.testing.assert_allclose(
             np.asarray(batch.x)[i], np.asarray(single.x), rtol=1e-12, atol=1e-15
         )

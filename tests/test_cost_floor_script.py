@@ -22,13 +22,20 @@ cf = importlib.util.module_from_spec(_spec)
 sys.modules[_spec.name] = cf
 _spec.loader.exec_module(cf)
 
-CFG = hj.SimConfig(t_final=0.5, u_max=24.0)
+CFG = hj.SimConfig(t_final=0.2, u_max=24.0)
 WEIGHTS = CostWeights(bound_margin=0.1)  # a margin the short runs reach: the peak term is live
 Q = np.asarray(hj.Gains().q)
+N_RUNS = 2
+"""Runs of every test: the scenarios' draws are compiled for one batch size."""
+
+partial_cost = jax.jit(cf.partial_cost, static_argnums=(2, 3))
+run_costs = jax.jit(run_cost, static_argnums=(2, 3, 4))
+"""The script's partial cost and the library's run cost, each one program (op by op, each
+of their operations compiles on its own)."""
 
 
-def _scenarios(n):
-    scen = hj.sample_scenarios(3, np.arange(n), hj.Uncertainty(x0_fraction=0.8), q=Q)
+def _scenarios():
+    scen = hj.sample_scenarios(3, np.arange(N_RUNS), hj.Uncertainty(x0_fraction=0.8), q=Q)
     return scen.plant, scen.hysteresis, scen.x0
 
 
@@ -38,30 +45,30 @@ def test_partial_cost_over_the_whole_run_is_run_costs_tracking_and_peak_terms():
     no voltage limit: in the saturated one a last-bit difference between the batch and the
     single-run programs can flip a saturation and the two runs part (a chaotic loop)."""
     cfg = dataclasses.replace(CFG, u_max=None)
-    plant, hysteresis, x0 = _scenarios(3)
+    plant, hysteresis, x0 = _scenarios()
     only = dataclasses.replace(WEIGHTS, effort=0.0, chatter=0.0, saturation=0.0)
     summary = hj.simulate_batch(hj.Gains(), cfg, plant=plant, hysteresis=hysteresis, x0=x0)
-    expected = np.asarray(run_cost(summary, Q, None, cfg.t_final, only))
-    full = np.asarray(run_cost(summary, Q, None, cfg.t_final, WEIGHTS))
+    expected = np.asarray(run_costs(summary, Q, None, cfg.t_final, only))
+    full = np.asarray(run_costs(summary, Q, None, cfg.t_final, WEIGHTS))
     n_full = cfg.n_steps + 1
-    for i in range(3):
+    for i in range(N_RUNS):
         one = jax.tree.map(lambda a, i=i: a[i], (plant, hysteresis, x0))
         traj = hj.simulate(hj.Gains(), cfg, plant=one[0], hysteresis=one[1], x0=one[2])
-        cost, peak = cf.partial_cost(traj.z1, jnp.asarray(Q), WEIGHTS, n_full)
+        cost, peak = partial_cost(traj.z1, jnp.asarray(Q), WEIGHTS, n_full)
         np.testing.assert_allclose(cost, expected[i], rtol=1e-12)
         assert 0.0 < peak <= cost  # the margin is crossed, and the peak term is a part
-        prefix, _ = cf.partial_cost(traj.z1[:100], jnp.asarray(Q), WEIGHTS, n_full)
+        prefix, _ = partial_cost(traj.z1[:100], jnp.asarray(Q), WEIGHTS, n_full)
         assert prefix <= cost <= full[i]
 
 
 def test_replaying_a_closed_loops_input_open_loop_reproduces_it():
     """The open-loop controller applies u_k in period k: fed the closed loop's applied
     input, the plant follows the closed loop's trajectory (to rounding)."""
-    plant, hysteresis, x0 = _scenarios(2)
+    plant, hysteresis, x0 = _scenarios()
     u, z1, status = cf.baseline_inputs(hj.Gains(), CFG, (plant, hysteresis, x0))
-    assert u.shape == (2, CFG.n_steps, 2) and np.all(np.asarray(status) == 0)
+    assert u.shape == (N_RUNS, CFG.n_steps, 2) and np.all(np.asarray(status) == 0)
     cfg_ol = dataclasses.replace(CFG, controller=cf.OPEN_LOOP)
-    for i in range(2):
+    for i in range(N_RUNS):
         traj = hj.simulate(
             cf.InputSequence(u[i], jnp.asarray(Q)),
             cfg_ol,
@@ -82,11 +89,11 @@ def test_tail_set_is_the_cvar_tail():
 def test_optimised_inputs_stay_in_the_box_and_never_above_the_start():
     """A few projected Adam steps from the closed loop's input: the best partial cost of each
     run is at most the start's, and the optimum of a run with a live peak term is lower."""
-    plant, hysteresis, x0 = _scenarios(2)
+    plant, hysteresis, x0 = _scenarios()
     scen = (plant, hysteresis, x0)
     u0, z1, _ = cf.baseline_inputs(hj.Gains(), CFG, scen)
     n_full = CFG.n_steps + 1
-    start, _ = cf.partial_cost(z1, jnp.asarray(Q), WEIGHTS, n_full)
+    start, _ = partial_cost(z1, jnp.asarray(Q), WEIGHTS, n_full)
     best, best_peak, history = cf.optimise_inputs(u0, CFG, scen, Q, WEIGHTS, n_full, 20, 0.5)
     assert history.shape == (21,)
     np.testing.assert_allclose(history[0], np.mean(start), rtol=1e-12)

@@ -14,9 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import heli_jax as hj
 from heli_jax import devices
 from heli_jax.batch import Summary
 from heli_jax.devices import DEVICES_ENV
+from heli_jax.plant import UNCERTAIN_PLANT_FIELDS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -56,12 +58,12 @@ _COUNT = """
 
 
 def test_default_is_one_device_per_core_and_the_variable_overrides_it():
-    """Without any flag: one device per available core; HELI_JAX_DEVICES=1 / 3 give 1 / 3."""
+    """Without any flag: one device per available core; HELI_JAX_DEVICES=3 gives 3 (1 and 2:
+    the processes of test_simulate_batch_is_bitwise_the_same_on_one_and_two_devices)."""
     default = json.loads(_python(_COUNT))
     assert default["local"] == default["default"] == default["cores"], default
-    for count in (1, 3):
-        got = json.loads(_python(_COUNT, count=count))
-        assert got["local"] == got["default"] == count, got
+    got = json.loads(_python(_COUNT, count=3))
+    assert got["local"] == got["default"] == 3, got
 
 
 def test_explicit_settings_and_an_initialised_backend_are_left_alone():
@@ -89,41 +91,72 @@ def test_a_bad_device_count_is_refused(monkeypatch, value):
         devices.default_device_count()
 
 
+N_RUNS = 40
+
+
+def _write_scenarios(path: Path) -> None:
+    """N_RUNS scenarios of the default uncertainty, drawn with NumPy (seed 7): every
+    uncertain plant parameter and both channels' hysteresis within +-20 % of nominal,
+    angles within half the bound, at rest; the processes below read them."""
+    rng = np.random.default_rng(7)
+
+    def spread(value, shape):
+        return value * (1.0 + 0.2 * rng.uniform(-1.0, 1.0, shape))
+
+    arrays = {
+        f"plant.{f}": spread(v, N_RUNS) if f in UNCERTAIN_PLANT_FIELDS else np.full(N_RUNS, v)
+        for f, v in hj.PlantParams()._asdict().items()
+    }
+    for f, v in hj.HysteresisParams()._asdict().items():
+        arrays[f"hysteresis.{f}"] = spread(v, (N_RUNS, 2))
+    angles = 0.5 * np.asarray(hj.Gains().q) * rng.uniform(-1.0, 1.0, (N_RUNS, 2))
+    arrays["x0"] = np.concatenate([angles, np.zeros((N_RUNS, 2))], axis=1)
+    np.savez(path, **arrays)
+
+
 _BATCH = """
-    import sys
+    import json, sys
     import jax
     import numpy as np
     import heli_jax as hj
-    from heli_jax.uncertainty import Uncertainty, sample_scenarios
 
-    s = sample_scenarios(7, np.arange(40), Uncertainty())
+    with np.load(sys.argv[2]) as d:
+        plant = hj.PlantParams(*(d[f"plant.{f}"] for f in hj.PlantParams._fields))
+        hyst = hj.HysteresisParams(*(d[f"hysteresis.{f}"] for f in hj.HysteresisParams._fields))
+        x0 = d["x0"]
     cfg = hj.SimConfig(t_final=0.5, u_max=24.0)  # float64, saturated and chattering
 
     def run(gains):
-        return hj.simulate_batch(
-            gains, cfg, plant=s.plant, hysteresis=s.hysteresis, x0=s.x0, record_every=10
-        )
+        return hj.simulate_batch(gains, cfg, plant=plant, hysteresis=hyst, x0=x0, record_every=10)
 
     summary, (t, z1, u) = run(hj.Gains())
     assert len(summary.rms_z1.sharding.device_set) == jax.local_device_count()
-    traced = jax.jit(run)(hj.Gains())[0]  # traced inputs: not sharded, runs all the same
-    assert traced.status.shape == (40,)
+    if jax.local_device_count() > 1:
+        traced = jax.jit(run)(hj.Gains())[0]  # traced inputs: not sharded, runs all the same
+        assert traced.status.shape == (x0.shape[0],)
     np.save(sys.argv[1], np.asarray(z1))
     for name, value in zip(summary._fields, summary):
         np.save(f"{sys.argv[1]}.{name}.npy", np.asarray(value))
-    print(jax.local_device_count(), int(np.sum(np.asarray(summary.sat_time) > 0)))
+    print(json.dumps({
+        "local": jax.local_device_count(),
+        "default": hj.devices.default_device_count(),
+        "saturated": int(np.sum(np.asarray(summary.sat_time) > 0)),
+    }))
 """
 
 
 def test_simulate_batch_is_bitwise_the_same_on_one_and_two_devices(tmp_path):
     """40 runs x 0.5 s at a 24 V limit (float64): the Summary and the record of a 1-device
-    and a 2-device process are equal bitwise."""
+    and a 2-device process (HELI_JAX_DEVICES=1 / 2, which give 1 / 2 devices) are equal
+    bitwise; on two devices a jitted call (traced inputs, not sharded) runs too."""
+    scenarios = tmp_path / "scenarios.npz"
+    _write_scenarios(scenarios)
     outputs = {}
     for count in (1, 2):
         base = tmp_path / f"d{count}.npy"
-        line = _python(_BATCH, base, count=count).split()
-        assert int(line[0]) == count
-        assert int(line[1]) > 0  # some runs reach the limit
+        got = json.loads(_python(_BATCH, base, scenarios, count=count))
+        assert got["local"] == got["default"] == count, got
+        assert got["saturated"] > 0  # some runs reach the limit
         outputs[count] = base
     names = ["", *(f".{f}.npy" for f in Summary._fields)]
     for suffix in names:

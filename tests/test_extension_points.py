@@ -23,6 +23,7 @@ from scipy.interpolate import CubicSpline
 import heli_jax as hj
 from heli_jax.cli import main as cli_main
 from heli_jax.gains_io import gains_from_dict
+from heli_jax.tuning import load_tune_config
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
@@ -85,16 +86,20 @@ def test_the_bare_controller_on_the_nested_plant_matches_numpy():
 
 
 def test_a_batch_and_a_monte_carlo_study_of_the_nested_plant_match_numpy():
-    """``simulate_batch`` over three plants, and ``monte_carlo``, which draws every
+    """``simulate_batch`` over three plants (its statistics and its record every 20 periods,
+    the record of ``heli-jax tune``'s report), and ``monte_carlo``, which draws every
     ``Plant.uncertain`` leaf by path (``base.Jp``..., ``width``) and no other."""
     widths, jp = np.array([0.0, 0.3, 0.6]), np.array([0.0215, 0.019, 0.024])
     base = jax.tree.map(lambda a: np.full(3, a, float), hj.PlantParams())._replace(Jp=jp)
     plants = DeadZoneParams(base=base, width=widths)
     hyst = jax.tree.map(lambda a: np.full((3, 2), a, float), hj.HysteresisParams())
-    summary = hj.simulate_batch(GAINS, BARE_CFG, plant=plants, hysteresis=hyst, x0=np.zeros((3, 4)))
+    summary, (_, z1, _) = hj.simulate_batch(
+        GAINS, BARE_CFG, plant=plants, hysteresis=hyst, x0=np.zeros((3, 4)), record_every=20
+    )
     for i in range(3):
         want = _numpy_bare(_dead_zone_dict(plants, i))
         _assert_close(summary.rms_z1[i], uref.rms_z1(want), f"rms_z1[{i}]")
+        _assert_close(z1[i], want["z1"][::20], f"z1[{i}] every 20 periods")
 
     study = hj.monte_carlo(3, 16, GAINS, BARE_CFG, progress=False)
     drawn = study.scenarios.plant
@@ -134,11 +139,14 @@ def test_gradients_through_the_bare_controller_and_the_nested_plant_match_differ
     assert float(g_kp[0]) == pytest.approx(fd_kp, rel=1e-5)
 
 
+# the loop of BARE_CFG (0.5 s, no voltage limit): its report's batch is the one
+# test_a_batch_and_a_monte_carlo_study_of_the_nested_plant_match_numpy compiles
 TUNE_TOML = """\
 [simulation]
-t_final = 0.1
+t_final = 0.5
 controller = "examples.bare_pid:BARE_PID"
 plant_model = "examples.dead_zone_plant:DEAD_ZONE"
+u_max = "none"
 
 [initial]
 Kp = [400.0, 800.0]
@@ -175,8 +183,9 @@ def test_heli_jax_tune_runs_the_bare_controller_on_the_nested_plant(tmp_path, mo
     assert sorted(gains) == ["Kd", "Ki", "Kp", "u0"]
     np.testing.assert_array_equal(gains["Ki"], GAINS["Ki"])  # not tuned
     assert np.all(np.isfinite(gains["Kp"])) and np.all(gains["Kp"] > 0)
-    rec = _numpy_bare(gains={k: np.asarray(v) for k, v in gains.items()}, n_steps=100)
-    traj = hj.simulate(gains, hj.SimConfig(t_final=0.1, controller=BARE_PID, plant_model=DEAD_ZONE))
+    assert load_tune_config(config).sim == BARE_CFG
+    rec = _numpy_bare(gains={k: np.asarray(v) for k, v in gains.items()})
+    traj = hj.simulate(gains, BARE_CFG)
     _assert_close(traj.x, rec["x"], "x with the tuned gains")
 
 
@@ -262,16 +271,25 @@ def test_an_actuator_that_breaks_its_contract_is_named():
 # ------------------------------------------------------------------------ a user reference
 
 
-def test_the_waypoint_reference_is_scipys_clamped_spline_and_its_derivatives(tmp_path):
+WAYPOINT_FILE = "t,pitch,yaw\n0,0,0\n0.2,0.03,0.01\n0.35,-0.02,0.02\n0.5,0.01,-0.01\n"
+
+
+def _waypoints(tmp_path):
     path = tmp_path / "path.csv"
-    path.write_text("t,pitch,yaw\n0,0,0\n0.2,0.03,0.01\n0.35,-0.02,0.02\n0.5,0.01,-0.01\n")
-    ref = load_waypoints(path)
+    path.write_text(WAYPOINT_FILE)
+    return load_waypoints(path)
+
+
+def test_the_waypoint_reference_is_scipys_clamped_spline_and_its_derivatives(tmp_path):
+    ref = _waypoints(tmp_path)
     spline = CubicSpline(ref.params.t, ref.params.x, bc_type="clamped")
+    sample = jax.jit(ref.sample)  # the function the loop traces, compiled once for every t
+    params = jax.tree.map(jnp.asarray, ref.params)
     for t in np.linspace(0.0, 0.5, 23, endpoint=False):
-        got = ref(jnp.asarray(t))
+        got = sample(jnp.asarray(t), params)
         for d in range(3):
             np.testing.assert_allclose(got[d], spline(t, d), rtol=1e-12, atol=1e-12)
-    held = ref(jnp.asarray(0.7))
+    held = sample(jnp.asarray(np.float64(0.7)), params)
     np.testing.assert_allclose(held[0], ref.params.x[-1], rtol=1e-15)
     np.testing.assert_array_equal(held[1], 0.0)
 
@@ -287,10 +305,11 @@ def test_the_waypoint_reference_is_scipys_clamped_spline_and_its_derivatives(tmp
         _assert_close(getattr(traj, name), want[name], name)
 
 
-def test_other_waypoints_reuse_the_compiled_loop():
-    cfg = hj.SimConfig(t_final=0.01, controller=PID)
-    hj.simulate(PIDGains(), cfg, reference=WAYPOINTS)
-    moved = WAYPOINTS.replace(Waypoints(t=WAYPOINTS.params.t, x=0.5 * WAYPOINTS.params.x))
+def test_other_waypoints_reuse_the_compiled_loop(tmp_path):
+    cfg = hj.SimConfig(t_final=T_FINAL, controller=PID)  # the loop of the test above
+    ref = _waypoints(tmp_path)
+    hj.simulate(PIDGains(), cfg, reference=ref)
+    moved = ref.replace(Waypoints(t=ref.params.t, x=0.5 * ref.params.x))
     with jax.log_compiles():  # nothing compiles: the waypoints are the loop's traced inputs
         before = hj.rollout._rollout._cache_size()
         hj.simulate(PIDGains(), cfg, reference=moved)

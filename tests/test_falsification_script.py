@@ -48,16 +48,25 @@ of the comparison in docs/worst_case.md): the yaw crosses the bound at t = 0.176
 run is flagged and frozen; its recorded z1 (the frozen state against the moving reference)
 leaves the pitch bound at 0.28 s, and ``bound`` is negative from then on."""
 
+SHORT = 0.2
+"""Horizon of the runs that stay inside the bound, or whose recorded error does (WORST_A's
+before 0.28 s): over it, the script's runs of the bound spec share one compiled program,
+and the replays one of ``hj.simulate``."""
+
 
 @pytest.mark.parametrize(
     "xi, t_final, q_factor, satisfied, status",
-    [(None, 0.1, 1.0, True, 0), (WORST_A, 0.3, 1.0, False, 1), ("theta", 0.1, 0.25, False, 0)],
+    [
+        (None, SHORT, 1.0, True, 0),
+        (WORST_A, 0.3, 1.0, False, 1),
+        ("theta", SHORT, 0.25, False, 0),
+    ],
     ids=["satisfying", "violating", "violating-a-quarter"],
 )
 def test_stl_robustness_of_a_recorded_run_is_the_bound_specs(
     xi, t_final, q_factor, satisfied, status
 ):
-    """Runs of the paper's loop (24 V): the nominal one satisfies ``bound`` over 0.1 s; a
+    """Runs of the paper's loop (24 V): the nominal one satisfies ``bound`` over 0.2 s; a
     worst case of the search violates it over 0.3 s (flagged, status 1, and frozen); one
     that starts at half the bound violates a quarter of it. Each run is replayed with
     ``hj.simulate``; RTAMT's robustness of its z1 (normalised by the spec's bound) is the
@@ -91,7 +100,7 @@ def test_a_run_flagged_before_its_recorded_error_leaves_the_bound_counts_as_viol
     left the bound) while the frozen state's recorded error stays inside it until 0.28 s:
     the formula on the recorded trace is positive, yet the run failed. Both ``hj.Spec`` and
     the script's RTAMT specification count it as at most 0 (they used to call it satisfied)."""
-    cfg = hj.SimConfig(t_final=0.2, u_max=24.0)
+    cfg = hj.SimConfig(t_final=SHORT, u_max=24.0)
     peer = fz.Peer(fz.Problem("t", "test", hj.Gains(), cfg, hj.SPECS["bound"], 1.0))
     z, t, own, status, _ = peer.run(WORST_A)
     q = np.asarray(hj.Gains().q)
@@ -117,11 +126,13 @@ def test_problems_and_options_are_checked(tmp_path, capsys):
     assert not out.exists()
 
 
-PEER_ONLY = ["--t-final", "0.05", "--seeds", "1", "--budget-runs", "20", "--draws", "16"]
+PEER_ONLY = ["--t-final", str(SHORT), "--seeds", "1", "--budget-runs", "20", "--draws", "16"]
+"""Over SHORT, problem b's run is the compiled program of the bound spec's runs above (the
+gains are its arguments, and b's bound is the paper's q)."""
 
 
 def test_the_script_writes_its_outputs_and_resumes(tmp_path):
-    """PSY-TaLiRo's two optimisers on problem b, 20 runs of 0.05 s each: every
+    """PSY-TaLiRo's two optimisers on problem b, 20 runs of 0.2 s each: every
     record, the table, the results, the figure and the metadata; a rerun with --resume
     keeps the records; a started folder without it is refused."""
     out = tmp_path / "f"

@@ -20,8 +20,9 @@ def _cost(gains, cfg=CFG, x0=None):
 
 @pytest.fixture(scope="module")
 def grad_and_cost():
-    """One reverse-mode gradient w.r.t. every Gains field, and the jitted cost for FDs."""
-    return jax.grad(_cost)(GAINS0), jax.jit(_cost)
+    """One reverse-mode gradient w.r.t. every Gains field, and the cost for FDs (``simulate``
+    runs the compiled loop of ``CFG``, compiled once for every evaluation)."""
+    return jax.grad(_cost)(GAINS0), _cost
 
 
 # (field, component): step is 1e-4 of the value, so the O(h^2) truncation error is ~1e-8
@@ -108,8 +109,12 @@ def test_gradient_with_respect_to_the_true_plant():
         assert float(getattr(grads, name)) == pytest.approx(fd, rel=1e-5), name
 
 
+@pytest.mark.slow
 def test_gradient_under_saturation_matches_central_differences():
-    """With u_max = 24 V (clip active) the gradient w.r.t. K2 still matches finite differences."""
+    """With u_max = 24 V (clip active) the gradient w.r.t. K2 still matches finite differences.
+
+    Slow; default counterpart: ``test_baselines.py::test_baseline_gradient_matches_finite_
+    differences`` (the gradient through the rollout's 24 V clip against central differences)."""
     cfg = hj.SimConfig(t_final=0.3, u_max=24.0)
     cost = jax.jit(lambda g: _cost(g, cfg))
     ad = np.asarray(jax.grad(lambda g: _cost(g, cfg))(GAINS0).K2)
@@ -129,39 +134,53 @@ def test_gradient_under_saturation_matches_central_differences():
 def test_new_gain_values_do_not_recompile():
     """_rollout is traced once per (SimConfig, shapes): new values reuse the compiled program,
     scalar or (2,) k alike (both are broadcast to (2,) before the jit boundary)."""
-    cfg = hj.SimConfig(t_final=0.05)
-    hj.simulate(hj.Gains(), cfg)
+    hj.simulate(hj.Gains(), CFG)
     before = _rollout._cache_size()
-    hj.simulate(hj.Gains(k=(40.0, 45.0), K2=(70.0, 55.0), Gamma_w=10.0, q=(0.1, 0.05)), cfg)
-    hj.simulate(hj.Gains(k=35.0, b1=0.2), cfg, plant=hj.PlantParams(Jp=0.02))
+    hj.simulate(hj.Gains(k=(40.0, 45.0), K2=(70.0, 55.0), Gamma_w=10.0, q=(0.1, 0.05)), CFG)
+    hj.simulate(hj.Gains(k=35.0, b1=0.2), CFG, plant=hj.PlantParams(Jp=0.02))
     assert _rollout._cache_size() == before
     hj.simulate(hj.Gains(), hj.SimConfig(t_final=0.06))  # a new static config does compile
     assert _rollout._cache_size() == before + 1
 
 
 def test_gradient_through_a_violated_bound_is_finite():
-    """A run that leaves its bound (status 1) and is frozen has finite gradients everywhere."""
-    cfg = hj.SimConfig(t_final=0.3, u_max=24.0)
-    x0 = jnp.asarray([0.0, 0.0, 3.0, 0.0])
-    assert int(hj.simulate(GAINS0, cfg, x0=x0).status) == 1
-    grads = jax.grad(lambda g: _cost(g, cfg, x0))(GAINS0)
+    """A run that leaves its bound (status 1) after some periods and is frozen has finite
+    gradients everywhere (through the periods before the failure and the frozen ones after)."""
+    x0 = jnp.asarray([0.0, 0.0, 10.0, 0.0])
+    traj = hj.simulate(GAINS0, CFG, x0=x0)
+    assert int(traj.status) == 1 and CFG.dt < float(traj.t_fail) < CFG.t_final
+    grads = jax.grad(lambda g: _cost(g, CFG, x0))(GAINS0)
     for name, leaf in zip(grads._fields, grads, strict=True):
         assert np.all(np.isfinite(np.asarray(leaf))), name
 
 
-@pytest.mark.parametrize(
-    "controller",
-    [
-        "proposed",
-        pytest.param("no_hysteresis_comp", marks=pytest.mark.slow),
-        pytest.param("adaptive", marks=pytest.mark.slow),
-    ],
-)
+def test_the_weight_norm_record_has_a_zero_derivative_at_zero_weights():
+    """The paper's controller records |W_hat|_F from W_hat = W_hat0 = 0 on: its derivative
+    there is 0, not NaN (which would make the gradient of any cost that reads the record
+    NaN), and W_hat / |W_hat|_F elsewhere."""
+    controller = hj.CONTROLLERS["proposed"]
+    state = controller.init(GAINS0, jnp.float64)
+
+    def norm(W):
+        return controller.records(state._replace(W_hat=W))["W_hat_norm"]
+
+    np.testing.assert_array_equal(np.asarray(state.W_hat), 0.0)
+    assert float(norm(state.W_hat)) == 0.0
+    np.testing.assert_array_equal(np.asarray(jax.grad(norm)(state.W_hat)), 0.0)
+    W = np.random.default_rng(0).normal(size=state.W_hat.shape)
+    assert float(norm(jnp.asarray(W))) == pytest.approx(np.linalg.norm(W), rel=1e-14)
+    np.testing.assert_allclose(jax.grad(norm)(jnp.asarray(W)), W / np.linalg.norm(W), rtol=1e-13)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["proposed", "no_hysteresis_comp", "adaptive"])
 def test_batch_statistic_gradient_is_finite_with_a_failed_member(controller):
     """Mean cost over a batch holding one failed run: finite value and gradient (all variants).
 
-    The two other variants are slow; default counterpart: the ``proposed`` case (the
-    frozen failed run is the rollout's, whatever the law)."""
+    Slow; default counterparts: ``test_gradient_through_a_violated_bound_is_finite`` (the
+    gradient through a failed, frozen run: the freezing is the rollout's, batched or not,
+    whatever the law) and ``test_the_weight_norm_record_has_a_zero_derivative_at_zero_
+    weights`` (the record of W_hat's norm the cost reads)."""
     cfg = hj.SimConfig(t_final=0.2, controller=controller)
     X0 = jnp.asarray([[0.0, 0.0, 0.0, 0.0], [0.085, 0.0, 20.0, 0.0]])
 
@@ -213,7 +232,10 @@ def _check_against_central_differences(controller, fields, t_final=0.5):
     cfg = hj.SimConfig(t_final=t_final, controller=controller)
     gains0 = _as(hj.default_gains(controller), jnp.float64)
     grads = jax.grad(lambda g: _cost(g, cfg))(gains0)
-    cost = jax.jit(lambda g: _cost(g, cfg))
+
+    def cost(g):  # simulate runs one compiled loop for every evaluation
+        return _cost(g, cfg)
+
     checked = 0
     for field in fields:
         value = np.array(getattr(gains0, field), float)

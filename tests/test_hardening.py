@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_cli import undrawn_figures
+from test_cli_runs import TUNE_TOML
 
 import heli_jax as hj
 from heli_jax import cli
@@ -226,37 +228,28 @@ def _files(folder: Path) -> dict:
     return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
-TINY_TUNE = """
-[simulation]
-t_final = 0.05
-[tunable]
-names = ["k"]
-[optimiser]
-name = "adam"
-steps = {steps}
-[scenarios]
-n_train = 2
-n_validation = 2
-"""
-
-
 def test_a_refused_resume_of_a_tuning_run_or_a_sweep_changes_no_byte(tmp_path, capsys):
     """A tuning run resumed with another configuration, and a robustness sweep resumed
     with other sweep settings (its main study the same: that one was already rewritten
-    before the sweep's level was refused), leave every file as it was."""
+    before the sweep's level was refused), leave every file as it was. The tuning run is
+    that of ``test_cli_runs.py`` (its configuration, one more step in the other one), the
+    sweep's level the main study's uncertainty: their programs are compiled once."""
     one, two = tmp_path / "one.toml", tmp_path / "two.toml"
-    one.write_text(TINY_TUNE.format(steps=1))
-    two.write_text(TINY_TUNE.format(steps=2))
+    one.write_text(TUNE_TOML)
+    assert "\nsteps = 2\n" in TUNE_TOML
+    two.write_text(TUNE_TOML.replace("\nsteps = 2\n", "\nsteps = 3\n"))
     tune_out = tmp_path / "tune"
-    assert cli.main(["tune", "--config", str(one), "--out", str(tune_out), "--quiet"]) == 0
     sweep_out = tmp_path / "sweep"
     mc = ["montecarlo", "--runs", "2", "--t-final", "0.05", "--quiet", "--out", str(sweep_out)]
-    assert cli.main([*mc, "--sweep", "0.1", "--sweep-runs", "2"]) == 0
+    with pytest.MonkeyPatch.context() as patch:  # the folders, their figures not drawn
+        undrawn_figures(patch)
+        assert cli.main(["tune", "--config", str(one), "--out", str(tune_out), "--quiet"]) == 0
+        assert cli.main([*mc, "--sweep", "0.2", "--sweep-runs", "2"]) == 0
     capsys.readouterr()
     for folder, argv in (
         (tune_out, ["tune", "--config", str(two), "--out", str(tune_out), "--resume"]),
         (tune_out, ["tune", "--config", str(one), "--out", str(tune_out)]),  # no --resume
-        (sweep_out, [*mc, "--sweep", "0.1", "--sweep-runs", "4", "--resume"]),
+        (sweep_out, [*mc, "--sweep", "0.2", "--sweep-runs", "4", "--resume"]),
     ):
         before = _files(folder)
         assert cli.main([*argv, "--quiet"] if "--quiet" not in argv else argv) == 2, argv
@@ -286,7 +279,9 @@ def test_falsify_and_sensitivity_refuse_another_configuration_changing_no_byte(
     tmp_path, capsys, command
 ):
     out = tmp_path / command[0]
-    assert cli.main([*command, "--out", str(out)]) == 0
+    with pytest.MonkeyPatch.context() as patch:  # the folder, its figure not drawn
+        undrawn_figures(patch)
+        assert cli.main([*command, "--out", str(out)]) == 0
     before = _files(out)
     capsys.readouterr()
     assert cli.main([*command, "--seed", "5", "--out", str(out)]) == 2

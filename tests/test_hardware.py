@@ -150,11 +150,12 @@ def test_rollout_rates_are_the_filtered_derivative_of_the_encoder_angles():
 
 
 def test_the_controllers_own_rate_cutoff_sets_the_filter_per_axis():
-    """``PDGains.rate_cutoff`` (30 / 12 Hz) overrides the loop's 80 Hz: the rates the
-    controller used equal a NumPy filter with those poles; 0 keeps the loop's cut-off."""
-    hw = hj.Hardware(encoder_counts=2048, velocity_cutoff=80.0)
+    """``PDGains.rate_cutoff`` (80 / 12 Hz) overrides the loop's 30 Hz: the rates the
+    controller used equal a NumPy filter with those poles; 0 keeps the loop's cut-off. (The
+    loop of the test above: the gains are traced, one compiled program for the three.)"""
+    hw = hj.Hardware(encoder_counts=2048, velocity_cutoff=30.0)
     cfg = hj.SimConfig(t_final=1.0, dt=2e-3, controller="pd", u_max=24.0, hardware=hw)
-    for own, cutoff in ((np.array([30.0, 12.0]), np.array([30.0, 12.0])), (0.0, 80.0)):
+    for own, cutoff in ((np.array([80.0, 12.0]), np.array([80.0, 12.0])), (0.0, 30.0)):
         traj = hj.simulate(hj.PDGains(rate_cutoff=own), cfg)
         y = np.round(np.asarray(traj.x)[:, :2] / DELTA) * DELTA
         a = np.exp(-2 * np.pi * cutoff * 2e-3)
@@ -169,6 +170,8 @@ def test_the_controllers_own_rate_cutoff_sets_the_filter_per_axis():
 
 
 def test_gradient_with_respect_to_the_rate_cutoff_matches_finite_differences():
+    """Reverse mode against central differences of the same cost (its values taken from
+    ``jax.value_and_grad``: the compiled programs of the gradient, no forward-only one)."""
     cfg = hj.preset("hardware", t_final=0.3, controller="proposed")
     # no quantisation (its straight-through derivative is not that of the rounded loop)
     hw = dataclasses.replace(cfg.hardware, angle_noise=0.0, encoder_counts=None)
@@ -178,18 +181,24 @@ def test_gradient_with_respect_to_the_rate_cutoff_matches_finite_differences():
         traj = hj.simulate(hj.Gains(rate_cutoff=rc), cfg)
         return jnp.sum(traj.z1**2) + 1e-4 * jnp.sum(traj.u**2)
 
+    def value(rc):
+        return jax.value_and_grad(cost)(rc)[0]
+
     rc = jnp.array([40.0, 25.0])
     grad = jax.grad(cost)(rc)
     h = 1e-4
     for i in range(2):
         e = jnp.zeros(2).at[i].set(h)
-        fd = (cost(rc + e) - cost(rc - e)) / (2 * h)
+        fd = (value(rc + e) - value(rc - e)) / (2 * h)
         assert float(grad[i]) == pytest.approx(float(fd), rel=1e-4, abs=1e-12)
     assert np.all(np.asarray(grad) != 0)
 
 
-@pytest.mark.parametrize("controller", ["proposed", "lqr"])
+@pytest.mark.parametrize("controller", ["proposed", pytest.param("lqr", marks=pytest.mark.slow)])
 def test_hardware_preset_with_every_effect_off_is_the_ideal_loop(controller):
+    """Slow for "lqr"; default counterpart:
+    ``test_hardware_preset_with_every_effect_off_is_the_ideal_loop[proposed]`` (the same
+    hardware loop, its effects off, against the ideal one)."""
     gains = hj.default_gains(controller)
     hw = hj.preset("hardware", t_final=0.5, controller=controller)
     off = dataclasses.replace(hw, u_max=None, hardware=hj.Hardware())
@@ -211,6 +220,9 @@ def test_plant_dt_is_substeps():
 
 
 def test_noise_seeded_per_run_in_batches_and_monte_carlo():
+    """A run's sensor noise is a function of its key only: batch or single run, the chunk
+    of a Monte Carlo study it falls in (chunks of 6 and of 16 runs, each padded to one
+    batch of 16: one compiled program for both) or its place in that chunk."""
     cfg = hj.preset("hardware", t_final=0.4, controller="pd")
     gains = hj.default_gains("pd")
     s = hj.sample_scenarios(0, np.arange(3), hj.Uncertainty())
@@ -231,7 +243,7 @@ def test_noise_seeded_per_run_in_batches_and_monte_carlo():
     _trajectories_equal(a, hj.simulate(gains, cfg, noise_key=jax.random.key(1)))
     assert not np.array_equal(a.x, b.x)
     small = hj.monte_carlo(0, 20, gains, cfg, chunk_size=6, progress=False, n_record=0)
-    large = hj.monte_carlo(0, 20, gains, cfg, chunk_size=20, progress=False, n_record=0)
+    large = hj.monte_carlo(0, 20, gains, cfg, chunk_size=16, progress=False, n_record=0)
     np.testing.assert_array_equal(small.summary.rms_z1, large.summary.rms_z1)
 
 
@@ -328,9 +340,15 @@ def test_cli_simulate_baseline_with_hardware_preset(tmp_path, capsys):
     assert "status: ok" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("page", ["hardware.md", "baselines.md"])
+@pytest.mark.parametrize(
+    "page", ["hardware.md", pytest.param("baselines.md", marks=pytest.mark.slow)]
+)
 def test_docs_examples_run(page):
-    """The Python example of the page runs and gives a finite, in-bound run."""
+    """The Python example of the page runs and gives a finite, in-bound run.
+
+    Slow for baselines.md (a 20 s run and a 64-run study of 20 s); default counterpart:
+    ``test_docs_examples_run[hardware.md]`` (a page's example, run the same way; the calls
+    of baselines.md's are those of ``test_baselines.py`` and ``test_montecarlo.py``)."""
     from pathlib import Path
 
     text = (Path(__file__).resolve().parents[1] / "docs" / page).read_text()

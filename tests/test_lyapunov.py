@@ -2,6 +2,8 @@
 the spectral radius of the step's Jacobian at a fixed point, failed runs, batches, and the
 checks of its options."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,8 +22,20 @@ from heli_jax.rollout import closed_loop, output_bound, prepare_inputs
 from heli_jax.uncertainty import Uncertainty, sample_scenarios
 
 LQR_CFG = hj.SimConfig(controller="lqr", t_final=0.25)
+"""The loop of the single runs below, recorded every period: one compiled program."""
 LQR = hj.default_gains("lqr")  # a Riccati solve and an eager linearisation: once
 X0 = np.array([0.03, -0.01, 0.1, 0.0])
+HOVER_T = 20.0
+"""Horizon of both fixed-point tests (they share the compiled program)."""
+N_SCENARIOS = 2
+"""Scenarios of the batch tests."""
+
+
+def _scenarios():
+    """Scenarios 0..N_SCENARIOS-1 of seed 2 with one hysteresis for both channels: a
+    scalar per run, as the nominal one, so that the single runs of a scenario share the
+    program of the runs on the nominal."""
+    return sample_scenarios(2, np.arange(N_SCENARIOS), Uncertainty(hysteresis_per_channel=False))
 
 
 def _flat(leaves) -> np.ndarray:
@@ -47,8 +61,8 @@ def test_log_growth_matches_finite_differences_of_the_period_step():
     """A 0.25 s run of the ideal LQR loop: the tangent propagated in NumPy through the Jacobian
     of every period step, each column a central difference of the jitted step (perturbations
     1e-7 of the component's scale), renormalised every period, gives the same cumulative
-    log-growth at every record, the same exponent, plant exponent and largest growth."""
-    seed, every, h = 3, 20, 1e-7
+    log-growth at every period, the same exponent, plant exponent and largest growth."""
+    seed, every, h = 3, 1, 1e-7
     state, shared_all, step, scale = _loop(LQR_CFG, LQR, x0=X0)
     S = _flat(scale)
     floats0 = carry_floats(state)
@@ -92,7 +106,8 @@ def test_log_growth_matches_finite_differences_of_the_period_step():
 
     res = hj.lyapunov(LQR, LQR_CFG, x0=X0, tangent_seed=seed, record_every=every)
     assert int(res.status) == 0
-    np.testing.assert_allclose(res.t, np.append(np.arange(13) * every * 1e-3, 0.25), atol=1e-15)
+    t_records = np.append(np.arange(0, LQR_CFG.n_steps, every) * 1e-3, 0.25)
+    np.testing.assert_allclose(res.t, t_records, atol=1e-15)
     np.testing.assert_allclose(res.log_growth, records, rtol=0, atol=1e-6)
     assert float(res.exponent) == pytest.approx(lg / 0.25, abs=1e-5)
     plant_lg = lg + np.log(np.linalg.norm(v[:4]) / v0_plant)
@@ -100,6 +115,25 @@ def test_log_growth_matches_finite_differences_of_the_period_step():
     assert float(res.max_log_growth) == pytest.approx(max_growth, abs=1e-6)
     assert 0.5 < max_growth < np.log(1e3)  # the initial tangent's transient
     assert float(res.horizon) == np.inf  # no window grows by 1e3: a stable loop
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _first_period_map(cfg, inputs):
+    """The first period's step as a map of the carry's float leaves (flat), on the prepared
+    ``inputs`` (arguments, not constants: one program for every gain): ``(the flat carry at
+    t = 0, its image, the map's Jacobian there by jax.jacfwd, the carry at t = 0)``."""
+    gains, plant, model, hysteresis, x0, reference = inputs
+    init, period_inputs, step = closed_loop(cfg, gains, plant, model, hysteresis, reference)
+    state = init(x0)
+    floats0 = carry_floats(state)
+    shared = jax.tree.map(lambda a: a[0], period_inputs(jnp.arange(1)))
+
+    def advance(flat):
+        new = step(with_carry_floats(state, _unflat(flat, floats0)), shared)[0]
+        return jnp.concatenate([jnp.ravel(a) for a in carry_floats(new)])
+
+    flat0 = jnp.concatenate([jnp.ravel(a) for a in floats0])
+    return flat0, advance(flat0), jax.jacfwd(advance)(flat0), state
 
 
 def _hover_fixed_point(factor: float, t_final: float, every: int = 50):
@@ -114,18 +148,12 @@ def _hover_fixed_point(factor: float, t_final: float, every: int = 50):
     plant = hj.PlantParams(ln=0.0)
     reference = hj.SetpointReference(target=np.zeros(2), start=np.zeros(2), t_rise=1.0)
     cfg = hj.SimConfig(controller="lqr", t_final=t_final)
-    state, shared_all, step, scale = _loop(cfg, gains, plant, reference=reference)
-    floats0 = carry_floats(state)
-    shared = jax.tree.map(lambda a: a[0], shared_all)
-
-    def advance(flat):
-        new = step(with_carry_floats(state, _unflat(flat, floats0)), shared)[0]
-        return jnp.concatenate([jnp.ravel(a) for a in carry_floats(new)])
-
-    flat0 = jnp.asarray(_flat(floats0))
-    np.testing.assert_array_equal(advance(flat0), flat0)  # a fixed point, exactly
+    inputs = prepare_inputs(gains, cfg, plant, None, None, None, reference, record=False)
+    flat0, image, jacobian, state = _first_period_map(cfg, inputs)
+    scale = carry_scales(state, Scales(angle=output_bound(inputs[0])))
+    np.testing.assert_array_equal(image, flat0)  # a fixed point, exactly
     S = _flat(scale)
-    J = np.asarray(jax.jacfwd(advance)(flat0)) * S[None, :] / S[:, None]  # S^-1 J S
+    J = np.asarray(jacobian) * S[None, :] / S[:, None]  # S^-1 J S
     lam, vec = np.linalg.eig(J)
     plant_share = np.linalg.norm(vec[:4], axis=0) / np.linalg.norm(vec, axis=0)
     v = _flat(initial_tangent(state, scale, jax.random.key(0))) / S
@@ -147,8 +175,8 @@ def test_growth_rate_is_the_log_spectral_radius_over_dt_at_an_unstable_fixed_poi
     """Gains 100 times the LQR's: the discrete loop is unstable at the fixed point (a real
     eigenvalue of modulus 2.2). The log-growth is log |J^k v_0| at every record, and the
     exponent tends to log(rho(J)) / dt: the slope of the log-growth over the second half of
-    the horizon is that rate."""
-    dt, t_final = 1e-3, 0.5
+    the horizon (20 s, the carry at the fixed point throughout) is that rate."""
+    dt, t_final = 1e-3, HOVER_T
     modulus, _, records, _, res = _hover_fixed_point(100.0, t_final)
     rate = np.log(modulus.max()) / dt
     assert rate > 500.0
@@ -167,7 +195,7 @@ def test_at_rest_the_hysteresis_memory_is_neutral_and_the_plant_part_decays():
     log |J^k v_0|, whose rate tends to log(rho(J)) / dt = 0, not to the loop's damping; the
     plant part's log-growth is log |P J^k v_0| / |P v_0|, whose rate tends to the slowest
     plant-visible mode's log|lambda| / dt = -1.0 /s."""
-    dt, t_final = 1e-3, 20.0
+    dt, t_final = 1e-3, HOVER_T
     modulus, plant_share, records, plant_lg, res = _hover_fixed_point(1.0, t_final)
     neutral = np.abs(modulus - 1.0) < 1e-9
     assert neutral.sum() == 2 and modulus.max() < 1.0 + 1e-12
@@ -190,7 +218,7 @@ def test_a_failed_run_is_frozen_and_its_exponent_covers_its_live_periods():
     """A run started at the edge of the pitch bound, moving out of it, fails within a few
     periods: its status is the rollout's, its log-growth is constant from the failure on, and
     its exponent is the log-growth over the periods before the failing one."""
-    cfg = hj.SimConfig(controller="lqr", t_final=0.1)
+    cfg = LQR_CFG
     x0 = np.array([0.085, 0.0, 1.0, 0.0])
     traj = hj.simulate(LQR, cfg, x0=x0)
     t_fail = float(traj.t_fail)
@@ -205,22 +233,23 @@ def test_a_failed_run_is_frozen_and_its_exponent_covers_its_live_periods():
 
 
 def test_the_batch_is_the_single_run_on_every_scenario():
-    """lyapunov_batch run i is lyapunov on scenario i (same initial tangent), and the batch's
-    record times are shared."""
-    s = sample_scenarios(2, np.arange(3), Uncertainty())
+    """lyapunov_batch run i is lyapunov on scenario i (same initial tangent), at every period,
+    and the batch's record times are shared."""
+    s = _scenarios()
     batch = lyapunov_batch(
-        LQR, LQR_CFG, plant=s.plant, hysteresis=s.hysteresis, x0=s.x0, record_every=25
+        LQR, LQR_CFG, plant=s.plant, hysteresis=s.hysteresis, x0=s.x0, record_every=1
     )
-    assert batch.exponent.shape == (3,) and batch.log_growth.shape == (3, 11)
-    assert batch.t.shape == (11,)
-    for i in range(3):
+    n, n_records = N_SCENARIOS, LQR_CFG.n_steps + 1
+    assert batch.exponent.shape == (n,) and batch.log_growth.shape == (n, n_records)
+    assert batch.t.shape == (n_records,)
+    for i in range(n):
         one = hj.lyapunov(
             LQR,
             LQR_CFG,
             plant=hj.PlantParams(*(a[i] for a in s.plant)),
             hysteresis=hj.HysteresisParams(*(a[i] for a in s.hysteresis)),
             x0=s.x0[i],
-            record_every=25,
+            record_every=1,
         )
         for field in ("exponent", "plant_exponent", "max_log_growth", "horizon", "status"):
             np.testing.assert_allclose(getattr(batch, field)[i], getattr(one, field), rtol=1e-9)
@@ -276,7 +305,7 @@ def test_bad_input_is_refused_naming_the_field(options, field):
 
 
 def test_batch_refuses_an_unbatched_initial_state():
-    s = sample_scenarios(0, np.arange(2), Uncertainty())
+    s = _scenarios()
     with pytest.raises(ValueError, match=r"^x0 has shape \(4,\)"):
         lyapunov_batch(LQR, LQR_CFG, plant=s.plant, hysteresis=s.hysteresis, x0=s.x0[0])
 

@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SEED, N_RUNS, CHUNK, N_RECORD = 5, 10, 4, 6
 CFG = hj.SimConfig(t_final=0.2)
 # +-8 rad/s initial rates make some runs leave their bound: a mixed study. No voltage limit
-# here; the saturated case is test_chunk_size_invariance_under_saturation.
+# here; the saturated case is test_chunk_size_invariance_under_saturation (slow).
 UNC = Uncertainty(x0_rate=8.0)
 
 
@@ -172,11 +172,15 @@ def test_chunk_size_does_not_change_the_results(study):
     _assert_same(whole, result._replace(out_dir=None))
 
 
+@pytest.mark.slow
 def test_chunk_size_invariance_under_saturation():
     """monte_carlo documents that a scenario's result "does not depend on the chunk size, on
     the batch layout or on the number of devices". With the 24 V limit active (the hardware
     setting of Section V), where the chattering loop amplifies any last-bit difference, the
-    same 10 scenarios in chunks of 4 and in one chunk of 10 agree bitwise."""
+    same 10 scenarios in chunks of 4 and in one chunk of 10 agree bitwise.
+
+    Slow; default counterpart: test_chunk_size_does_not_change_the_results (the same
+    bitwise comparison of chunk layouts without the limit, on the module's study)."""
     cfg = hj.SimConfig(t_final=0.2, u_max=24.0)
     unc = Uncertainty(x0_rate=1.0)
     chunked = _run(cfg=cfg, uncertainty=unc, chunk_size=4)

@@ -69,11 +69,18 @@ def test_full_size_defaults_equal_the_scalar_defaults():
 
 def test_scalar_groups_equal_their_full_size_broadcast():
     """A scalar centre_shift shifts every coordinate, a scalar schedule scales every gain's
-    excess: the same runs as the full-size arrays holding that value (to rounding: the
-    schedule's interpolation weights sum to 1 within an ulp)."""
-    cfg = hj.SimConfig(t_final=0.1, u_max=24.0)
+    excess, a scalar W_hat0 and rbf_width set every weight and width: the same runs as the
+    full-size arrays holding that value (to rounding: the schedule's interpolation weights
+    sum to 1 within an ulp). The loop and shapes of
+    ``test_full_size_defaults_equal_the_scalar_defaults``: its two programs serve both."""
+    cfg = hj.SimConfig(t_final=0.3, u_max=24.0)
     scalar = hj.Gains(centre_shift=0.1, schedule=1.3, W_hat0=0.05)
-    full = hj.Gains(centre_shift=np.full((64, 8), 0.1), schedule=np.full((4, 12), 1.3), W_hat0=0.05)
+    full = hj.Gains(
+        centre_shift=np.full((64, 8), 0.1),
+        rbf_width=np.full(64, 2.0),
+        W_hat0=np.full((2, 64), 0.05),
+        schedule=np.full((4, 12), 1.3),
+    )
     a, b = hj.simulate(scalar, cfg), hj.simulate(full, cfg)
     for f in FIELDS:
         np.testing.assert_allclose(getattr(a, f), getattr(b, f), rtol=1e-8, atol=1e-10)
@@ -103,7 +110,8 @@ GROUP_FIELDS = ("centre_shift", "rbf_width", "W_hat0", "schedule")
 
 def test_gradient_of_each_group_matches_finite_differences():
     """d/d eps_g of a 0.2 s tracking cost at 24 V, the gains of group g moved along a random
-    direction by eps_g: reverse mode against central differences, each group apart."""
+    direction by eps_g: reverse mode against central differences, each group apart. One
+    compiled program gives the cost and its gradient; the differences use its cost."""
     ctrl = hj.adaptive_nn("proposed", n_nodes=8, schedule_knots=KNOTS)
     base = hj.Gains()._replace(**_groups(8, len(KNOTS), seed=1))
     cfg = hj.SimConfig(t_final=0.2, controller=ctrl, u_max=24.0)
@@ -113,17 +121,18 @@ def test_gradient_of_each_group_matches_finite_differences():
     directions["schedule"] *= 0.1
 
     @jax.jit
+    @jax.value_and_grad
     def cost(eps):
         moved = {f: getattr(base, f) + eps[i] * directions[f] for i, f in enumerate(GROUP_FIELDS)}
         traj = hj.simulate(base._replace(**moved), cfg, x0=x0)
         return jnp.sum(traj.z1**2) * cfg.dt
 
     zero = jnp.zeros(len(GROUP_FIELDS))
-    exact = np.asarray(jax.grad(cost)(zero))
+    exact = np.asarray(cost(zero)[1])
     h = 1e-5
     for i, field in enumerate(GROUP_FIELDS):
         step = h * np.eye(len(GROUP_FIELDS))[i]
-        fd = (float(cost(zero + step)) - float(cost(zero - step))) / (2 * h)
+        fd = (float(cost(zero + step)[0]) - float(cost(zero - step)[0])) / (2 * h)
         assert exact[i] != 0.0, field
         assert exact[i] == pytest.approx(fd, rel=1e-5, abs=1e-12), field
 

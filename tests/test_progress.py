@@ -7,6 +7,7 @@ import re
 import shutil
 
 import pytest
+from test_cli import undrawn_figures
 
 from heli_jax import progress
 from heli_jax.cli import main
@@ -118,7 +119,10 @@ def test_tune_progress_lines(clock, capsys):
 # ---------------------------------------------------------------- the commands
 
 
-def test_montecarlo_progress_on_stderr_no_nan_and_quiet(tmp_path, capsys):
+def test_montecarlo_progress_on_stderr_no_nan_and_quiet(tmp_path, capsys, monkeypatch):
+    """A study's lines on stderr, a resumed one's, none with --quiet (its figures not
+    drawn: what is checked here is on stderr)."""
+    undrawn_figures(monkeypatch)
     out = tmp_path / "mc"
     argv = ["montecarlo", "--out", str(out), "--runs", "8", "--chunk-size", "4"]
     argv += ["--t-final", "0.05"]
@@ -148,6 +152,7 @@ def test_montecarlo_progress_on_stderr_no_nan_and_quiet(tmp_path, capsys):
 
 def test_a_long_simulate_announces_its_estimated_time(tmp_path, capsys, monkeypatch):
     """One line before the compiled run, from a calibration run (here "long" is made short)."""
+    undrawn_figures(monkeypatch)
     argv = ["simulate", "--out", str(tmp_path / "short"), "--t-final", "0.2"]
     assert main(argv) == 0
     assert capsys.readouterr().err == ""
@@ -165,8 +170,11 @@ def test_a_long_simulate_announces_its_estimated_time(tmp_path, capsys, monkeypa
 
 
 def test_paper_progress_per_case(tmp_path, capsys, monkeypatch):
+    """The estimate line (its calibration the whole 400-period run of case 1: no other
+    program), then a line per case."""
+    undrawn_figures(monkeypatch)
     monkeypatch.setattr(progress, "LONG_RUN_STEPS", 5)
-    monkeypatch.setattr(progress, "CALIBRATION_STEPS", 5)
+    monkeypatch.setattr(progress, "CALIBRATION_STEPS", 400)
     # test_cli.py's horizon: the same compiled programs
     assert main(["paper", "--out", str(tmp_path / "p"), "--t-final", "0.4"]) == 0
     stdout, stderr = capsys.readouterr()

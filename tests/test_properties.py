@@ -404,15 +404,18 @@ def test_monte_carlo_refuses_bad_arguments_naming_them(data):
         assert not out.exists()
 
 
-@settings(FEW, max_examples=5)
-@given(
+MC_VALID = dict(
     seed=st.integers(0, 2**63 - 1),
     n_runs=st.integers(1, 3),
     chunk_size=st.none() | st.integers(1, 3),
     n_record=st.integers(0, 4),
     uncertainty=st.builds(hj.Uncertainty, **UNC_VALID),
 )
-def test_monte_carlo_accepts_valid_arguments(seed, n_runs, chunk_size, n_record, uncertainty):
+"""Valid ``monte_carlo`` arguments. Each distribution compiles its own sampling program
+(a static argument), so an example costs seconds: one by default, five in the slow twin."""
+
+
+def _accepts_valid_arguments(seed, n_runs, chunk_size, n_record, uncertainty):
     result = hj.monte_carlo(
         seed,
         n_runs,
@@ -424,6 +427,22 @@ def test_monte_carlo_accepts_valid_arguments(seed, n_runs, chunk_size, n_record,
         progress=False,
     )
     assert len(result.summary.status) == n_runs
+
+
+@settings(FEW, max_examples=1)
+@given(**MC_VALID)
+def test_monte_carlo_accepts_valid_arguments(seed, n_runs, chunk_size, n_record, uncertainty):
+    _accepts_valid_arguments(seed, n_runs, chunk_size, n_record, uncertainty)
+
+
+@pytest.mark.slow
+@settings(FEW, max_examples=5)
+@given(**MC_VALID)
+def test_monte_carlo_accepts_valid_arguments_more_examples(
+    seed, n_runs, chunk_size, n_record, uncertainty
+):
+    """Slow; default counterpart: test_monte_carlo_accepts_valid_arguments (one example)."""
+    _accepts_valid_arguments(seed, n_runs, chunk_size, n_record, uncertainty)
 
 
 # ---------------------------------------------------------------- load_gains

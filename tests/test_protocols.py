@@ -105,7 +105,9 @@ def test_disturbed_hardware_needs_a_plant_that_takes_torque():
 
 def test_no_compensation_freezes_omega_hat_and_varpi_hat():
     gains = hj.Gains(omega_hat0=0.8)
-    traj = hj.simulate(gains, hj.SimConfig(t_final=0.5, controller="no_compensation"))
+    # the loop of test_closed_loop.py::test_rollout_matches_numpy_closed_loop[no_compensation-24.0]
+    cfg = hj.SimConfig(t_final=0.5, controller="no_compensation", u_max=24.0)
+    traj = hj.simulate(gains, cfg)
     np.testing.assert_array_equal(np.asarray(traj.omega_hat), 0.8)
     np.testing.assert_array_equal(np.asarray(traj.varpi_hat), 0.0)
     assert float(np.asarray(traj.W_hat_norm)[-1]) > 0.0  # the NN still adapts
@@ -214,8 +216,13 @@ def test_lqr_gain_matrix_is_one_parameter_per_entry():
     np.testing.assert_array_equal(np.asarray(gains.K), hj.lqr_gains().K)  # K is free: identity
 
 
+@pytest.mark.slow
 def test_gradient_through_a_user_controller():
-    """d/d(scale) of the final pitch rate of an open-loop plant: closed form by FD."""
+    """d/d(scale) of the final pitch rate of an open-loop plant: closed form by FD.
+
+    Slow; default counterpart: ``test_user_extensions.py::test_grad_wrt_Kp_matches_finite_
+    difference_of_reference`` (the gradient through a user controller's law, against central
+    differences of an independent NumPy loop)."""
 
     def run(u0):
         traj = hj.simulate(

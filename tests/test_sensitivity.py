@@ -21,6 +21,11 @@ from heli_jax.worst_case import scenario_box
 A, B = 7.0, 0.1
 BOUNDS = [[-math.pi, math.pi]] * 3
 
+LOOP_CFG = hj.SimConfig(t_final=0.05)
+"""The loop of every study below (``heli-jax sensitivity --t-final 0.05``'s), with n = 2 and
+n_gradient = 2: the box's programs are compiled once for all of them."""
+N, N_GRADIENT = 2, 2
+
 
 def ishigami(x):
     return jnp.sin(x[0]) + A * jnp.sin(x[1]) ** 2 + B * x[2] ** 4 * jnp.sin(x[0])
@@ -66,15 +71,15 @@ def test_dgsm_indices_of_the_ishigami_function_from_exact_gradients():
 
 
 def test_the_loop_indices_are_those_of_the_robustness_simulate_batch_gives():
-    """Ideal loop, 0.3 s: every design value is the bound margin of ``simulate_batch`` on
+    """Ideal loop, 0.05 s: every design value is the bound margin of ``simulate_batch`` on
     that scenario; indices and intervals for every coordinate of the box; the costs
     counted."""
-    cfg = hj.SimConfig(t_final=0.3)
+    cfg = LOOP_CFG
     q = np.asarray(hj.Gains().q)
-    result = sensitivity(None, cfg, hj.Uncertainty(), n=8, n_gradient=8)  # the command's
+    result = sensitivity(None, cfg, hj.Uncertainty(), n=N, n_gradient=N_GRADIENT)
     box = scenario_box(hj.Uncertainty(), cfg, q, (0.0, 0.0))
     d = len(box.names)
-    assert result.names == box.names and result.runs == 8 * (d + 2) + 8
+    assert result.names == box.names and result.runs == N * (d + 2) + N_GRADIENT
     for field in ("S1", "S1_conf", "ST", "ST_conf"):
         assert getattr(result.sobol, field).shape == (d,)
     assert result.dgsm.nu.shape == (d,) and np.all(result.dgsm.nu >= 0)
@@ -86,7 +91,7 @@ def test_the_loop_indices_are_those_of_the_robustness_simulate_batch_gives():
         "names": [f"x{j}" for j in range(d)],
         "bounds": np.stack([-box.half_width, box.half_width], 1).tolist(),
     }
-    design = sample.sample(problem, 8, calc_second_order=False, seed=0)[:5]
+    design = sample.sample(problem, N, calc_second_order=False, seed=0)[:5]
     plants, hysts, x0s = jax.vmap(box.scenario)(jnp.asarray(design))
     summary = hj.simulate_batch(hj.Gains(), cfg, plant=plants, hysteresis=hysts, x0=x0s)
     margins = np.min(1 - np.asarray(summary.max_abs_z1) / q, axis=1)
@@ -96,10 +101,9 @@ def test_the_loop_indices_are_those_of_the_robustness_simulate_batch_gives():
 def test_a_second_study_compiles_nothing_and_gives_the_same_indices():
     """The programs of ``worst_case.box_programs``, built once per static configuration;
     the bootstrap seeded (seed 0 too), so the intervals repeat."""
-    cfg = hj.SimConfig(t_final=0.05)  # heli-jax sensitivity --t-final 0.05's loop
-    one = sensitivity(None, cfg, n=2, n_gradient=2)
+    one = sensitivity(None, LOOP_CFG, n=N, n_gradient=N_GRADIENT)
     with Compilations() as second:
-        two = sensitivity(None, cfg, n=2, n_gradient=2)
+        two = sensitivity(None, LOOP_CFG, n=N, n_gradient=N_GRADIENT)
     assert second.lowered == 0 and second.compiled == 0
     for a, b in zip(one.sobol + one.dgsm, two.sobol + two.dgsm, strict=True):
         np.testing.assert_array_equal(a, b)
@@ -122,13 +126,14 @@ def test_the_sensitivity_command_writes_its_report_and_refuses_bad_input_first(t
     from heli_jax import cli
 
     out = tmp_path / "sens"
-    argv = ["sensitivity", "--t-final", "0.3", "--n", "8", "--n-gradient", "8"]
+    argv = ["sensitivity", "--t-final", str(LOOP_CFG.t_final), "--n", str(N)]
+    argv += ["--n-gradient", str(N_GRADIENT)]
     assert cli.main([*argv, "--out", str(out)]) == 0
     assert capsys.readouterr().out.startswith("most influential: ")
     names = {p.name for p in out.iterdir()}
     assert {"sensitivity.json", "report.md", "tornado.png", "metadata.json"} <= names
     doc = json.loads((out / "sensitivity.json").read_text())
-    assert len(doc["indices"]) == 18 and doc["runs"] == 8 * 20 + 8
+    assert len(doc["indices"]) == 18 and doc["runs"] == N * 20 + N_GRADIENT
     top = max(doc["indices"], key=lambda row: row["ST"])
     assert f"| {top['name']} | {top['ST']:.3f}" in (out / "report.md").read_text()
     bad = tmp_path / "bad"

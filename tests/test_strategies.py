@@ -32,6 +32,9 @@ BASE = TuneConfig(
 OPTIONS = {
     "switch": {"probe_every": 1, "first": "random"},
     "lbfgs": {"memory": 3},
+    # the whole-horizon surrogate: the reverse-mode program of switch's probes and of the
+    # L-BFGS tests in the 24 V loop (its default 0.02 s windows: the slow twin below)
+    "guided_es": {"truncate": None},
     "examples.nelder_mead:nelder_mead": {"step": 0.3},
 }
 
@@ -41,11 +44,10 @@ SMOOTH = {"lbfgs": hj.SimConfig(t_final=0.3)}
 gives it at once: its contract run is in the smooth loop."""
 
 
-def _config(name, **changes):
+def _config(name, options=None, **changes):
     changes = {"sim": SMOOTH[name]} | changes if name in SMOOTH else changes
-    return dataclasses.replace(
-        BASE, optimiser=name, strategy_options=OPTIONS.get(name, {}), **changes
-    )
+    options = OPTIONS.get(name, {}) if options is None else options
+    return dataclasses.replace(BASE, optimiser=name, strategy_options=options, **changes)
 
 
 def _numbers(folder):
@@ -54,11 +56,43 @@ def _numbers(folder):
     return [[v for i, v in enumerate(line.split(",")) if i != wall] for line in lines]
 
 
-@pytest.mark.parametrize("name", [*hj.STRATEGIES, "examples.nelder_mead:nelder_mead"])
+SLOW_CONTRACT = ("sep_cmaes",)
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        *(
+            pytest.param(n, marks=pytest.mark.slow) if n in SLOW_CONTRACT else n
+            for n in hj.STRATEGIES
+        ),
+        "examples.nelder_mead:nelder_mead",
+    ],
+)
 def test_every_strategy_runs_resumes_compiles_once_and_keeps_its_budget(
     name, tmp_path, monkeypatch
 ):
-    config = _config(name)
+    """The contract of the module docstring, each strategy with its ``OPTIONS``.
+
+    ``[sep_cmaes]`` is slow; default counterpart: ``[cmaes]``, the same evosax wrapper
+    (``strategies._evosax_strategy``: the generation, its state, the incumbent) with
+    another evosax algorithm."""
+    _check_contract(_config(name), tmp_path, monkeypatch)
+
+
+@pytest.mark.slow
+def test_guided_es_with_its_truncated_surrogate_keeps_the_contract(tmp_path, monkeypatch):
+    """Guided ES with its default surrogate, reverse mode truncated to 0.02 s windows (a
+    reverse-mode program of its own), through the same contract.
+
+    Slow; default counterpart:
+    ``test_every_strategy_runs_resumes_compiles_once_and_keeps_its_budget[guided_es]`` (the
+    same strategy and contract with the whole-horizon surrogate)."""
+    _check_contract(_config("guided_es", options={}), tmp_path, monkeypatch)
+
+
+def _check_contract(config, tmp_path, monkeypatch):
+    name = config.optimiser
     full = hj.tune(config, tmp_path / "full", progress=False)
     steps = [row for row in full.history if "objective" in row]
     assert [row["step"] for row in full.history] == list(range(config.steps + 1))
@@ -93,7 +127,7 @@ def test_every_strategy_runs_resumes_compiles_once_and_keeps_its_budget(
 
     # a run-step budget: no step starts once the previous step's cost would pass it
     budget = spent[1] + 1
-    cut = hj.tune(_config(name, budget_run_steps=budget), progress=False).history
+    cut = hj.tune(dataclasses.replace(config, budget_run_steps=budget), progress=False).history
     done = [row["run_steps"] for row in cut if "objective" in row]
     assert done == spent[: len(done)] and len(done) < config.steps
     costs = np.diff([0, *done])

@@ -252,22 +252,28 @@ def test_truncation_cuts_the_gradient_through_the_state():
     """With truncate_every = 1, the gradient of sum_k |u_k|^2 w.r.t. omega_hat0 keeps only
     the first period's direct dependence: u_0 = omega_hat0 * (G^T (G G^T + gamma I)^-1 psi_0)
     with psi_0 independent of omega_hat0, so it is 2 |u_0|^2 / omega_hat0 in closed form;
-    the untruncated gradient is different."""
+    the full derivative (a central difference of the same sum over ``simulate``'s
+    trajectories, one compiled program for every omega_hat0) is different."""
     cfg = SMOOTH
     g, p, m, h, x0, ref = _one_scenario(cfg)
 
-    def grad_omega0(**options):
-        def cost(w0):
-            s = summary_rollout(cfg, g._replace(omega_hat0=w0), p, m, h, x0, ref, **options)
-            return jnp.sum(s.rms_u**2) * (cfg.n_steps + 1)
+    def cost(w0):
+        s = summary_rollout(cfg, g._replace(omega_hat0=w0), p, m, h, x0, ref, truncate_every=1)
+        return jnp.sum(s.rms_u**2) * (cfg.n_steps + 1)
 
-        return float(jax.jit(jax.grad(cost))(jnp.asarray(1.3)))  # one program, not op by op
+    value, truncated = jax.jit(jax.value_and_grad(cost))(jnp.asarray(1.3))  # one program
 
-    traj = hj.simulate(g._replace(omega_hat0=1.3), cfg, plant=p, hysteresis=h, x0=x0)
-    u0 = np.asarray(traj.u[0])
-    closed_form = 2.0 * np.sum(u0**2) / 1.3
-    assert grad_omega0(truncate_every=1) == pytest.approx(closed_form, rel=1e-10)
-    assert grad_omega0() != pytest.approx(closed_form, rel=1e-2)
+    def sum_u2(w0):
+        traj = hj.simulate(g._replace(omega_hat0=w0), cfg, plant=p, hysteresis=h, x0=x0)
+        return np.asarray(traj.u), float(np.sum(np.asarray(traj.u) ** 2))
+
+    u, total = sum_u2(1.3)
+    assert float(value) == pytest.approx(total, rel=1e-12)  # the same sum
+    closed_form = 2.0 * np.sum(u[0] ** 2) / 1.3
+    assert float(truncated) == pytest.approx(closed_form, rel=1e-10)
+    eps = 1e-6
+    full = (sum_u2(1.3 + eps)[1] - sum_u2(1.3 - eps)[1]) / (2 * eps)
+    assert full != pytest.approx(closed_form, rel=1e-2)
 
 
 @pytest.mark.slow
@@ -303,24 +309,31 @@ def _small_config(**overrides):
         weights=CostWeights(aggregate="mean"),
         per_run_clip=None,
         n_train=3,
-        n_validation=4,
+        n_validation=3,  # the training batch's shape: one value program serves both
         steps=3,
         validate_every=2,
     )
     return TuneConfig(**(base | overrides))
 
 
+AGGREGATES = {
+    "mean": CostWeights(aggregate="mean"),  # _small_config's
+    "cvar": CostWeights(aggregate="cvar", beta=0.6),
+    "smooth_max": CostWeights(aggregate="smooth_max", tau=0.05),
+}
+
+
 @pytest.mark.parametrize(
     ("mode", "aggregate_name"),
     [
-        ("reverse", "cvar"),
-        ("forward", "mean"),
+        ("reverse", "mean"),
+        ("forward", "cvar"),
         *(
             pytest.param(mode, name, marks=pytest.mark.slow)
             for mode, name in (
-                ("reverse", "mean"),
+                ("reverse", "cvar"),
                 ("reverse", "smooth_max"),
-                ("forward", "cvar"),
+                ("forward", "mean"),
                 ("forward", "smooth_max"),
             )
         ),
@@ -331,11 +344,11 @@ def test_objective_gradient_matches_central_differences(mode, aggregate_name):
     finite difference of the objective's value, float64, smooth regime, every parameter.
 
     Four of the six mode x aggregate cases are slow; default counterparts: the other two
-    (each mode once) and ``test_aggregates_against_numpy`` / ``test_cvar_gradient_weights_
-    only_the_tail`` (each aggregate and its weights ``d aggregate / d costs``)."""
-    config = _small_config(
-        grad_mode=mode, weights=CostWeights(aggregate=aggregate_name, beta=0.6, tau=0.05)
-    )
+    (each mode once; reverse with the mean is the configuration, and the programs, of
+    ``test_tuning_descends_the_objective_along_its_finite_difference_gradient``) and
+    ``test_aggregates_against_numpy`` / ``test_cvar_gradient_weights_only_the_tail`` (each
+    aggregate and its weights ``d aggregate / d costs``)."""
+    config = _small_config(grad_mode=mode, weights=AGGREGATES[aggregate_name])
     objective = Objective(config)
     theta = config.parametrisation.init(config.initial)
     indices = np.arange(3)
@@ -366,7 +379,7 @@ def test_smoothing_estimate_is_the_directional_derivative_along_each_direction()
     Slow; default counterparts: ``test_smoothing_targets_the_smoothed_function`` (the
     estimator against the smoothed function's gradient) and ``test_smoothing_directions_
     depend_on_seed_and_step_and_count_two_runs``."""
-    weights = CostWeights(aggregate="cvar", beta=0.6)
+    weights = AGGREGATES["cvar"]
     config = _small_config(grad_mode="smoothing", smoothing_sigma=1e-5, weights=weights)
     theta = config.parametrisation.init(config.initial)
     indices = np.arange(3)
@@ -415,10 +428,12 @@ def test_smoothing_targets_the_smoothed_function():
 
 
 def test_smoothing_directions_depend_on_seed_and_step_and_count_two_runs():
-    config = _small_config(grad_mode="smoothing", smoothing_sigma=0.05)
+    """The estimator of ``test_resume_reproduces_an_uninterrupted_run[smoothing]`` on its
+    training batch (one program for both)."""
+    config = _small_config(grad_mode="smoothing")
     objective = Objective(config)
     theta = config.parametrisation.init(config.initial)
-    idx = np.arange(2)
+    idx = np.arange(config.n_train)
 
     def directions(seed, step):
         info = objective.value_and_grad(theta, seed, idx, step)[2]

@@ -51,9 +51,14 @@ def _rel(scen: Scenarios) -> dict:
 # ---------------------------------------------------------------- layout independence
 
 
-@pytest.mark.parametrize("kind", ["uniform", "normal", "truncnormal"])
+@pytest.mark.parametrize(
+    "kind", ["uniform", pytest.param("normal", marks=pytest.mark.slow), "truncnormal"]
+)
 def test_scenario_does_not_depend_on_the_batch_it_is_drawn_in(kind):
-    """Scenario i of seed s is bitwise the same drawn in [0..9], in [3, 7] or one by one."""
+    """Scenario i of seed s is bitwise the same drawn in [0..9], in [3, 7] or one by one.
+
+    Each kind compiles its draws for every batch size. ``normal`` is slow; default
+    counterpart: the ``truncnormal`` case (the same keys per scenario and parameter)."""
     unc = Uncertainty(distribution=kind, x0_rate=0.4)
     full = _leaves(sample_scenarios(11, np.arange(10), unc))
     pair = _leaves(sample_scenarios(11, np.array([3, 7]), unc))

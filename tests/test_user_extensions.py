@@ -105,7 +105,7 @@ def test_simulate_matches_numpy_reference(t_final, u_max):
 def test_simulate_failure_is_flagged_and_frozen_like_the_reference():
     """Weak gains leave the yaw bound: same failure time, same frozen records."""
     gains = PIDGains(Kp=np.array([50.0, 50.0]), Ki=np.array([10.0, 10.0]), Kd=np.array([5.0, 5.0]))
-    cfg = _cfg(t_final=0.5)
+    cfg = _cfg(t_final=2.0)  # test_simulate_matches_numpy_reference's compiled loop
     traj = hj.simulate(gains, cfg)
     want = uref.closed_loop(n_steps=cfg.n_steps, gains=_gains_dict(gains))
     assert want["status"] == 1
@@ -206,15 +206,28 @@ def _cost_numpy(gains, t_final, plant=uref.COULOMB_PLANT):
     return float(np.sum(rec["z1"] ** 2))
 
 
-def test_grad_wrt_Kp_matches_finite_difference_of_reference():
+FC_Y0 = CoulombParams().Fc_y  # the plant's default friction (N m)
+
+
+@pytest.fixture(scope="module")
+def pid_cost_and_grads():
+    """The 1 s tracking cost sum_k |z1_k|^2 of the PID on the Coulomb plant and its gradient
+    with respect to the gain Kp and the plant's friction Fc_y, from one reverse pass."""
     cfg = _cfg(t_final=1.0)
+
+    def cost(kp, fc):
+        traj = hj.simulate(PIDGains(Kp=kp), cfg, plant=CoulombParams(Fc_y=fc))
+        return jnp.sum(traj.z1**2)
+
+    kp0 = jnp.asarray(PIDGains().Kp, jnp.float64)
+    value, (g_kp, g_fc) = jax.value_and_grad(cost, argnums=(0, 1))(kp0, jnp.asarray(FC_Y0))
+    return float(value), np.asarray(g_kp), float(g_fc)
+
+
+def test_grad_wrt_Kp_matches_finite_difference_of_reference(pid_cost_and_grads):
     kp0 = np.asarray(PIDGains().Kp, float)
-
-    def cost(kp):
-        return jnp.sum(hj.simulate(PIDGains(Kp=kp), cfg).z1 ** 2)
-
-    value, grad = jax.value_and_grad(cost)(jnp.asarray(kp0))
-    assert float(value) == pytest.approx(_cost_numpy(PIDGains(), 1.0), rel=1e-9)
+    value, grad, _ = pid_cost_and_grads
+    assert value == pytest.approx(_cost_numpy(PIDGains(), 1.0), rel=1e-9)
     fd = np.zeros(2)
     for i in range(2):
         h = 1e-4 * kp0[i]
@@ -226,19 +239,14 @@ def test_grad_wrt_Kp_matches_finite_difference_of_reference():
     np.testing.assert_allclose(np.asarray(grad), fd, rtol=1e-5)
 
 
-def test_grad_wrt_friction_matches_finite_difference_of_reference():
+def test_grad_wrt_friction_matches_finite_difference_of_reference(pid_cost_and_grads):
     """The user plant's own parameter is differentiable like the AERO's."""
-    cfg = _cfg(t_final=1.0)
-
-    def cost(fc):
-        traj = hj.simulate(PIDGains(), cfg, plant=CoulombParams(Fc_y=fc))
-        return jnp.sum(traj.z1**2)
-
-    grad = float(jax.grad(cost)(jnp.asarray(2e-3)))
+    _, _, grad = pid_cost_and_grads
+    assert uref.COULOMB_PLANT["Fc_y"] == FC_Y0  # the same plant as the NumPy loop's default
     h = 1e-7
     fd = (
-        _cost_numpy(PIDGains(), 1.0, dict(uref.COULOMB_PLANT, Fc_y=2e-3 + h))
-        - _cost_numpy(PIDGains(), 1.0, dict(uref.COULOMB_PLANT, Fc_y=2e-3 - h))
+        _cost_numpy(PIDGains(), 1.0, dict(uref.COULOMB_PLANT, Fc_y=FC_Y0 + h))
+        - _cost_numpy(PIDGains(), 1.0, dict(uref.COULOMB_PLANT, Fc_y=FC_Y0 - h))
     ) / (2 * h)
     assert grad == pytest.approx(fd, rel=1e-5)
 
@@ -302,7 +310,8 @@ def _console_script() -> list[str]:
     return [str(script)] if script.exists() else [sys.executable, "-m", "heli_jax.cli"]
 
 
-_USER_SIMULATE = ["simulate", "--controller", "examples.pid_controller:PID", "--t-final", "1"]
+# 2 s: the loop test_simulate_matches_numpy_reference compiles (the persistent cache holds it)
+_USER_SIMULATE = ["simulate", "--controller", "examples.pid_controller:PID", "--t-final", "2"]
 
 
 def _simulate_from_repo_root(*extra):
@@ -319,7 +328,7 @@ def _simulate_from_repo_root(*extra):
 def test_cli_simulate_user_controller_and_plant_from_repo_root(tmp_path):
     _simulate_from_repo_root("--plant", "examples.coulomb_plant:COULOMB", "--out", str(tmp_path))
     with np.load(tmp_path / "trajectory.npz") as traj:
-        want = uref.closed_loop(n_steps=1000, gains=_gains_dict(PIDGains()))
+        want = uref.closed_loop(n_steps=2000, gains=_gains_dict(PIDGains()))
         _assert_close(traj["x"], want["x"], "x")  # the Coulomb plant, its default friction
 
 
@@ -333,7 +342,7 @@ def test_cli_simulate_user_controller_on_the_default_plant(tmp_path):
     assert metrics["status"] == 0
     with np.load(tmp_path / "trajectory.npz") as traj:
         want = uref.closed_loop(
-            n_steps=1000, gains=_gains_dict(PIDGains()), plant=dict(uref.COULOMB_PLANT, Fc_y=0.0)
+            n_steps=2000, gains=_gains_dict(PIDGains()), plant=dict(uref.COULOMB_PLANT, Fc_y=0.0)
         )
         _assert_close(traj["x"], want["x"], "x")  # the default plant: the AERO, no friction
 
@@ -359,24 +368,30 @@ def test_run_user_models_script(tmp_path):
 # ------------------------------------------------------------- a model-based controller
 
 
+def _model_smc():
+    from examples.model_based_smc import MODEL_SMC, ModelSMCGains
+
+    return ModelSMCGains(), hj.SimConfig(t_final=1.0, controller=MODEL_SMC, u_max=24.0)
+
+
 def test_a_model_based_controller_from_drift_and_input_matrix_matches_numpy():
     """examples/model_based_smc.py, built on ``hj.drift`` and ``hj.input_matrix``: every
     recorded command equals the law written in NumPy on the NumPy model terms of
-    ``tests/reference_numpy.py`` (same recorded state and reference), the run stays
-    inside its bound, and the gradient in ``lam`` matches central differences."""
+    ``tests/reference_numpy.py`` (same recorded state and reference), and the run stays
+    inside its bound."""
     import reference_numpy as ref_np
 
-    from examples.model_based_smc import MODEL_SMC, P_D, ModelSMCGains
+    from examples.model_based_smc import P_D
 
-    gains = ModelSMCGains()
-    cfg = hj.SimConfig(t_final=1.0, controller=MODEL_SMC, u_max=24.0)
+    gains, cfg = _model_smc()
     traj = hj.simulate(gains, cfg)
     assert int(traj.status) == 0
-    reference = hj.SineReference()
+    reference = ref_np.sine_reference()  # hj.SineReference()'s, in NumPy
+    xs = np.asarray(traj.x)
     want = []
     for k in range(cfg.n_steps):
-        x = np.asarray(traj.x[k])
-        x_d, x_d_dot, x_d_ddot = (np.asarray(a) for a in reference(k * cfg.dt))
+        x = xs[k]
+        x_d, x_d_dot, x_d_ddot = reference(k * cfg.dt)
         e, e_dot = x[:2] - x_d, x[2:] - x_d_dot
         s = e_dot + gains.lam * e
         v = x_d_ddot - gains.lam * e_dot - gains.K * np.tanh(s / gains.phi)
@@ -385,6 +400,17 @@ def test_a_model_based_controller_from_drift_and_input_matrix_matches_numpy():
     np.testing.assert_allclose(
         np.asarray(traj.u[: cfg.n_steps]), np.array(want), rtol=1e-10, atol=1e-10
     )
+
+
+@pytest.mark.slow
+def test_the_gradient_through_a_model_based_controller_matches_differences():
+    """The gradient of examples/model_based_smc.py's 1 s tracking cost in ``lam`` matches
+    central differences.
+
+    Slow; default counterparts: ``test_grad_wrt_Kp_matches_finite_difference_of_reference``
+    (the gradient through a user controller's law) and ``test_baselines.py::test_baseline_
+    gradient_matches_finite_differences`` (through ``input_matrix`` and the 24 V clip)."""
+    gains, cfg = _model_smc()
 
     def cost(lam):
         return jnp.sum(hj.simulate(gains._replace(lam=lam), cfg).z1 ** 2)
