@@ -47,7 +47,10 @@ def test_partial_cost_over_the_whole_run_is_run_costs_tracking_and_peak_terms():
     cfg = dataclasses.replace(CFG, u_max=None)
     plant, hysteresis, x0 = _scenarios()
     only = dataclasses.replace(WEIGHTS, effort=0.0, chatter=0.0, saturation=0.0)
-    summary = hj.simulate_batch(hj.Gains(), cfg, plant=plant, hysteresis=hysteresis, x0=x0)
+    # recorded every 20 periods (unused): the program of test_montecarlo's comparison
+    summary, _ = hj.simulate_batch(
+        hj.Gains(), cfg, plant=plant, hysteresis=hysteresis, x0=x0, record_every=20
+    )
     expected = np.asarray(run_costs(summary, Q, None, cfg.t_final, only))
     full = np.asarray(run_costs(summary, Q, None, cfg.t_final, WEIGHTS))
     n_full = cfg.n_steps + 1
@@ -61,9 +64,14 @@ def test_partial_cost_over_the_whole_run_is_run_costs_tracking_and_peak_terms():
         assert prefix <= cost <= full[i]
 
 
+@pytest.mark.slow
 def test_replaying_a_closed_loops_input_open_loop_reproduces_it():
     """The open-loop controller applies u_k in period k: fed the closed loop's applied
-    input, the plant follows the closed loop's trajectory (to rounding)."""
+    input, the plant follows the closed loop's trajectory (to rounding).
+
+    Slow; default counterpart: test_optimised_inputs_stay_in_the_box_and_never_above_the_start
+    (its first evaluation replays the closed loop's input open loop: its partial cost is
+    the closed loop's, to 1e-12)."""
     plant, hysteresis, x0 = _scenarios()
     u, z1, status = cf.baseline_inputs(hj.Gains(), CFG, (plant, hysteresis, x0))
     assert u.shape == (N_RUNS, CFG.n_steps, 2) and np.all(np.asarray(status) == 0)
@@ -87,8 +95,10 @@ def test_tail_set_is_the_cvar_tail():
 
 
 def test_optimised_inputs_stay_in_the_box_and_never_above_the_start():
-    """A few projected Adam steps from the closed loop's input: the best partial cost of each
-    run is at most the start's, and the optimum of a run with a live peak term is lower."""
+    """A few projected Adam steps from the closed loop's input: the first evaluation, of that
+    input replayed open loop, is the closed loop's partial cost; the best partial cost of
+    each run is at most the start's, and the optimum of a run with a live peak term is
+    lower."""
     plant, hysteresis, x0 = _scenarios()
     scen = (plant, hysteresis, x0)
     u0, z1, _ = cf.baseline_inputs(hj.Gains(), CFG, scen)

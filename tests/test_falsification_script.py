@@ -58,7 +58,7 @@ and the replays one of ``hj.simulate``."""
     "xi, t_final, q_factor, satisfied, status",
     [
         (None, SHORT, 1.0, True, 0),
-        (WORST_A, 0.3, 1.0, False, 1),
+        pytest.param(WORST_A, 0.3, 1.0, False, 1, marks=pytest.mark.slow),
         ("theta", SHORT, 0.25, False, 0),
     ],
     ids=["satisfying", "violating", "violating-a-quarter"],
@@ -71,7 +71,13 @@ def test_stl_robustness_of_a_recorded_run_is_the_bound_specs(
     that starts at half the bound violates a quarter of it. Each run is replayed with
     ``hj.simulate``; RTAMT's robustness of its z1 (normalised by the spec's bound) is the
     ``Spec``'s of the same run (the script's jitted run) and the formula's on the replayed
-    trajectory, and the unnormalised formula has its sign."""
+    trajectory, and the unnormalised formula has its sign.
+
+    The ``violating`` case (its own horizon: two more programs) is slow; default
+    counterparts: ``violating-a-quarter`` (a violated bound, its robustness through the
+    same checks) and
+    test_a_run_flagged_before_its_recorded_error_leaves_the_bound_counts_as_violated (the
+    same worst case, flagged and frozen)."""
     cfg = hj.SimConfig(t_final=t_final, u_max=24.0)
     spec = hj.SPECS["bound"] if q_factor == 1.0 else QUARTER
     problem = fz.Problem("t", "test", hj.Gains(), cfg, spec, q_factor)

@@ -13,6 +13,7 @@ import pytest
 from scipy import stats
 
 import heli_jax as hj
+from heli_jax.compilation_cache import Compilations
 from heli_jax.uncertainty import (
     UNCERTAIN_PLANT_FIELDS,
     Dist,
@@ -324,7 +325,8 @@ def test_invalid_specification_names_the_field(kwargs, match):
 
 def test_uncertainty_is_hashable_and_a_usable_static_argument():
     """Equal specifications (a float level or the same per-field mapping) are equal and hash
-    alike; a different one does not compare equal; jit accepts it as a static argument."""
+    alike; a different one does not compare equal; jit accepts it as a static argument, and
+    an equal one finds the program compiled for the first."""
     a = Uncertainty(plant=0.2)
     b = Uncertainty(plant=dict.fromkeys(UNCERTAIN_PLANT_FIELDS, 0.2))
     c = Uncertainty(plant=0.3)
@@ -332,10 +334,16 @@ def test_uncertainty_is_hashable_and_a_usable_static_argument():
     assert a != c
     assert len({a, b, c}) == 2
 
-    draw = jax.jit(sample_scenarios, static_argnums=(0, 2))
+    def draw_jp(seed, indices, uncertainty):
+        return sample_scenarios(seed, indices, uncertainty).plant.Jp  # one draw: quick to compile
+
+    draw = jax.jit(draw_jp, static_argnums=(0, 2))
     got = draw(0, np.arange(10), a)
+    with Compilations() as again:
+        np.testing.assert_array_equal(np.asarray(draw(0, np.arange(10), b)), np.asarray(got))
+    assert again.lowered == 0
     want = sample_scenarios(0, np.arange(10), b)
-    np.testing.assert_allclose(np.asarray(got.plant.Jp), np.asarray(want.plant.Jp), rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want.plant.Jp), rtol=1e-15)
 
 
 def test_scaled_multiplies_every_scale():
