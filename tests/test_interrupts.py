@@ -200,11 +200,26 @@ def test_before_the_hold_tells_the_interpreter_start_from_the_program():
     assert not before_the_hold(130, "heli-jax: interrupted\n")
 
 
+def _interrupted(start):
+    """``(proc, stdout, stderr)`` of a process from ``start()`` sent SIGINT 0.3 s after its
+    start; one whose SIGINT came before the package's first lines (``before_the_hold``: a
+    loaded machine starts the interpreter slower) is started again, the delay doubled."""
+    delay = 0.3
+    for _ in range(5):
+        proc = start()
+        time.sleep(delay)  # importing JAX: before any output folder exists
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+        if not before_the_hold(proc.returncode, stderr):
+            break
+        delay *= 2
+    return proc, stdout, stderr
+
+
 def test_sigint_while_jax_imports_is_one_line_and_130(tmp_path):
-    proc = _start(["simulate", "--t-final", "0.1"], tmp_path / "out", False, tmp_path)
-    time.sleep(0.3)  # importing: before any output folder exists
-    proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=60)
+    proc, stdout, stderr = _interrupted(
+        lambda: _start(["simulate", "--t-final", "0.1"], tmp_path / "out", False, tmp_path)
+    )
     assert proc.returncode == 130, stderr
     assert stderr == "heli-jax: interrupted\n" and stdout == ""
     assert not (tmp_path / "out").exists()
@@ -213,16 +228,15 @@ def test_sigint_while_jax_imports_is_one_line_and_130(tmp_path):
 @pytest.mark.parametrize("script", ["tuning/validate.py", "benchmarks/bench_simulate.py"])
 def test_sigint_while_a_script_imports_is_one_line_and_130(script, tmp_path):
     path = Path(__file__).resolve().parents[1] / script
-    proc = subprocess.Popen(
-        [sys.executable, str(path), "--help"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=tmp_path,
+    proc, stdout, stderr = _interrupted(
+        lambda: subprocess.Popen(
+            [sys.executable, str(path), "--help"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=tmp_path,
+        )
     )
-    time.sleep(0.3)  # importing JAX
-    proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr
     assert stderr == f"{path.stem}: interrupted\n" and stdout == ""
 
