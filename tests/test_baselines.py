@@ -171,10 +171,15 @@ def test_baseline_gradient_matches_finite_differences():
         np.testing.assert_allclose(grad[i], fd, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_baselines_in_monte_carlo():
     """A Monte Carlo study of the SMC: every run ok, and each run's RMS error and peak
     command equal NumPy statistics of hj.simulate on that run's scenario (1e-9 relative:
-    the 24 V limit is active, where batched and single programs round differently)."""
+    the 24 V limit is active, where batched and single programs round differently).
+
+    Slow; default counterpart: ``test_user_extensions.py::test_monte_carlo_runs_and_
+    scenario_0_matches_reference`` (a study of a controller other than the paper's, with
+    gains of its own type: each run's statistics against a reference loop)."""
     cfg = hj.SimConfig(t_final=1.0, controller="smc", u_max=24.0)
     gains = hj.default_gains("smc")
     r = hj.monte_carlo(0, 8, gains, cfg, progress=False, n_record=0)

@@ -13,7 +13,10 @@ from heli_jax.batch import Summary, simulate_batch
 from heli_jax.uncertainty import Uncertainty, sample_scenarios
 
 N = 5
-T_FINAL = 0.3
+# 0.2 s and a record every 20 periods: the batch and single-run loops of
+# test_montecarlo.py's comparison (the persistent compilation cache shares them)
+T_FINAL = 0.2
+RECORD_EVERY = 20
 GAINS0 = hj.Gains(*(jnp.asarray(v, jnp.float64) for v in hj.Gains()))
 
 
@@ -90,7 +93,7 @@ def test_summary_equals_numpy_statistics_of_single_runs():
 def test_summary_with_saturation_equals_numpy_statistics_of_its_record():
     """With u_max = 24 V (saturation active): the Summary equals NumPy statistics of the
     call's own full-rate record (record_every = 1): rms, peaks and sat_time = count(|u| >=
-    u_max) * dt, over 0.3 s."""
+    u_max) * dt, over 0.2 s."""
     cfg = hj.SimConfig(t_final=T_FINAL, u_max=24.0)
     plant, hyst, _, x0 = _failing_batch()
     summary, (t, z1, u) = simulate_batch(
@@ -151,12 +154,9 @@ def test_sat_time_never_exceeds_the_horizon():
     np.testing.assert_allclose(sat, cfg.t_final, rtol=1e-12)
 
 
-RECORD_EVERY = 4
-
-
 def test_record_every_decimates_the_trajectory():
-    """The record holds z1 and u at k = 0, r, 2r, ... : equal to simulate's [::r] (r = 4 does
-    not divide T = 301, so the last block ends past the horizon: ceil(T / r) samples)."""
+    """The record holds z1 and u at k = 0, r, 2r, ... : equal to simulate's [::r] (r = 20 does
+    not divide T = 201, so the last block ends past the horizon: ceil(T / r) samples)."""
     record_every = RECORD_EVERY
     cfg = hj.SimConfig(t_final=T_FINAL)
     plant, hyst, x0 = _scenarios()

@@ -28,6 +28,8 @@ Q = np.asarray(hj.Gains().q)
 
 # ---------------------------------------------------------------- tune
 
+# Forward mode: an exact gradient of 3 parameters, whose program compiles in less time than
+# the reverse pass's. test_hardening.py resumes a run of this configuration too.
 TUNE_TOML = """
 [simulation]
 t_final = 0.1
@@ -45,8 +47,7 @@ steps = 2
 learning_rate = 0.05
 
 [gradient]
-mode = "reverse"
-checkpoint_every = 0
+mode = "forward"
 per_run_clip = "none"
 
 [scenarios]

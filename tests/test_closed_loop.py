@@ -12,6 +12,9 @@ import heli_jax as hj
 from heli_jax.rollout import _rollout, prepare_inputs
 
 FIELDS = ("x", "x_d", "z1", "z2", "u", "u_act", "W_hat_norm", "varpi_hat", "omega_hat")
+# Horizon of the short runs: test_montecarlo.py's single runs are these loops (the
+# persistent compilation cache shares the programs between the files).
+T_SHORT = 0.2
 Q = np.asarray(ref.SECTION_IV_GAINS["q"])
 
 
@@ -36,17 +39,19 @@ def test_gains_defaults_are_section_iv():
     assert hj.SimConfig().t_final == 20.0 and hj.SimConfig().u_max is None
 
 
-@pytest.mark.parametrize("u_max", [pytest.param(None, marks=pytest.mark.slow), 24.0])
+@pytest.mark.parametrize("u_max", [None, pytest.param(24.0, marks=pytest.mark.slow)])
 @pytest.mark.parametrize(
     "controller", ["proposed", "no_hysteresis_comp", "adaptive", "no_compensation"]
 )
 def test_rollout_matches_numpy_closed_loop(controller, u_max):
-    """0.5 s of the Section IV scenario: the JAX rollout equals the per-step NumPy loop.
+    """0.4 s of the Section IV scenario: the JAX rollout equals the per-step NumPy loop.
 
-    The runs without a voltage limit are slow; default counterpart: the same controller's
-    ``test_rollout_matches_numpy_closed_loop[<controller>-24.0]`` (the same loop, the 24 V
-    clip acting in some periods only)."""
-    cfg = hj.SimConfig(t_final=0.5, controller=controller, u_max=u_max)
+    The runs with the 24 V limit are slow; default counterparts: the same controller's
+    ``test_rollout_matches_numpy_closed_loop[<controller>-None]`` (the same loop but the
+    clip) and ``test_bound_violation_is_flagged_and_frozen`` (the clip, active, against
+    the NumPy loop)."""
+    # 0.4 s: the loops test_cli.py's paper command compiles (the persistent cache shares them)
+    cfg = hj.SimConfig(t_final=0.4, controller=controller, u_max=u_max)
     traj = hj.simulate(hj.Gains(**ref.SECTION_IV_GAINS), cfg, plant=hj.PlantParams(**ref.TABLE_I))
     want = ref.closed_loop(
         n_steps=cfg.n_steps, dt=cfg.dt, centres=hj.rbf_centres(), controller=controller, u_max=u_max
@@ -135,7 +140,7 @@ def test_bound_violation_is_flagged_and_frozen():
 
 def test_violation_in_the_first_period():
     """Starting next to the bound at 20 rad/s leaves it within one period: t_fail = dt."""
-    cfg = hj.SimConfig(t_final=0.3)
+    cfg = hj.SimConfig(t_final=T_SHORT)
     traj = hj.simulate(hj.Gains(), cfg, x0=jnp.asarray([0.085, 0.0, 20.0, 0.0]))
     assert int(traj.status) == 1 and float(traj.t_fail) == cfg.dt
     assert _all_finite(traj)
@@ -143,7 +148,7 @@ def test_violation_in_the_first_period():
 
 def test_non_finite_state_is_status_2():
     """An overflowing control (K2 = 1e305) makes the state non-finite: status 2, finite record."""
-    cfg = hj.SimConfig(t_final=0.3)
+    cfg = hj.SimConfig(t_final=T_SHORT)
     traj = hj.simulate(hj.Gains(K2=1e305), cfg, x0=jnp.asarray([0.0, 0.0, 0.1, 0.0]))
     assert int(traj.status) == 2 and np.isfinite(float(traj.t_fail))
     assert _all_finite(traj)
@@ -157,7 +162,7 @@ def test_non_finite_command_is_rejected_or_kept_out_of_the_record():
     NaN poisoning a batch) then requires either a ValueError up front or a status-2
     run whose recorded arrays are all finite.
     """
-    cfg = hj.SimConfig(t_final=0.3)
+    cfg = hj.SimConfig(t_final=T_SHORT)
     model = hj.PlantParams(Kpp=0.0, Kpy=0.0)
     try:
         traj = hj.simulate(hj.Gains(gamma=0.0), cfg, model=model)
@@ -232,7 +237,7 @@ def test_vmap_over_x0_equals_loop():
     No saturation here: a saturated (bang-bang) run amplifies rounding differences
     between the batched and the single-run programs by orders of magnitude.
     """
-    cfg = hj.SimConfig(t_final=0.3)
+    cfg = hj.SimConfig(t_final=T_SHORT)
     X0 = jnp.asarray(
         [
             [0.0, 0.0, 0.0, 0.0],
@@ -270,7 +275,7 @@ def _per_run(tree, i):
 def test_monte_carlo_batch_equals_loop():
     """Sampled true plants and hysteresis (batch axis on every leaf) equal single runs."""
     B, rng = 3, np.random.default_rng(8)
-    cfg = hj.SimConfig(t_final=0.3)
+    cfg = hj.SimConfig(t_final=T_SHORT)
     plant = hj.PlantParams(*(v * (1 + 0.1 * rng.uniform(-1, 1, B)) for v in ref.TABLE_I.values()))
     hyst = hj.HysteresisParams(
         k_l=rng.uniform(0.8, 1.2, (B, 2)),
@@ -293,7 +298,7 @@ def test_monte_carlo_batch_mixed_hysteresis_shapes():
     check of prepare_inputs allows; the run must equal the loop of single runs (each given
     its scalars on both axes)."""
     B, rng = 3, np.random.default_rng(9)
-    cfg = hj.SimConfig(t_final=0.3)
+    cfg = hj.SimConfig(t_final=T_SHORT)
     plant = hj.PlantParams(*(np.full(B, v) for v in ref.TABLE_I.values()))
     hyst = hj.HysteresisParams(
         k_l=np.ones(B), p_d=rng.uniform(3.0, 3.3, (B, 2)), k_v=np.full(B, 2.0)

@@ -237,7 +237,12 @@ def test_the_gradient_through_a_user_actuator_matches_differences():
     assert float(jax.grad(cost)(tau0)) == pytest.approx(fd, rel=1e-5)
 
 
+@pytest.mark.slow
 def test_a_monte_carlo_study_draws_the_user_actuators_parameters_per_channel():
+    """Slow; default counterparts: ``test_every_sampler_honours_plant_uncertain_and_says_how_
+    to_declare_a_parameter`` (the sampler of the study draws the actuator's parameters per
+    channel, and refuses a parameter it does not have) and ``test_a_batch_and_a_monte_carlo_
+    study_of_the_nested_plant_match_numpy`` (a study of user parts)."""
     cfg = hj.SimConfig(t_final=0.05, controller=PID, actuator=LAG)
     study = hj.monte_carlo(0, 16, PIDGains(), cfg, hj.Uncertainty(hysteresis=0.1), progress=False)
     drawn = study.scenarios.hysteresis
@@ -339,9 +344,18 @@ def test_a_bad_waypoint_file_is_named(tmp_path, text, says):
 
 
 def test_every_sampler_honours_plant_uncertain_and_says_how_to_declare_a_parameter():
+    """A float level covers the plant's and the actuator's ``uncertain`` leaves (the
+    actuator's drawn per channel), a named parameter must be one of them."""
     scen = hj.sample_scenarios(0, np.arange(8), hj.Uncertainty(), plant_model=DEAD_ZONE)
     assert np.ptp(np.asarray(scen.plant.width)) > 0  # a float level covers Plant.uncertain
     np.testing.assert_array_equal(np.asarray(scen.plant.base.g), 9.81)
+    lag = hj.sample_scenarios(0, np.arange(8), hj.Uncertainty(hysteresis=0.1), actuator=LAG)
+    drawn = lag.hysteresis
+    assert isinstance(drawn, LagParams) and np.shape(drawn.tau) == (8, 2)
+    assert np.all(np.abs(np.asarray(drawn.tau) / LagParams().tau - 1) <= 0.1 + 1e-12)
+    assert np.ptp(np.asarray(drawn.gain)[:, 0] - np.asarray(drawn.gain)[:, 1]) > 0
+    with pytest.raises(ValueError, match=r"'k_l' is not an uncertain parameter of Actuator"):
+        hj.sample_scenarios(0, np.arange(8), hj.Uncertainty(hysteresis={"k_l": 0.1}), actuator=LAG)
     with pytest.raises(ValueError, match=r"unknown parameter 'd'.*Plant\(uncertain=\.\.\.\)"):
         hj.Uncertainty(plant={"d": 0.1})
     with pytest.raises(ValueError, match=r"'Jp' is not an uncertain parameter.*'base.Jp'"):

@@ -105,8 +105,8 @@ def test_disturbed_hardware_needs_a_plant_that_takes_torque():
 
 def test_no_compensation_freezes_omega_hat_and_varpi_hat():
     gains = hj.Gains(omega_hat0=0.8)
-    # the loop of test_closed_loop.py::test_rollout_matches_numpy_closed_loop[no_compensation-24.0]
-    cfg = hj.SimConfig(t_final=0.5, controller="no_compensation", u_max=24.0)
+    # the loop of test_closed_loop.py::test_rollout_matches_numpy_closed_loop[no_compensation-None]
+    cfg = hj.SimConfig(t_final=0.4, controller="no_compensation")
     traj = hj.simulate(gains, cfg)
     np.testing.assert_array_equal(np.asarray(traj.omega_hat), 0.8)
     np.testing.assert_array_equal(np.asarray(traj.varpi_hat), 0.0)

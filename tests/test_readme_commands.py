@@ -86,6 +86,7 @@ def _as_run(command: str, tmp_path: Path) -> tuple[list[str], dict[str, str]]:
 
 
 def _check_out(words: list[str]) -> None:
+    """The command's ``--out`` folder, if it names one, holds its metadata.json or files."""
     if "--out" in words:
         out = Path(words[words.index("--out") + 1])
         assert (out / "metadata.json").exists() or any(out.iterdir())

@@ -74,9 +74,9 @@ def test_every_strategy_runs_resumes_compiles_once_and_keeps_its_budget(
 ):
     """The contract of the module docstring, each strategy with its ``OPTIONS``.
 
-    ``[sep_cmaes]`` is slow; default counterpart: ``[cmaes]``, the same evosax wrapper
-    (``strategies._evosax_strategy``: the generation, its state, the incumbent) with
-    another evosax algorithm."""
+    The ``[sep_cmaes]`` case is slow; default counterpart: ``[cmaes]`` of this test, the same
+    evosax wrapper (``strategies._evosax_strategy``: the jitted generation, its state, the
+    incumbent, the resume) with another evosax algorithm."""
     _check_contract(_config(name), tmp_path, monkeypatch)
 
 

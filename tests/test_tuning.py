@@ -428,8 +428,10 @@ def test_smoothing_targets_the_smoothed_function():
 
 
 def test_smoothing_directions_depend_on_seed_and_step_and_count_two_runs():
-    """The estimator of ``test_resume_reproduces_an_uninterrupted_run[smoothing]`` on its
-    training batch (one program for both)."""
+    """The directions come from (seed, step): the same for the same pair, others for another
+    seed or step; a smoothing gradient costs two runs a scenario. The configuration and
+    batch of ``test_resume_reproduces_an_uninterrupted_run[smoothing]``: one compiled
+    estimator serves both."""
     config = _small_config(grad_mode="smoothing")
     objective = Objective(config)
     theta = config.parametrisation.init(config.initial)
