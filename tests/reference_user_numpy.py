@@ -1,5 +1,7 @@
 """Independent plain-NumPy reference of a user-defined closed loop: PID on the AERO with yaw
-Coulomb friction (``examples/pid_controller.py`` on ``examples/coulomb_plant.py``).
+Coulomb friction (``examples/pid_controller.py`` on ``examples/coulomb_plant.py``), and the
+loops of the other user parts of ``examples/`` (a dead-zone plant, a motor-lag actuator, a
+model-based sliding-mode law).
 
 Written from the equations in float64 Python/NumPy, without ``heli_jax``. It reuses the
 paper's rigid-body equations and the exact hysteresis map of ``reference_numpy`` (also
@@ -51,6 +53,19 @@ def pid_law(x, reference_sample, xi, gains, dt):
     return u, xi + dt * z1
 
 
+def model_smc_law(x, reference_sample, xi, gains, dt, p_d):
+    """``(u, xi)`` of examples/model_based_smc.py's sliding-mode law on Table I's model
+    terms: ``s = e_dot + lam e``, ``v = x_d_ddot - lam e_dot - K tanh(s / phi)``,
+    ``u = G(x)^-1 (v - F(x)) / p_d`` (a static law: ``xi`` is passed through)."""
+    x_d, x_d_dot, x_d_ddot = reference_sample
+    x = np.asarray(x, float)
+    e, e_dot = x[:2] - x_d, x[2:] - x_d_dot
+    s = e_dot + gains["lam"] * e
+    v = x_d_ddot - gains["lam"] * e_dot - gains["K"] * np.tanh(s / gains["phi"])
+    g, f = ref.input_matrix(x, ref.TABLE_I), ref.drift(x, ref.TABLE_I)
+    return np.linalg.solve(g, v - f) / p_d, xi
+
+
 def _vec(value) -> np.ndarray:
     return np.broadcast_to(np.asarray(value, float), (2,)).copy()
 
@@ -68,8 +83,12 @@ def closed_loop(
     reference=None,
     rhs=coulomb_rhs,
     actuator=None,
+    law=pid_law,
 ):
     """Simulate the PID / Coulomb-plant loop for ``n_steps`` periods.
+
+    ``law(x, reference_sample, xi, gains, dt) -> (u, xi_next)`` is the controller (default
+    the PID; ``xi`` is its (2,) state, zero at the start).
 
     ``rhs(x, u_act, plant)`` is the plant (default the Coulomb one); ``actuator``, when
     given, is ``(state0, step)`` with ``step(state, u) -> (u_act, state_next)`` in place of
@@ -104,7 +123,7 @@ def closed_loop(
     for k in range(T):
         t = k * dt
         sample = reference(t)
-        u, xi_next = pid_law(x, sample, xi, gains, dt)
+        u, xi_next = law(x, sample, xi, gains, dt)
         if u_max is not None:
             u = np.clip(u, -u_max, u_max)
         if actuator is None:

@@ -300,14 +300,47 @@ def test_the_waypoint_reference_is_scipys_clamped_spline_and_its_derivatives(tmp
 
     cfg = hj.SimConfig(t_final=T_FINAL, controller=PID)
     traj = hj.simulate(PIDGains(), cfg, reference=ref)
-    want = _numpy_pid(
-        reference=lambda t: tuple(
-            spline(min(t, 0.5), d) if t < 0.5 else (spline(0.5) if d == 0 else np.zeros(2))
-            for d in range(3)
-        ),
-    )
+    want = _numpy_pid(reference=_held_spline(spline))
     for name in ("x_d", "x", "u"):
         _assert_close(getattr(traj, name), want[name], name)
+
+
+def _held_spline(spline):
+    """The NumPy loop's reference of a spline over [0, 0.5] s, held from its last point."""
+    return lambda t: tuple(
+        spline(min(t, 0.5), d) if t < 0.5 else (spline(0.5) if d == 0 else np.zeros(2))
+        for d in range(3)
+    )
+
+
+@pytest.mark.slow
+def test_the_gradient_through_the_waypoints_matches_differences(tmp_path):
+    """d/da of the run's sum of z1^2, a the pitch waypoint at 0.2 s (the waypoints are the
+    loop's traced inputs): ``jax.grad`` against central differences of the NumPy loop on
+    SciPy's spline through the moved waypoints.
+
+    Slow; default counterparts: ``test_the_gradient_through_a_user_actuator_matches_
+    differences`` (reverse mode through a user part's traced params, against the NumPy
+    loop) and ``test_other_waypoints_reuse_the_compiled_loop`` (the waypoints are traced
+    inputs of the loop)."""
+    ref = _waypoints(tmp_path)
+    cfg = hj.SimConfig(t_final=T_FINAL, controller=PID)  # the loop of the tests above
+    t_w, x_w = np.asarray(ref.params.t), np.asarray(ref.params.x)
+
+    def cost(a):
+        x = jnp.asarray(x_w).at[1, 0].set(a)
+        moved = ref.replace(Waypoints(t=jnp.asarray(t_w), x=x))
+        return jnp.sum(hj.simulate(PIDGains(), cfg, reference=moved).z1 ** 2)
+
+    def cost_numpy(a):
+        x = x_w.copy()
+        x[1, 0] = a
+        rec = _numpy_pid(reference=_held_spline(CubicSpline(t_w, x, bc_type="clamped")))
+        return float(np.sum(rec["z1"] ** 2))
+
+    a0, h = float(x_w[1, 0]), 1e-6
+    fd = (cost_numpy(a0 + h) - cost_numpy(a0 - h)) / (2 * h)
+    assert float(jax.grad(cost)(a0)) == pytest.approx(fd, rel=1e-6)
 
 
 def test_other_waypoints_reuse_the_compiled_loop(tmp_path):

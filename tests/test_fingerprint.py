@@ -1,7 +1,8 @@
 """Studies know their code (``heli_jax.fingerprint``): a Monte Carlo study and a tuning run
-whose user plant was edited between the first run and the resume are refused with the
-reason, never mixed; an edit that changes nothing computed (a comment) resumes; the
-fingerprint is the same for the same code traced twice and holds no addresses."""
+whose user plant or user controller was edited between the first run and the resume are
+refused with the reason, never mixed; an edit that changes nothing computed (a comment)
+resumes; the fingerprint is the same for the same code traced twice and holds no
+addresses."""
 
 from __future__ import annotations
 
@@ -30,25 +31,50 @@ def rhs(x, u_act, p):
 EDITED = hj.Plant("edited", rhs, params=hj.PlantParams())
 """
 
+# The paper's controller with its command scaled by ``coef``: a user's edit of a law.
+CONTROLLER = """
+import dataclasses
+import heli_jax as hj
 
-@pytest.fixture
-def plant_module(tmp_path, monkeypatch):
-    """``write(coef, comment)``: (re)writes and (re)imports the module ``edited_plant``,
-    returning its ``EDITED`` plant (always loaded as ``edited_plant:EDITED``)."""
+PROPOSED = hj.CONTROLLERS["proposed"]
+
+# {comment}
+def law(*args):
+    out = PROPOSED.law(*args)
+    return (out[0] * (1.0 - {coef}), *out[1:])
+
+EDITED = dataclasses.replace(PROPOSED, name="edited", law=law)
+"""
+
+SOURCES = {"plant": PLANT, "controller": CONTROLLER}
+
+
+@pytest.fixture(params=["plant", pytest.param("controller", marks=pytest.mark.slow)])
+def edited(request, tmp_path, monkeypatch):
+    """``write(coef, comment)``: (re)writes and (re)imports the module ``edited_<kind>``,
+    returning a ``SimConfig(t_final=0.05)`` of its ``EDITED`` plant or controller (always
+    loaded as ``edited_<kind>:EDITED``), for kind = plant and controller.
+
+    The ``[controller]`` cases are slow; default counterparts: the same tests' ``[plant]``
+    cases (the one fingerprint of the loop's program, which traces the user's law as it
+    traces the user's plant)."""
+    kind = request.param
+    name = f"edited_{kind}"
     monkeypatch.syspath_prepend(str(tmp_path))
-    path = tmp_path / "edited_plant.py"
+    path = tmp_path / f"{name}.py"
 
-    def write(coef: float, comment: str = "a plant") -> hj.Plant:
-        path.write_text(PLANT.format(coef=coef, comment=comment))
+    def write(coef: float, comment: str = "the user's code") -> hj.SimConfig:
+        path.write_text(SOURCES[kind].format(coef=coef, comment=comment))
         importlib.invalidate_caches()
-        if "edited_plant" in sys.modules:
-            module = importlib.reload(sys.modules["edited_plant"])
+        if name in sys.modules:
+            module = importlib.reload(sys.modules[name])
         else:
-            module = importlib.import_module("edited_plant")
-        return module.EDITED
+            module = importlib.import_module(name)
+        field = "plant_model" if kind == "plant" else "controller"
+        return hj.SimConfig(t_final=0.05, **{field: module.EDITED})
 
     yield write
-    sys.modules.pop("edited_plant", None)
+    sys.modules.pop(name, None)
 
 
 def test_the_fingerprint_follows_what_is_computed_not_how_it_is_written():
@@ -68,39 +94,39 @@ def test_the_fingerprint_follows_what_is_computed_not_how_it_is_written():
     assert re.fullmatch("[0-9a-f]{16}", same)
 
 
-def test_a_monte_carlo_study_resumed_after_its_plant_was_edited_is_refused(tmp_path, plant_module):
-    cfg = hj.SimConfig(t_final=0.05, plant_model=plant_module(0.01))
+def test_a_monte_carlo_study_resumed_after_its_code_was_edited_is_refused(tmp_path, edited):
+    cfg = edited(0.01)
     out = tmp_path / "study"
     first = hj.monte_carlo(0, 4, hj.Gains(), cfg, chunk_size=2, out_dir=out, progress=False)
     (out / "chunks" / "chunk_00001.npz").unlink()  # as if interrupted after chunk 0
-    cfg = hj.SimConfig(t_final=0.05, plant_model=plant_module(0.01, comment="edited text only"))
+    cfg = edited(0.01, comment="edited text only")
     again = hj.monte_carlo(
         0, 4, hj.Gains(), cfg, chunk_size=2, out_dir=out, resume=True, progress=False
     )
     np.testing.assert_array_equal(again.summary.max_abs_z1, first.summary.max_abs_z1)
     before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
-    cfg = hj.SimConfig(t_final=0.05, plant_model=plant_module(0.02))
+    cfg = edited(0.02)
     with pytest.raises(ValueError, match=re.escape(CODE_CHANGED)):
         hj.monte_carlo(0, 4, hj.Gains(), cfg, chunk_size=2, out_dir=out, resume=True)
     assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
-def test_a_tuning_run_resumed_after_its_plant_was_edited_is_refused(tmp_path, plant_module):
-    def config(plant):
+def test_a_tuning_run_resumed_after_its_code_was_edited_is_refused(tmp_path, edited):
+    def config(sim):
         return TuneConfig(
-            sim=hj.SimConfig(t_final=0.05, plant_model=plant),
-            parametrisation=Parametrisation(names=("k",)),
+            sim=sim,
+            parametrisation=Parametrisation(names=("k",), controller=sim.controller),
             n_train=2,
             n_validation=2,
             steps=2,
         )
 
     out = tmp_path / "tune"
-    hj.tune(config(plant_module(0.01)), out_dir=out, progress=False)
+    hj.tune(config(edited(0.01)), out_dir=out, progress=False)
     with pytest.raises(ValueError, match=re.escape(CODE_CHANGED)):
-        hj.tune(config(plant_module(0.02)), out_dir=out, resume=True, progress=False)
+        hj.tune(config(edited(0.02)), out_dir=out, resume=True, progress=False)
     hj.tune(
-        config(plant_module(0.01, comment="edited text only")),
+        config(edited(0.01, comment="edited text only")),
         out_dir=out,
         resume=True,
         progress=False,

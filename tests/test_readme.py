@@ -247,5 +247,26 @@ def test_api_example_runs_and_prints_its_comment():
     assert out.getvalue().strip() == expected.strip()
 
 
+@pytest.mark.parametrize(
+    ("section", "names"),
+    [
+        ("Controllers", ("Controller", "drift", "input_matrix")),
+        ("Plants", ("Plant",)),
+        ("Actuators", ("Actuator", "BACKLASH")),
+        ("References", ("Reference", "SINE", "SETPOINT")),
+    ],
+)
+def test_api_documents_every_extension_point_and_the_model_terms(section, names):
+    """docs/api.md's section on each part of the loop names its ``hj.`` objects (the model
+    terms ``hj.drift`` / ``hj.input_matrix`` a model-based controller is written on), each
+    of them public in ``heli_jax``."""
+    import heli_jax as hj
+
+    text = _section(section, ROOT / "docs" / "api.md")
+    for name in names:
+        assert f"hj.{name}" in text, (section, name)
+        assert name in hj.__all__, name
+
+
 if __name__ == "__main__":  # print the README's commands, one a line
     sys.stdout.write("\n".join(readme_commands()) + "\n")

@@ -375,31 +375,28 @@ def _model_smc():
 
 
 def test_a_model_based_controller_from_drift_and_input_matrix_matches_numpy():
-    """examples/model_based_smc.py, built on ``hj.drift`` and ``hj.input_matrix``: every
-    recorded command equals the law written in NumPy on the NumPy model terms of
-    ``tests/reference_numpy.py`` (same recorded state and reference), and the run stays
-    inside its bound."""
-    import reference_numpy as ref_np
+    """examples/model_based_smc.py, built on ``hj.drift`` and ``hj.input_matrix``, in its
+    1 s loop at 24 V: the trajectory equals the independent NumPy loop of the same law on
+    the NumPy model terms of ``tests/reference_numpy.py`` (state, command and actuator
+    output to 1e-9 relative), and the run stays inside its bound."""
+    import functools
 
     from examples.model_based_smc import P_D
 
     gains, cfg = _model_smc()
     traj = hj.simulate(gains, cfg)
     assert int(traj.status) == 0
-    reference = ref_np.sine_reference()  # hj.SineReference()'s, in NumPy
-    xs = np.asarray(traj.x)
-    want = []
-    for k in range(cfg.n_steps):
-        x = xs[k]
-        x_d, x_d_dot, x_d_ddot = reference(k * cfg.dt)
-        e, e_dot = x[:2] - x_d, x[2:] - x_d_dot
-        s = e_dot + gains.lam * e
-        v = x_d_ddot - gains.lam * e_dot - gains.K * np.tanh(s / gains.phi)
-        g, f = ref_np.input_matrix(x, ref_np.TABLE_I), ref_np.drift(x, ref_np.TABLE_I)
-        want.append(np.clip(np.linalg.solve(g, v - f) / P_D, -24.0, 24.0))
-    np.testing.assert_allclose(
-        np.asarray(traj.u[: cfg.n_steps]), np.array(want), rtol=1e-10, atol=1e-10
+    want = uref.closed_loop(
+        n_steps=cfg.n_steps,
+        gains=_gains_dict(gains),
+        plant=uref.ref.TABLE_I,
+        rhs=uref.ref.plant_rhs,
+        u_max=24.0,
+        law=functools.partial(uref.model_smc_law, p_d=P_D),
     )
+    assert want["status"] == 0
+    for name in ("x", "u", "u_act"):
+        _assert_close(getattr(traj, name), want[name], name)
 
 
 @pytest.mark.slow
