@@ -26,6 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
+from heli_jax.user_code import describe_value, user_call
+
 __all__ = [
     "Reference",
     "SineReference",
@@ -34,6 +36,7 @@ __all__ = [
     "SETPOINT",
     "REFERENCES",
     "as_reference",
+    "checked_sample",
     "initial_angles",
 ]
 
@@ -65,6 +68,9 @@ class Reference:
     ``reference(t)`` samples it; ``reference.replace(params)`` is the same reference with
     other params (it compiles nothing new: the params are the pytree's leaves).
     """
+
+    FUNCTIONS = ("sample",)
+    """The user's code it holds (named by ``user_code`` when it raises)."""
 
     def __init__(self, name, sample, params=(), shapes=None, rules=None, *, _kind=None):
         if _kind is None:
@@ -206,9 +212,35 @@ def initial_angles(reference) -> np.ndarray:
     """x_d(0) (2,) (rad) of ``reference`` (a ``Reference``, or a ``SineReference`` /
     ``SetpointReference``), on the host: one compiled program per kind of reference, not
     one per operation of its ``sample`` (which each compile on their first eager call)."""
-    return np.asarray(_initial_angles(reference))
+    return np.asarray(_initial_angles(as_reference(reference)))
 
 
 @jax.jit
 def _initial_angles(reference):
-    return reference(0.0)[0]
+    t = jnp.zeros((), jnp.result_type(float))
+    out = user_call(reference, "sample", reference.sample, t, reference.params)
+    return checked_sample(reference, out)[0]
+
+
+def checked_sample(reference, out, dtype=None) -> tuple:
+    """``reference.sample``'s output, checked at trace time: ``(x_d, x_d_dot, x_d_ddot)``,
+    each a (2,) array (of ``dtype``, the loop's, where given); nothing broadcast or cast.
+
+    Raises:
+      ValueError: naming the reference and the output that breaks the contract.
+    """
+    where = f"reference {reference.name!r}: sample"
+    if not isinstance(out, (tuple, list)) or len(out) != 3:
+        raise ValueError(
+            f"{where} must return (x_d, x_d_dot, x_d_ddot), got {describe_value(out)}"
+            + (f" of length {len(out)}" if isinstance(out, (tuple, list)) else "")
+        )
+    for name, value in zip(("x_d", "x_d_dot", "x_d_ddot"), out, strict=True):
+        ok = hasattr(value, "shape") and jnp.shape(value) == (2,)
+        if not ok or (dtype is not None and jnp.result_type(value) != dtype):
+            kind = f"a ({jnp.dtype(dtype).name})" if dtype is not None else "an"
+            raise ValueError(
+                f"{where}'s {name} must be {kind} array of shape (2,), [pitch, yaw]; got "
+                f"{describe_value(value)}"
+            )
+    return tuple(out)

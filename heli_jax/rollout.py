@@ -51,8 +51,8 @@ from heli_jax.integrator import rk4
 from heli_jax.plant import PLANT_RULES, PlantParams
 from heli_jax.protocols import DEFAULT_BOUND
 from heli_jax.pytrees import get, map_named, paths
-from heli_jax.reference import SINE, as_reference, initial_angles
-from heli_jax.user_code import user_call
+from heli_jax.reference import SINE, as_reference, checked_sample, initial_angles
+from heli_jax.user_code import describe_value, user_call
 
 __all__ = [
     "Trajectory",
@@ -487,16 +487,6 @@ def scan_periods(
     return carry, ys
 
 
-def _describe(value) -> str:
-    if isinstance(value, (int, float, complex)):
-        return f"a Python {type(value).__name__}"
-    return (
-        f"{jnp.result_type(value)} {jnp.shape(value)}"
-        if hasattr(value, "shape")
-        else (f"a {type(value).__name__}")
-    )
-
-
 def _leaf_types(tree):
     return [(jnp.shape(a), jnp.result_type(a)) for a in jax.tree.leaves(tree)]
 
@@ -508,7 +498,7 @@ def _checked_init(owner, state):
         if not hasattr(leaf, "shape") or not hasattr(leaf, "dtype"):
             raise ValueError(
                 f"{type(owner).__name__.lower()} {owner.name!r}: init must return a pytree of "
-                f"arrays, got a leaf that is {_describe(leaf)}"
+                f"arrays, got a leaf that is {describe_value(leaf)}"
             )
     return state
 
@@ -521,7 +511,7 @@ def _checked_law(controller, out, state, dtype):
     if not isinstance(out, (tuple, list)) or len(out) not in (2, 3):
         raise ValueError(
             f"controller {name!r}: law must return (u, state_next) or (u, state_next, "
-            f"signals), got {_describe(out)}"
+            f"signals), got {describe_value(out)}"
             + (f" of length {len(out)}" if isinstance(out, (tuple, list)) else "")
         )
     u, state_next = out[0], out[1]
@@ -534,7 +524,7 @@ def _checked_step(actuator, out, state, dtype):
     law's ``(u, state_next)`` is."""
     where = f"actuator {actuator.name!r}: step"
     if not isinstance(out, (tuple, list)) or len(out) != 2:
-        raise ValueError(f"{where} must return (u_act, state_next), got {_describe(out)}")
+        raise ValueError(f"{where} must return (u_act, state_next), got {describe_value(out)}")
     _check_pair(where, "u_act", out[0], out[1], state, dtype)
     return out[0], out[1]
 
@@ -545,7 +535,7 @@ def _check_pair(where: str, name: str, u, state_next, state, dtype) -> None:
     if not hasattr(u, "shape") or jnp.shape(u) != (2,) or jnp.result_type(u) != dtype:
         raise ValueError(
             f"{where}'s {name} must be a ({dtype.name}) array of shape (2,), the [pitch, yaw] "
-            f"voltages in the loop's dtype; got {_describe(u)}"
+            f"voltages in the loop's dtype; got {describe_value(u)}"
         )
     if jax.tree.structure(state_next) != jax.tree.structure(state) or _leaf_types(
         state_next
@@ -557,12 +547,50 @@ def _check_pair(where: str, name: str, u, state_next, state, dtype) -> None:
         )
 
 
+def _checked_signals(controller, signals, dtype) -> dict:
+    """The third element of ``controller.law``'s output, checked at trace time: a mapping
+    of ``"z2"`` (a (2,) array of the loop's dtype) and ``"checked"`` (a tuple of arrays of
+    a floating dtype), nothing else."""
+    where = f"controller {controller.name!r}: law's signals"
+    if not isinstance(signals, Mapping) or not set(signals) <= {"z2", "checked"}:
+        raise ValueError(
+            f"{where} must be a mapping with the keys 'z2' and/or 'checked', got "
+            + (
+                f"keys {sorted(map(str, signals))}"
+                if isinstance(signals, Mapping)
+                else describe_value(signals)
+            )
+        )
+    z2 = signals.get("z2")
+    if z2 is not None and (
+        not hasattr(z2, "shape") or jnp.shape(z2) != (2,) or jnp.result_type(z2) != dtype
+    ):
+        raise ValueError(
+            f"{where}: 'z2' must be a ({dtype.name}) array of shape (2,), got {describe_value(z2)}"
+        )
+    checked = signals.get("checked", ())
+    leaves = jax.tree.leaves(checked)
+    if not isinstance(checked, (tuple, list)) or not all(
+        hasattr(v, "shape") and jnp.issubdtype(jnp.result_type(v), jnp.floating) for v in leaves
+    ):
+        raise ValueError(
+            f"{where}: 'checked' must be a tuple of floating arrays, got "
+            + ", ".join(
+                describe_value(v)
+                for v in (leaves if isinstance(checked, (tuple, list)) else [checked])
+            )
+        )
+    return dict(signals)
+
+
 def _checked_records(controller, records, dtype) -> dict:
     """``controller.records``' output, checked at trace time: a mapping of names (not
     ``Trajectory`` fields) to scalars of the loop's dtype."""
     where = f"controller {controller.name!r}: records"
     if not isinstance(records, Mapping):
-        raise ValueError(f"{where} must return a mapping name -> scalar, got {_describe(records)}")
+        raise ValueError(
+            f"{where} must return a mapping name -> scalar, got {describe_value(records)}"
+        )
     for name, value in records.items():
         if not isinstance(name, str) or name in Trajectory._fields:
             raise ValueError(
@@ -570,7 +598,8 @@ def _checked_records(controller, records, dtype) -> dict:
             )
         if not hasattr(value, "shape") or jnp.shape(value) != () or jnp.result_type(value) != dtype:
             raise ValueError(
-                f"{where}: {name!r} must be a ({dtype.name}) scalar array, got {_describe(value)}"
+                f"{where}: {name!r} must be a ({dtype.name}) scalar array, got "
+                f"{describe_value(value)}"
             )
     return dict(records)
 
@@ -584,7 +613,7 @@ def _checked_rhs(plant_model, x_dot, x):
     ):
         raise ValueError(
             f"plant {plant_model.name!r}: rhs must return x_dot of the state's shape and dtype "
-            f"({jnp.result_type(x).name} {jnp.shape(x)}), got {_describe(x_dot)}"
+            f"({jnp.result_type(x).name} {jnp.shape(x)}), got {describe_value(x_dot)}"
         )
     return x_dot
 
@@ -638,9 +667,13 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
             hw=hw0,
         )
 
+    def sample(t):
+        out = user_call(reference, "sample", reference.sample, t, reference.params)
+        return checked_sample(reference, out, dtype)
+
     def inputs(ks) -> PeriodInputs:
-        ref = jax.vmap(reference)(ks.astype(dtype) * dt)
-        x_d_next = jax.vmap(reference)((ks + 1).astype(dtype) * dt)[0]
+        ref = jax.vmap(sample)(ks.astype(dtype) * dt)
+        x_d_next = jax.vmap(sample)((ks + 1).astype(dtype) * dt)[0]
         shared = None
         if controller.shared is not None:
             shared = jax.vmap(
@@ -654,7 +687,7 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
         args = args if controller.shared is None else (*args, shared)
         out = user_call(controller, "law", controller.law, *args)
         u, ctrl_next = _checked_law(controller, out, ctrl, dtype)
-        signals = out[2] if len(out) == 3 else {}
+        signals = _checked_signals(controller, out[2], dtype) if len(out) == 3 else {}
         z2 = signals.get("z2", x_meas[2:] - ref[1])
         checked = signals.get("checked", (u, *jax.tree.leaves(ctrl_next)))
         records = {}

@@ -20,7 +20,9 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 
-__all__ = ["UserCodeError", "user_call"]
+import jax.numpy as jnp
+
+__all__ = ["UserCodeError", "describe_value", "user_call"]
 
 
 class UserCodeError(ValueError):
@@ -28,8 +30,13 @@ class UserCodeError(ValueError):
 
 
 def _functions(owner) -> list:
-    """The callables an owner holds (a dataclass's or NamedTuple's fields), or itself."""
-    fields = getattr(owner, "__dataclass_fields__", None) or getattr(owner, "_fields", ())
+    """The callables an owner holds (a dataclass's or NamedTuple's fields, or those its
+    class names in ``FUNCTIONS``), or itself."""
+    fields = (
+        getattr(owner, "__dataclass_fields__", None)
+        or getattr(owner, "_fields", ())
+        or getattr(owner, "FUNCTIONS", ())
+    )
     found = [getattr(owner, f) for f in fields]
     return [f for f in found if callable(f)] or [owner]
 
@@ -71,3 +78,13 @@ def user_call(owner, part: str, fn: Callable, *args, **kwargs):
         raise UserCodeError(
             f"{describe(owner)}: {part} raised {type(err).__name__}: {_one_line(err)}"
         ) from err
+
+
+def describe_value(value) -> str:
+    """What a user's function returned, for an error message: ``float64 (3,)``, ``a Python
+    float``, ``a tuple``."""
+    if isinstance(value, (int, float, complex)):
+        return f"a Python {type(value).__name__}"
+    if hasattr(value, "shape"):
+        return f"{jnp.result_type(value)} {jnp.shape(value)}"
+    return f"a {type(value).__name__}"

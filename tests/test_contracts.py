@@ -1,8 +1,10 @@
-"""A user's controller or plant that breaks its contract is named before anything compiles:
-``law`` must return ``(u, state_next)`` with u a (2,) array of the loop's dtype and
-``state_next`` of ``init``'s structure, shapes and dtypes; ``rhs`` must return x_dot of the
-state's shape and dtype. Nothing of a user's output is broadcast or cast (it used to be:
-a (1,) or scalar u drove both channels, an int32 u was truncated)."""
+"""A user's controller, plant or reference that breaks its contract is named before anything
+compiles: ``law`` must return ``(u, state_next)`` with u a (2,) array of the loop's dtype and
+``state_next`` of ``init``'s structure, shapes and dtypes (and signals, if any, ``z2`` (2,)
+and ``checked`` floating arrays); ``rhs`` must return x_dot of the state's shape and dtype;
+a reference's ``sample`` three (2,) arrays of the loop's dtype. Nothing of a user's output
+is broadcast or cast (it used to be: a (1,) or scalar u drove both channels, an int32 u
+was truncated)."""
 
 from __future__ import annotations
 
@@ -61,6 +63,51 @@ def test_a_plant_rhs_that_breaks_the_contract_is_named(rhs, says):
     bad = dataclasses.replace(COULOMB, name="mine", rhs=rhs)
     with pytest.raises(ValueError, match=f"plant 'mine': rhs must return x_dot.*{says}"):
         hj.simulate(hj.Gains(), hj.SimConfig(plant_model=bad, **SIM))
+
+
+@pytest.mark.parametrize(
+    ("signals", "says"),
+    [
+        (
+            {"z2": jnp.zeros(3)},
+            r"'z2' must be a \(float64\) array of shape \(2,\), got float64 \(3,\)",
+        ),
+        ({"z2": jnp.zeros(2, jnp.float32)}, r"float32 \(2,\)"),
+        ({"checked": (jnp.zeros(2, jnp.int32),)}, r"'checked' must be a tuple of floating arrays"),
+        ({"z3": jnp.zeros(2)}, r"keys 'z2' and/or 'checked', got keys \['z3'\]"),
+        ([1.0], "must be a mapping"),
+    ],
+)
+def test_a_laws_signals_that_break_the_contract_are_named(signals, says):
+    bad = dataclasses.replace(PID, name="mine", law=_law(lambda u, s: (u, s, signals)))
+    with pytest.raises(ValueError, match=f"controller 'mine': law's signals.*{says}"):
+        hj.simulate(PIDGains(), hj.SimConfig(controller=bad, **SIM))
+
+
+def _moved(t, p):
+    return (jnp.zeros(2), jnp.zeros(2), jnp.zeros(2))
+
+
+@pytest.mark.parametrize(
+    ("sample", "says"),
+    [
+        (
+            lambda t, p: _moved(t, p)[:2],
+            r"must return \(x_d, x_d_dot, x_d_ddot\), got a tuple of length 2",
+        ),
+        (
+            lambda t, p: (jnp.zeros(1), *_moved(t, p)[1:]),
+            r"x_d must be an array of shape \(2,\).*float64 \(1,\)",
+        ),
+        (lambda t, p: (*_moved(t, p)[:2], 0.0), r"x_d_ddot must be .*a Python float"),
+        (lambda t, p: (*_moved(t, p)[:2], jnp.zeros(2, jnp.float32)), r"x_d_ddot .*float32 \(2,\)"),
+        (lambda t, p: 1 / 0, "sample raised ZeroDivisionError"),
+    ],
+)
+def test_a_reference_that_breaks_the_contract_is_named(sample, says):
+    bad = hj.Reference("mine", sample)
+    with pytest.raises(ValueError, match=f"reference 'mine': .*{says}"):
+        hj.simulate(PIDGains(), hj.SimConfig(controller=PID, **SIM), reference=bad)
 
 
 def test_an_init_that_is_not_arrays_is_named():
