@@ -316,9 +316,12 @@ def run_chunk(plan: StudyPlan, c: int) -> dict:
         plan.reference,
         batch_shape=(plan.batch,),
     )
-    g, m, ref = jax.device_put((g, m, ref), plan.replicated)
     keys = scenario_noise_keys(plan.seed, indices) if plan.cfg.hardware.noisy else None
-    p, h, x0, keys = jax.device_put((p, h, x0, keys), plan.sharded)
+    if plan.devices != tuple(jax.local_devices()[:1]):
+        g, m, ref = jax.device_put((g, m, ref), plan.replicated)
+        p, h, x0, keys = jax.device_put((p, h, x0, keys), plan.sharded)
+    # else the default device, uncommitted as simulate_batch leaves a batch there: one
+    # compiled program serves both (a committed one-device layout would compile it again)
     summary, (t_rec, z1_rec, _) = _batch_rollout(plan.cfg, RECORD_EVERY, g, p, m, h, x0, ref, keys)
     keep = max(0, min(n_valid, plan.n_record - start))
     return _to_numpy(scen, summary, n_valid, t_rec, z1_rec[:keep])

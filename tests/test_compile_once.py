@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import numpy as np
 import pytest
 
@@ -116,3 +117,29 @@ def test_a_second_monte_carlo_study_of_the_same_configuration_compiles_nothing()
     want = hj.sample_scenarios(7, np.arange(4), hj.Uncertainty(), q=np.asarray(hj.Gains().q))
     np.testing.assert_array_equal(np.asarray(other.scenarios.x0), np.asarray(want.x0))
     assert not np.array_equal(np.asarray(other.scenarios.x0), np.asarray(first.scenarios.x0))
+
+
+def test_a_monte_carlo_chunk_and_simulate_batch_of_its_scenarios_share_one_program():
+    """On one device, a study's chunk and ``simulate_batch`` of the same scenarios (same
+    loop, batch and record) run one compiled closed-loop program: the chunk's batch is not
+    committed to a one-device layout of its own (it was, and the loop compiled twice). The
+    two agree bitwise."""
+    from heli_jax import batch
+    from heli_jax.montecarlo import RECORD_EVERY
+
+    if len(jax.local_devices()) != 1:
+        pytest.skip("the shared program is the one-device layout's")
+    cfg = hj.SimConfig(t_final=0.05)
+    study = hj.monte_carlo(3, 8, hj.Gains(), cfg, progress=False)
+    scen = study.scenarios
+    before = batch._batch_rollout._cache_size()
+    summary, _ = hj.simulate_batch(
+        hj.Gains(),
+        cfg,
+        plant=scen.plant,
+        hysteresis=scen.hysteresis,
+        x0=scen.x0,
+        record_every=RECORD_EVERY,
+    )
+    assert batch._batch_rollout._cache_size() == before
+    np.testing.assert_array_equal(np.asarray(summary.rms_z1), np.asarray(study.summary.rms_z1))
