@@ -177,7 +177,7 @@ def optimise_inputs(u0, cfg, scen, q, weights, n_samples_full, steps, lr):
         return u, u_best, best, best_peak, scale, state
 
     m = u0.shape[0]
-    inf = jnp.full(m, jnp.inf)
+    inf = jnp.full(m, jnp.inf, jnp.result_type(u0))  # not weak-typed: update compiles once
     carry = (u0, u0, inf, inf, jnp.ones((m, 1, 1)), opt.init(u0))
     history = []
     for _ in range(steps + 1):

@@ -148,3 +148,17 @@ def test_script_end_to_end(tmp_path):
         assert (out / name).exists()
     assert cf.main(argv) == 0
     assert json.loads((out / "floor.json").read_text()) == result
+
+
+def test_the_adam_update_is_traced_once_per_call(caplog):
+    """Its carry keeps one type from step to step: the first best costs are not weak-typed
+    (they were, and the second step compiled ``update`` again)."""
+    plant, hysteresis, x0 = _scenarios()
+    scen = (plant, hysteresis, x0)
+    u0, _, _ = cf.baseline_inputs(hj.Gains(), CFG, scen)
+    with caplog.at_level("WARNING"), jax.log_compiles():
+        cf.optimise_inputs(u0, CFG, scen, Q, WEIGHTS, CFG.n_steps + 1, 3, 0.5)
+    traced = [
+        r for r in caplog.records if "tracing" in r.getMessage() and " update " in r.getMessage()
+    ]
+    assert len(traced) == 1, [r.getMessage() for r in traced]
