@@ -167,10 +167,12 @@ class StudyPlan(NamedTuple):
     """The study's spec (``study.json``; its hash identifies the chunk files)."""
     draw: Callable
     """``draw(indices, q=, x_d0=)``: the scenarios of ``indices``, jitted, in float64."""
-    sharded: NamedSharding
-    """Splits the leading (runs) axis over ``devices``."""
-    replicated: NamedSharding
-    """The same array on every device."""
+    sharded: NamedSharding | None
+    """Splits the leading (runs) axis over ``devices``; ``None`` on the process's one
+    default device, where a batch stays uncommitted as ``simulate_batch`` leaves it (one
+    compiled program serves both: a committed one-device layout would compile it again)."""
+    replicated: NamedSharding | None
+    """The same array on every device; ``None`` where ``sharded`` is."""
 
     def runs(self, c: int) -> int:
         """Runs of chunk ``c`` (the last one may be short), padding left out."""
@@ -247,6 +249,7 @@ def plan_study(
     if out_dir is None and jax.process_count() > 1:
         raise ValueError("out_dir is required for a multi-process study (a shared folder)")
     mesh = Mesh(np.array(devices), ("runs",))
+    default = tuple(devices) == tuple(jax.local_devices()[:1])
     # Scenarios are always drawn in float64 (and rounded to cfg.dtype for the simulation),
     # so scenario i is the same helicopter in a float32 and in a float64 study.
     draw = functools.partial(
@@ -275,8 +278,8 @@ def plan_study(
         x_d0=x_d0,
         spec=spec,
         draw=draw,
-        sharded=NamedSharding(mesh, PartitionSpec("runs")),
-        replicated=NamedSharding(mesh, PartitionSpec()),
+        sharded=None if default else NamedSharding(mesh, PartitionSpec("runs")),
+        replicated=None if default else NamedSharding(mesh, PartitionSpec()),
     )
 
 
@@ -317,11 +320,9 @@ def run_chunk(plan: StudyPlan, c: int) -> dict:
         batch_shape=(plan.batch,),
     )
     keys = scenario_noise_keys(plan.seed, indices) if plan.cfg.hardware.noisy else None
-    if plan.devices != tuple(jax.local_devices()[:1]):
+    if plan.sharded is not None:
         g, m, ref = jax.device_put((g, m, ref), plan.replicated)
         p, h, x0, keys = jax.device_put((p, h, x0, keys), plan.sharded)
-    # else the default device, uncommitted as simulate_batch leaves a batch there: one
-    # compiled program serves both (a committed one-device layout would compile it again)
     summary, (t_rec, z1_rec, _) = _batch_rollout(plan.cfg, RECORD_EVERY, g, p, m, h, x0, ref, keys)
     keep = max(0, min(n_valid, plan.n_record - start))
     return _to_numpy(scen, summary, n_valid, t_rec, z1_rec[:keep])

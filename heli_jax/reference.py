@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
-from heli_jax.user_code import describe_value, user_call
+from heli_jax.user_code import describe_value, is_array, user_call
 
 __all__ = [
     "Reference",
@@ -217,18 +217,19 @@ def initial_angles(reference) -> np.ndarray:
 
 @jax.jit
 def _initial_angles(reference):
-    t = jnp.zeros((), jnp.result_type(float))
-    out = user_call(reference, "sample", reference.sample, t, reference.params)
-    return checked_sample(reference, out)[0]
+    return checked_sample(reference, jnp.zeros((), jnp.result_type(float)))[0]
 
 
-def checked_sample(reference, out, dtype=None) -> tuple:
-    """``reference.sample``'s output, checked at trace time: ``(x_d, x_d_dot, x_d_ddot)``,
-    each a (2,) array (of ``dtype``, the loop's, where given); nothing broadcast or cast.
+def checked_sample(reference, t, dtype=None) -> tuple:
+    """``reference.sample(t, reference.params)``, a user's failure named
+    (``user_code.user_call``) and its output checked at trace time: ``(x_d, x_d_dot,
+    x_d_ddot)``, each a (2,) array (of ``dtype``, the loop's, where given); nothing
+    broadcast or cast.
 
     Raises:
       ValueError: naming the reference and the output that breaks the contract.
     """
+    out = user_call(reference, "sample", reference.sample, t, reference.params)
     where = f"reference {reference.name!r}: sample"
     if not isinstance(out, (tuple, list)) or len(out) != 3:
         raise ValueError(
@@ -236,8 +237,7 @@ def checked_sample(reference, out, dtype=None) -> tuple:
             + (f" of length {len(out)}" if isinstance(out, (tuple, list)) else "")
         )
     for name, value in zip(("x_d", "x_d_dot", "x_d_ddot"), out, strict=True):
-        ok = hasattr(value, "shape") and jnp.shape(value) == (2,)
-        if not ok or (dtype is not None and jnp.result_type(value) != dtype):
+        if not is_array(value, (2,), dtype):
             kind = f"a ({jnp.dtype(dtype).name})" if dtype is not None else "an"
             raise ValueError(
                 f"{where}'s {name} must be {kind} array of shape (2,), [pitch, yaw]; got "

@@ -52,7 +52,7 @@ from heli_jax.plant import PLANT_RULES, PlantParams
 from heli_jax.protocols import DEFAULT_BOUND
 from heli_jax.pytrees import get, map_named, paths
 from heli_jax.reference import SINE, as_reference, checked_sample, initial_angles
-from heli_jax.user_code import describe_value, user_call
+from heli_jax.user_code import describe_value, is_array, user_call
 
 __all__ = [
     "Trajectory",
@@ -532,7 +532,7 @@ def _checked_step(actuator, out, state, dtype):
 def _check_pair(where: str, name: str, u, state_next, state, dtype) -> None:
     """``u`` a (2,) array of ``dtype``; ``state_next`` of ``state``'s structure, shapes and
     dtypes. Nothing of a user's output is broadcast or cast."""
-    if not hasattr(u, "shape") or jnp.shape(u) != (2,) or jnp.result_type(u) != dtype:
+    if not is_array(u, (2,), dtype):
         raise ValueError(
             f"{where}'s {name} must be a ({dtype.name}) array of shape (2,), the [pitch, yaw] "
             f"voltages in the loop's dtype; got {describe_value(u)}"
@@ -562,9 +562,7 @@ def _checked_signals(controller, signals, dtype) -> dict:
             )
         )
     z2 = signals.get("z2")
-    if z2 is not None and (
-        not hasattr(z2, "shape") or jnp.shape(z2) != (2,) or jnp.result_type(z2) != dtype
-    ):
+    if z2 is not None and not is_array(z2, (2,), dtype):
         raise ValueError(
             f"{where}: 'z2' must be a ({dtype.name}) array of shape (2,), got {describe_value(z2)}"
         )
@@ -596,7 +594,7 @@ def _checked_records(controller, records, dtype) -> dict:
             raise ValueError(
                 f"{where}: name {name!r} must be a string other than a Trajectory field"
             )
-        if not hasattr(value, "shape") or jnp.shape(value) != () or jnp.result_type(value) != dtype:
+        if not is_array(value, (), dtype):
             raise ValueError(
                 f"{where}: {name!r} must be a ({dtype.name}) scalar array, got "
                 f"{describe_value(value)}"
@@ -606,11 +604,7 @@ def _checked_records(controller, records, dtype) -> dict:
 
 def _checked_rhs(plant_model, x_dot, x):
     """``plant_model.rhs``'s output, checked at trace time: the state's shape and dtype."""
-    if (
-        not hasattr(x_dot, "shape")
-        or jnp.shape(x_dot) != jnp.shape(x)
-        or (jnp.result_type(x_dot) != jnp.result_type(x))
-    ):
+    if not is_array(x_dot, jnp.shape(x), jnp.result_type(x)):
         raise ValueError(
             f"plant {plant_model.name!r}: rhs must return x_dot of the state's shape and dtype "
             f"({jnp.result_type(x).name} {jnp.shape(x)}), got {describe_value(x_dot)}"
@@ -668,8 +662,7 @@ def closed_loop(cfg: SimConfig, gains, plant, model, hysteresis, reference, nois
         )
 
     def sample(t):
-        out = user_call(reference, "sample", reference.sample, t, reference.params)
-        return checked_sample(reference, out, dtype)
+        return checked_sample(reference, t, dtype)
 
     def inputs(ks) -> PeriodInputs:
         ref = jax.vmap(sample)(ks.astype(dtype) * dt)

@@ -22,7 +22,7 @@ from collections.abc import Callable
 
 import jax.numpy as jnp
 
-__all__ = ["UserCodeError", "describe_value", "user_call"]
+__all__ = ["UserCodeError", "describe_value", "is_array", "user_call"]
 
 
 class UserCodeError(ValueError):
@@ -88,3 +88,13 @@ def describe_value(value) -> str:
     if hasattr(value, "shape"):
         return f"{jnp.result_type(value)} {jnp.shape(value)}"
     return f"a {type(value).__name__}"
+
+
+def is_array(value, shape: tuple, dtype=None) -> bool:
+    """Whether a user's output ``value`` is an array of ``shape`` (and of ``dtype`` where
+    given): the test of every contract check, nothing broadcast or cast."""
+    return (
+        hasattr(value, "shape")
+        and jnp.shape(value) == shape
+        and (dtype is None or jnp.result_type(value) == dtype)
+    )
