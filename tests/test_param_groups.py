@@ -208,3 +208,34 @@ def test_highdim_config_and_committed_gains():
     assert np.shape(gains.centre_shift) == (64, 8) and np.shape(gains.W_hat0) == (2, 64)
     assert np.shape(gains.rbf_width) == (64,) and np.shape(gains.schedule) == (4, 12)
     assert np.all(gains.schedule > 0) and np.all(gains.rbf_width > 0)
+
+
+def test_showcase_configs_pit_the_controllers_on_one_problem():
+    """tuning/configs/showcase.toml (the proposed controller with every group, from the
+    committed hardware-tuned gains) and showcase_lqr.toml (the LQR+I from its committed
+    hardware-tuned gains) differ only in the controller, its start and what is tuned: the
+    same loop, uncertainty, cost, scenarios, strategy and budgets."""
+    from pathlib import Path
+
+    from heli_jax.tuning import load_tune_config
+
+    root = Path(__file__).resolve().parents[1]
+    proposed = load_tune_config(root / "tuning" / "configs" / "showcase.toml")
+    lqr = load_tune_config(root / "tuning" / "configs" / "showcase_lqr.toml")
+    assert proposed.sim == hj.preset("hardware", controller="proposed")
+    assert lqr.sim == hj.preset("hardware", controller="lqr")
+    # k, K2, the three rates, the three leakages, gamma, b1, rate_cutoff; then the groups:
+    # the schedule, the widths (in place of the common one), W_hat(0), the centres
+    assert proposed.parametrisation.size == 2 + 2 + 3 + 3 + 1 + 1 + 2 + 48 + 64 + 128 + 512
+    for field in ("uncertainty", "weights", "optimiser", "strategy_options", "steps"):
+        assert getattr(proposed, field) == getattr(lqr, field), field
+    for field in ("budget_run_steps", "budget_wall_s", "n_train", "fresh", "seed", "grad_mode"):
+        assert getattr(proposed, field) == getattr(lqr, field), field
+    assert proposed.optimiser == "switch" and not proposed.fresh
+    results = root / "tuning" / "results"
+    start = hj.load_gains(results / "hardware_gains.json")
+    for field in ("k", "K2", "Gamma_w", "gamma", "rbf_width", "b1", "rate_cutoff"):
+        np.testing.assert_array_equal(getattr(proposed.initial, field), getattr(start, field))
+    start = hj.load_gains(results / "hardware_lqr_gains.json", "lqr")
+    for field in ("K", "u0", "rate_cutoff"):
+        np.testing.assert_array_equal(getattr(lqr.initial, field), getattr(start, field))

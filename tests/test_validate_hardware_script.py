@@ -32,7 +32,7 @@ def test_lqr_against_itself_and_the_report(tmp_path, capsys):
     out = tmp_path / "out"
     status = vh.main(
         [*argv, "--runs", "4", "--chaos-runs", "2", "--t-final", "0.2", "--out", str(out)]
-        + ["--quiet"]
+        + ["--quiet", "--label", "my-tuned"]
     )
     assert status == 1
     doc = json.loads((out / "validation.json").read_text())
@@ -48,7 +48,11 @@ def test_lqr_against_itself_and_the_report(tmp_path, capsys):
     assert len(rows) == 5 * 2
     assert all(np.isfinite(float(r["exponent"])) for r in rows)
     assert (out / "lyapunov.png").stat().st_size > 0
-    assert "| violations |" in (out / "validation.md").read_text()
+    report = (out / "validation.md").read_text()
+    assert "| violations |" in report
+    # the tuned sets under the given label, and the footer is this command
+    assert "proposed, my-tuned" in report and "LQR+I, my-tuned" in report
+    assert "hardware-tuned" not in report and "--label my-tuned" in report
     assert "FAIL  median time at the limit" in capsys.readouterr().out
 
 

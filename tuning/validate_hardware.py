@@ -37,6 +37,7 @@ import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, co
 import csv
 import dataclasses
 import io
+import shlex
 import sys
 from pathlib import Path
 
@@ -112,20 +113,63 @@ LABELS = {
 """The sets' column headers and curve labels."""
 
 
+def relabelled(label: str) -> dict:
+    """``LABELS`` with the tuned sets called ``label`` (e.g. ``"showcase-tuned"``)."""
+    return LABELS | {
+        k: v.replace("hardware-tuned", label) for k, v in LABELS.items() if "tuned" in k
+    }
+
+
 @script("validate_hardware", resume_hint="run again to resume")
 def main(argv) -> int:
-    parser = ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--config", type=Path, default=ROOT / "configs" / "hardware.toml")
-    parser.add_argument("--gains", type=Path, default=RESULTS / "hardware_gains.json")
-    parser.add_argument("--lqr-config", type=Path, default=ROOT / "configs" / "hardware_lqr.toml")
-    parser.add_argument("--lqr-gains", type=Path, default=RESULTS / "hardware_lqr_gains.json")
-    parser.add_argument("--robust-gains", type=Path, default=RESULTS / "robust_gains.json")
-    parser.add_argument("--runs", type=int, default=4096)
-    parser.add_argument("--chaos-runs", type=int, default=512)
-    parser.add_argument("--seed", type=int, default=2026)
-    parser.add_argument("--out", type=path_arg, required=True)
-    parser.add_argument("--t-final", type=float, default=None, help="override the horizon (s)")
-    parser.add_argument("--quiet", action="store_true")
+    parser = ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
+    arg = parser.add_argument
+    arg(
+        "--config",
+        type=Path,
+        default=ROOT / "configs" / "hardware.toml",
+        help="the proposed controller's loop, uncertainty and cost (every set's cost)",
+    )
+    arg(
+        "--gains",
+        type=Path,
+        default=RESULTS / "hardware_gains.json",
+        help="the tuned proposed gains (default: the committed hardware-tuned ones)",
+    )
+    arg(
+        "--lqr-config",
+        type=Path,
+        default=ROOT / "configs" / "hardware_lqr.toml",
+        help="the LQR+I's loop (its default gains: the Bryson weights)",
+    )
+    arg(
+        "--lqr-gains",
+        type=Path,
+        default=RESULTS / "hardware_lqr_gains.json",
+        help="the tuned LQR+I gains (default: the committed hardware-tuned ones)",
+    )
+    arg(
+        "--robust-gains",
+        type=Path,
+        default=RESULTS / "robust_gains.json",
+        help="the ideal-loop robust gains (a reference row)",
+    )
+    arg(
+        "--label",
+        default=None,
+        help="what the tuned sets are, in the report's headers (default: hardware-tuned)",
+    )
+    arg("--runs", type=int, default=4096, help="fresh scenarios per set (default 4096)")
+    arg(
+        "--chaos-runs",
+        type=int,
+        default=512,
+        help="the first scenarios of those for the chaos rows (default 512)",
+    )
+    arg("--seed", type=int, default=2026, help="the scenarios' seed (default 2026)")
+    arg("--out", type=path_arg, required=True, help="output folder (resumable)")
+    arg("--t-final", type=float, default=None, help="override the horizon (s)")
+    arg("--quiet", action="store_true", help="no progress lines")
     args = parser.parse_args(argv)
     config = load_tune_config(args.config)
     lqr_config = load_tune_config(args.lqr_config)
@@ -149,7 +193,8 @@ def main(argv) -> int:
         "lqr_tuned": (hj.load_gains(args.lqr_gains, "lqr"), lqr_config),
     }
     # each set in its own config's loop; one cost for every set: hardware.toml's
-    sets = [GainSet(name, LABELS[name], g, own) for name, (g, own) in gains.items()]
+    labels = LABELS if args.label is None else relabelled(args.label)
+    sets = [GainSet(name, labels[name], g, own) for name, (g, own) in gains.items()]
     chaos_runs = {}
 
     def diagnose(s: GainSet) -> dict:
@@ -175,10 +220,10 @@ def main(argv) -> int:
             "chaos_runs": args.chaos_runs,
             "seed": args.seed,
         },
-        report=_report(args, config.sim),
+        report=_report(args, argv, config.sim),
         progress=not args.quiet,
         per_set=diagnose,
-        extra_files=lambda out: _write_chaos(out, chaos_runs),
+        extra_files=lambda out: _write_chaos(out, chaos_runs, labels),
     )
 
 
@@ -214,7 +259,7 @@ def _checks(beta) -> list[Check]:
     ]
 
 
-def _write_chaos(out: Path, chaos_runs: dict) -> None:
+def _write_chaos(out: Path, chaos_runs: dict, labels: dict) -> None:
     from heli_jax.plotting import plot_lyapunov, save_figure
 
     buffer = io.StringIO()
@@ -228,12 +273,12 @@ def _write_chaos(out: Path, chaos_runs: dict) -> None:
             g = c["grad_norm"][i] if "grad_norm" in c else ""
             writer.writerow([name, i, exponent, horizon, status, g])
     atomic_write_text(out / "chaos.csv", buffer.getvalue())
-    curves = {LABELS[k]: v["ftle"] for k, v in chaos_runs.items()}
+    curves = {labels[k]: v["ftle"] for k, v in chaos_runs.items()}
     title = "Largest finite-time Lyapunov exponent, hardware preset"
     save_figure(plot_lyapunov(curves, GROWTH_LIMIT, 3, title), out / "lyapunov.png")
 
 
-def _report(args, cfg) -> Report:
+def _report(args, argv, cfg) -> Report:
     def mrad(r, key):
         return axes(r[key], ".2f", 1e3)
 
@@ -267,7 +312,7 @@ def _report(args, cfg) -> Report:
         rows=lambda results: [
             (label, *(cell(r) for r in results.values())) for label, cell in rows
         ],
-        footer=["Regenerate: `python tuning/validate_hardware.py --out DIR`."],
+        footer=[f"Regenerate: `{shlex.join(['python', 'tuning/validate_hardware.py', *argv])}`."],
     )
 
 
