@@ -79,3 +79,17 @@ def test_a_gains_file_of_another_controller_is_refused(tmp_path, capsys):
     argv[3] = argv[1]  # the proposed's file as the LQR's
     assert vh.main([*argv, "--out", str(tmp_path / "out")]) == 2
     assert "lqr" in capsys.readouterr().err
+
+
+def test_the_gradient_rows_take_the_groups_the_tuned_gains_hold():
+    """Gains tuned with ``[tunable] groups`` (full-size fields) are validated with those
+    groups in the parametrisation of the exact-gradient row; scalar fields add none."""
+    from heli_jax.tuning import Parametrisation
+
+    param = Parametrisation(("k", "rbf_width"))
+    assert vh.with_groups_of(param, hj.Gains()) is param
+    gains = hj.Gains()._replace(rbf_width=np.full(64, 2.0), W_hat0=np.zeros((2, 64)))
+    wider = vh.with_groups_of(param, gains)
+    assert set(wider.groups) == {"widths", "W_hat0"}
+    assert wider.size == 2 + 64 + 128
+    wider.init(gains)  # the full-size fields fit their slots

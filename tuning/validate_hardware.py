@@ -46,8 +46,9 @@ import numpy as np
 import heli_jax as hj
 from heli_jax.lyapunov import GROWTH_LIMIT
 from heli_jax.outputs import atomic_write_text
+from heli_jax.pytrees import get
 from heli_jax.scripting import ArgumentParser, path_arg, script
-from heli_jax.tuning import Objective, load_tune_config
+from heli_jax.tuning import Objective, Parametrisation, load_tune_config
 from heli_jax.tuning.validation import Check, GainSet, Report, axes, validate
 
 ROOT = Path(__file__).resolve().parent
@@ -56,12 +57,27 @@ GRADIENT_RATIO = 1e3
 """A per-run gradient above this multiple of the median norm counts as exploded."""
 
 
+def with_groups_of(param: Parametrisation, gains) -> Parametrisation:
+    """``param`` with every parameter group of its controller that ``gains`` holds at full
+    size switched on (tuned gains of a config with ``[tunable] groups``, e.g. the
+    showcase's), so that the gradient is with respect to all that was tuned."""
+    groups = param.controller.groups or {}
+    full = [g for g, (field, shape) in groups.items() if np.shape(get(gains, field)) == shape]
+    extra = tuple(g for g in full if g not in param.groups)
+    return dataclasses.replace(param, groups=param.groups + extra) if extra else param
+
+
 def chaos(config, gains, seed: int, n: int, gradient: bool) -> dict:
     """``{"ftle": FTLE}`` of the first n scenarios of ``seed`` under ``config``'s loop (its
     controller's), and ``"grad_norm"``, the exact per-run gradient norms with respect to
     the config's tuned parameters (when ``gradient``)."""
     local = dataclasses.replace(
-        config, initial=gains, grad_mode="reverse", truncate=None, per_run_clip=None
+        config,
+        initial=gains,
+        parametrisation=with_groups_of(config.parametrisation, gains),
+        grad_mode="reverse",
+        truncate=None,
+        per_run_clip=None,
     )
     objective = Objective(local)
     indices = np.arange(n)
