@@ -623,9 +623,11 @@ def _run_tune(args) -> None:
     claim_output(args.out, "tune", config, resume=args.resume)
     result = tune(config, args.out, resume=args.resume, progress=not args.quiet)
     summary = tuning_report(result, config, args.out)
+    step = summary["best_step"]
+    where = "the initial gains" if step < 0 else f"step {step}"
     print(
         f"validation objective {summary['initial']:.4g} -> {summary['best']:.4g} "
-        f"(step {summary['best_step']}); gains: {args.out / 'gains.json'}"
+        f"({where}); gains: {args.out / 'gains.json'}"
     )
 
 

@@ -7,6 +7,7 @@ that breaks the contract named at the boundary."""
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import jax
 import numpy as np
@@ -339,3 +340,27 @@ def test_a_run_killed_after_its_strategy_stopped_resumes_to_the_same_end(tmp_pat
     for file in ("gains.json", "final_gains.json"):
         assert (tmp_path / "cut" / file).read_bytes() == (tmp_path / "full" / file).read_bytes()
     assert _numbers(tmp_path / "cut") == _numbers(tmp_path / "full")
+
+
+def test_the_initial_gains_are_validated_and_win_when_no_step_beats_them(tmp_path):
+    """A population strategy's step 0 is not at the start (its best of a first
+    generation): the initial gains are validated too, and are the result when no step's
+    point beats them. The strategy here only evaluates the start's gains times e^2; the
+    start's validation objective is that of a gradient strategy's step 0 (at the start)."""
+
+    def far(problem, state, key):
+        x = state["x"] + 2.0
+        return {"x": x}, {"x": x[None], "values": np.array([problem.value(x)])}
+
+    config = dataclasses.replace(BASE, steps=2, optimiser=_tiny_strategy(step=far))
+    result = hj.tune(config, tmp_path / "far", progress=False)
+    at_start = hj.tune(dataclasses.replace(config, optimiser="adam"), progress=False)
+    assert result.start_validation == at_start.history[0]["validation"]
+    validated = [row["validation"] for row in result.history if "validation" in row]
+    assert len(validated) == 2 and min(validated) > result.start_validation
+    for field in config.parametrisation.names:
+        np.testing.assert_allclose(  # through the parametrisation: log, then exp
+            getattr(result.gains, field), getattr(config.initial, field), rtol=1e-14
+        )
+    info = json.loads((tmp_path / "far" / "gains.json").read_text())["info"]
+    assert info["step"] == -1 and info["validation_objective"] == result.start_validation

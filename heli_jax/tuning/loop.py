@@ -43,6 +43,8 @@ class TuneResult(NamedTuple):
     history: list
     """One dict per iteration (the rows of ``history.csv``)."""
     out_dir: Path | None
+    start_validation: float = math.nan
+    """The validation objective of the initial gains (``config.initial``)."""
 
 
 _HISTORY_FIELDS = (
@@ -77,7 +79,9 @@ def tune(
 
     Every ``validate_every`` steps and after the last, the step's point (a gradient
     strategy's iterate, a population strategy's best so far) is evaluated on the held-out
-    scenarios; the best of these is the result. With ``out_dir``: writes ``tune.json``
+    scenarios, and so are the initial gains (step -1 in ``gains.json`` when they win: a
+    population's step 0 is not at them); the best of these is the result. With
+    ``out_dir``: writes ``tune.json``
     (the configuration), ``history.csv`` (one row per step: objective (a gradient step's
     estimator value, in ``"smoothing"`` and ``"blend"`` modes that of the antithetic pairs'
     means; a population's best), validation objective, gradient norm, clipped / dropped
@@ -114,20 +118,26 @@ def tune(
         template = user_call(strategy, "init", strategy.init, problem.at(0), problem.x0, k_init)
         saved = load_state(state_file, template, spec)
     if saved is None:
-        saved = Saved(None, {"validation": math.inf, "x": problem.x0, "step": -1}, [], 0, 0, False)
+        start = {"validation": math.inf, "x": problem.x0, "step": -1, "start": math.nan}
+        saved = Saved(None, start, [], 0, 0, False)
     history = list(saved.history)
     first_row = len(history)
     best = dict(saved.best)
     problem.run_steps = history[-1]["run_steps"] if history else 0
 
-    def natural(x):
+    def labelled(x):
         return dict(
-            zip(param.labels(), _natural(param.unflatten(x), param, config.initial), strict=True)
+            zip(param.labels(), natural(param.unflatten(x), param, config.initial), strict=True)
         )
 
     def validate(row, x):
         if row["step"] % config.validate_every == 0 or row.get("final"):
             row["validation"] = problem.validation(x)
+            if row["step"] == 0:  # the start (a population's best of step 0 is not it)
+                at_start = np.array_equal(x, problem.x0)
+                best["start"] = row["validation"] if at_start else problem.validation(problem.x0)
+                if not at_start and best["start"] < best["validation"]:
+                    best.update(validation=best["start"], x=problem.x0, step=-1)
             if row["validation"] < best["validation"]:
                 best.update(validation=row["validation"], x=np.asarray(x, float), step=row["step"])
         row.pop("final", None)
@@ -149,7 +159,7 @@ def tune(
         row["objective"] = float(finite.min()) if finite.size else float(values[0])
         row |= {k: report.info[k] for k in _INFO_FIELDS if k in report.info}
         row |= {"evaluations": len(values), "run_steps": report.run_steps, "wall_s": report.wall_s}
-        row |= natural(report.info["point"])
+        row |= labelled(report.info["point"])
         cost = report.run_steps - (history[-1]["run_steps"] if history else 0)
         record(row, report.state, cost, False, bool(report.info.get("done")))
 
@@ -175,10 +185,12 @@ def tune(
         # the final row: the final point validated, no step
         row = {"step": done.next_step, "final": True}
         validate(row, state["x"])
-        row |= {"run_steps": done.run_steps, "wall_s": done.wall_s} | natural(state["x"])
+        row |= {"run_steps": done.run_steps, "wall_s": done.wall_s} | labelled(state["x"])
         record(row, state, 0, True)
         if done.stop != "steps" and progress:
             note(f"[tune] stopped at step {done.next_step}: {done.stop}")
+    if math.isnan(best["start"]):  # a state file that did not record it
+        best["start"] = problem.validation(problem.x0)
     best_gains = _as_numpy(param.gains(param.unflatten(best["x"]), config.initial))
     final_gains = _as_numpy(param.gains(param.unflatten(state["x"]), config.initial))
     if out is not None:
@@ -194,10 +206,10 @@ def tune(
         write_metadata(
             out, spec, seed=config.seed, extra={"validation_seed": config.validation_seed}
         )
-    return TuneResult(best_gains, final_gains, history, out)
+    return TuneResult(best_gains, final_gains, history, out, best["start"])
 
 
-def _natural(theta: dict, param: Parametrisation, base) -> np.ndarray:
+def natural(theta: dict, param: Parametrisation, base) -> np.ndarray:
     """The tuned gains' values at theta, flat (one entry per label)."""
     gains = param.gains(theta, base)
     return np.concatenate([np.ravel(np.asarray(get(gains, n), float)) for n in param.names])

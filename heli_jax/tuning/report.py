@@ -17,7 +17,7 @@ from heli_jax.outputs import atomic_write_text
 from heli_jax.rollout import output_bound
 from heli_jax.tuning.config import TuneConfig
 from heli_jax.tuning.estimators import Objective
-from heli_jax.tuning.loop import TuneResult
+from heli_jax.tuning.loop import TuneResult, natural
 
 
 def tuning_report(result: TuneResult, config: TuneConfig, out_dir, reference=None) -> dict:
@@ -28,7 +28,8 @@ def tuning_report(result: TuneResult, config: TuneConfig, out_dir, reference=Non
     validation scenarios with the initial and the tuned gains).
 
     Returns:
-      ``{"initial": validation objective at step 0, "best": ..., "best_step": ...}``.
+      ``{"initial": validation objective of the initial gains, "best": ..., "best_step":
+      ...}`` (``best_step`` -1: the initial gains).
     """
     from heli_jax.batch import simulate_batch
     from heli_jax.plotting import (
@@ -41,7 +42,10 @@ def tuning_report(result: TuneResult, config: TuneConfig, out_dir, reference=Non
     out = Path(out_dir)
     param = config.parametrisation
     rows = [r for r in result.history if r.get("validation") not in (None, "")]
-    best = min(rows, key=lambda r: r["validation"])
+    values = natural(param.init(config.initial), param, config.initial)
+    start = dict(zip(param.labels(), values, strict=True))
+    start |= {"validation": result.start_validation, "step": -1}
+    best = min([*rows, start], key=lambda r: r["validation"])  # NaN: never the least
     save_figure(plot_tuning_history(result.history, "Tuning objective"), out / "history.png")
     scalars, groups = _split_labels(param)
     save_figure(plot_gain_trajectories(result.history, scalars, "Tuned gains"), out / "gains.png")
@@ -73,18 +77,18 @@ def tuning_report(result: TuneResult, config: TuneConfig, out_dir, reference=Non
         "# Tuning run",
         "",
         f"Validation objective ({describe(config.weights)}, {config.n_validation} held-out "
-        f"scenarios, seed {config.validation_seed}): {rows[0]['validation']:.4g} at step 0, "
-        f"best {best['validation']:.4g} at step {best['step']}.",
+        f"scenarios, seed {config.validation_seed}): {start['validation']:.4g} with the initial "
+        f"gains, best {best['validation']:.4g} "
+        + ("with the initial gains." if best is start else f"at step {best['step']}."),
         "",
         "| gain | initial | tuned |",
         "|---|---|---|",
     ]
     lines += [
-        f"| {label} | {float(result.history[0][label]):.4g} | {float(best[label]):.4g} |"
-        for label in scalars
+        f"| {label} | {float(start[label]):.4g} | {float(best[label]):.4g} |" for label in scalars
     ]
     for name, labels in groups.items():
-        first = np.array([float(result.history[0][label]) for label in labels])
+        first = np.array([float(start[label]) for label in labels])
         tuned = np.array([float(best[label]) for label in labels])
         change = np.abs(tuned - first).max()
         lines.append(
@@ -92,7 +96,7 @@ def tuning_report(result: TuneResult, config: TuneConfig, out_dir, reference=Non
             f"| {tuned.min():.4g} .. {tuned.max():.4g} (largest change {change:.3g}) |"
         )
     atomic_write_text(out / "tuning.md", "\n".join(lines) + "\n")
-    return {"initial": rows[0]["validation"], "best": best["validation"], "best_step": best["step"]}
+    return {"initial": start["validation"], "best": best["validation"], "best_step": best["step"]}
 
 
 def _split_labels(param) -> tuple[list[str], dict[str, list[str]]]:

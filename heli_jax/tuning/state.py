@@ -20,7 +20,9 @@ class Saved(NamedTuple):
     state: dict
     """The strategy's state after step ``next_step - 1``."""
     best: dict
-    """``{"validation", "x", "step"}``: the best validated point so far."""
+    """``{"validation", "x", "step", "start"}``: the best validated point so far (step -1:
+    the initial gains) and the validation objective of the initial gains (NaN before
+    step 0)."""
     history: list
     """The rows of ``history.csv`` so far (one per step, ``next_step`` of them)."""
     next_step: int
@@ -47,6 +49,7 @@ def save_state(path: Path, saved: Saved, spec: dict) -> None:
         "best_theta": np.asarray(saved.best["x"], float),
         "best_validation": saved.best["validation"],
         "best_step": saved.best["step"],
+        "start_validation": saved.best["start"],
         "next_step": saved.next_step,
         "step_cost": saved.step_cost,
         "finished": saved.finished,
@@ -111,6 +114,8 @@ def load_state(path: Path, template: dict, spec: dict) -> Saved:
         "validation": float(data["best_validation"]),
         "x": np.asarray(data["best_theta"], float),
         "step": int(data["best_step"]),
+        # NaN in a file written before the start was recorded: tune() validates it then
+        "start": float(data["start_validation"]) if "start_validation" in data else np.nan,
     }
     return Saved(
         jax.tree.unflatten(treedef, restored),
