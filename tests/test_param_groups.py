@@ -239,3 +239,7 @@ def test_showcase_configs_pit_the_controllers_on_one_problem():
     start = hj.load_gains(results / "hardware_lqr_gains.json", "lqr")
     for field in ("K", "u0", "rate_cutoff"):
         np.testing.assert_array_equal(getattr(lqr.initial, field), getattr(start, field))
+    tuned = hj.load_gains(results / "showcase_gains.json", "proposed")  # every group set
+    assert np.shape(tuned.centre_shift) == (64, 8) and np.shape(tuned.schedule) == (4, 12)
+    assert np.shape(tuned.rbf_width) == (64,) and np.shape(tuned.W_hat0) == (2, 64)
+    assert np.shape(hj.load_gains(results / "showcase_lqr_gains.json", "lqr").K) == (2, 6)
