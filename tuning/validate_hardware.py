@@ -140,36 +140,19 @@ def relabelled(label: str) -> dict:
 def main(argv) -> int:
     parser = ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     arg = parser.add_argument
-    arg(
-        "--config",
-        type=Path,
-        default=ROOT / "configs" / "hardware.toml",
-        help="the proposed controller's loop, uncertainty and cost (every set's cost)",
-    )
-    arg(
-        "--gains",
-        type=Path,
-        default=RESULTS / "hardware_gains.json",
-        help="the tuned proposed gains (default: the committed hardware-tuned ones)",
-    )
-    arg(
-        "--lqr-config",
-        type=Path,
-        default=ROOT / "configs" / "hardware_lqr.toml",
-        help="the LQR+I's loop (its default gains: the Bryson weights)",
-    )
-    arg(
-        "--lqr-gains",
-        type=Path,
-        default=RESULTS / "hardware_lqr_gains.json",
-        help="the tuned LQR+I gains (default: the committed hardware-tuned ones)",
-    )
-    arg(
-        "--robust-gains",
-        type=Path,
-        default=RESULTS / "robust_gains.json",
-        help="the ideal-loop robust gains (a reference row)",
-    )
+    for flag, default, text in (
+        ("--config", ROOT / "configs" / "hardware.toml",
+         "the proposed controller's loop, uncertainty and cost (every set's cost)"),
+        ("--gains", RESULTS / "hardware_gains.json",
+         "the tuned proposed gains (default: the committed hardware-tuned ones)"),
+        ("--lqr-config", ROOT / "configs" / "hardware_lqr.toml",
+         "the LQR+I's loop (its default gains: the Bryson weights)"),
+        ("--lqr-gains", RESULTS / "hardware_lqr_gains.json",
+         "the tuned LQR+I gains (default: the committed hardware-tuned ones)"),
+        ("--robust-gains", RESULTS / "robust_gains.json",
+         "the ideal-loop robust gains (a reference row)"),
+    ):  # fmt: skip
+        arg(flag, type=Path, default=default, help=text)
     arg(
         "--label",
         default=None,
