@@ -345,8 +345,9 @@ def test_a_run_killed_after_its_strategy_stopped_resumes_to_the_same_end(tmp_pat
 def test_the_initial_gains_are_validated_and_win_when_no_step_beats_them(tmp_path):
     """A population strategy's step 0 is not at the start (its best of a first
     generation): the initial gains are validated too, and are the result when no step's
-    point beats them. The strategy here only evaluates the start's gains times e^2; the
-    start's validation objective is that of a gradient strategy's step 0 (at the start)."""
+    point beats them. The strategy here walks away from the start, +2 in every parameter a
+    step (each gain's excess over its lower bound times e^2); the start's validation
+    objective is that of a gradient strategy's step 0 (at the start)."""
 
     def far(problem, state, key):
         x = state["x"] + 2.0

@@ -118,8 +118,8 @@ def tune(
         template = user_call(strategy, "init", strategy.init, problem.at(0), problem.x0, k_init)
         saved = load_state(state_file, template, spec)
     if saved is None:
-        start = {"validation": math.inf, "x": problem.x0, "step": -1, "start": math.nan}
-        saved = Saved(None, start, [], 0, 0, False)
+        nothing = {"validation": math.inf, "x": problem.x0, "step": -1, "start": math.nan}
+        saved = Saved(None, nothing, [], 0, 0, False)
     history = list(saved.history)
     first_row = len(history)
     best = dict(saved.best)
