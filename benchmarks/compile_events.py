@@ -4,12 +4,15 @@
         .venv/bin/python -m pytest -p compile_events -p no:cacheprovider
     PYTHONPATH=benchmarks .venv/bin/python -c \\
         "import compile_events; compile_events.summarise('/tmp/events')"
+    PYTHONPATH=benchmarks .venv/bin/python -c \\
+        "import compile_events; compile_events.programs('/tmp/events')"
 
 Each test process (the xdist workers) writes ``events_<worker>.json``: per test, its wall
 time and, per JAX monitoring event (``jax.monitoring``'s duration events:
 ``backend_compile_duration`` for XLA's compilation, ``jaxpr_trace_duration``,
 ``jaxpr_to_mlir_module_duration``, ``compile_time_saved_sec`` for a program loaded from the
-persistent cache), the count and the seconds. Subprocesses a test starts (the CLI, the
+persistent cache), the count and the seconds, and under ``programs`` the name and seconds
+of each program compiled or loaded. Subprocesses a test starts (the CLI, the
 README's commands) are not seen: their time is in the test's wall time only.
 """
 
@@ -26,13 +29,15 @@ _events: dict = {}
 _test = {"id": None}
 
 
-def _listener(event: str, duration: float, **_) -> None:
+def _listener(event: str, duration: float, fun_name: str | None = None, **_) -> None:
     if _test["id"] is None:
         return
     counts = _events.setdefault(_test["id"], {})
     name = event.rsplit("/", 1)[-1]
     n, total = counts.get(name, (0, 0.0))
     counts[name] = (n + 1, total + duration)
+    if name == "backend_compile_duration":
+        counts.setdefault("programs", []).append((fun_name, duration))
 
 
 def pytest_configure(config):
@@ -59,14 +64,19 @@ def pytest_sessionfinish(session):
     (folder / f"events_{worker}.json").write_text(json.dumps(_events))
 
 
-def summarise(folder: str, top: int = 30) -> None:
-    """Print the totals of every event and the ``top`` tests by wall time."""
+def _read(folder: str) -> dict:
     events = {}
     for path in sorted(Path(folder).glob("events_*.json")):
         events.update(json.loads(path.read_text()))
+    return events
+
+
+def summarise(folder: str, top: int = 30) -> None:
+    """Print the totals of every event and the ``top`` tests by wall time."""
+    events = _read(folder)
     counts, seconds = Counter(), Counter()
     for per_test in events.values():
-        for name, (n, total) in per_test.items():
+        for name, (n, total) in ((k, v) for k, v in per_test.items() if k != "programs"):
             counts[name] += n
             seconds[name] += total
     for name in sorted(counts):
@@ -77,4 +87,24 @@ def summarise(folder: str, top: int = 30) -> None:
         print(
             f"{per_test['wall'][1]:7.1f} s  {compiles[0]:4d} compilations "
             f"{compiles[1]:6.1f} s  {test}"
+        )
+
+
+def programs(folder: str, top: int = 20, compiled_s: float = 0.3) -> None:
+    """Print, per program name (``jit(<function>)``), the ``top`` names by seconds: how many
+    programs of that name were built, how many took over ``compiled_s`` (compiled, not
+    loaded from the persistent cache: a load takes ~0.01-0.1 s), their seconds, and in how
+    many test files."""
+    seconds, built, compiled, files = Counter(), Counter(), Counter(), {}
+    for test, per_test in _read(folder).items():
+        for name, duration in per_test.get("programs", []):
+            seconds[name] += duration
+            built[name] += 1
+            compiled[name] += duration > compiled_s
+            files.setdefault(name, set()).add(test.split("::")[0])
+    print(f"{sum(seconds.values()):.1f} s in {sum(built.values())} programs")
+    for name, total in seconds.most_common(top):
+        print(
+            f"{total:7.1f} s  {built[name]:4d} built {compiled[name]:4d} compiled "
+            f"{len(files[name]):3d} files  {name}"
         )
