@@ -145,18 +145,17 @@ def provenance() -> dict:
 def to_jsonable(obj):
     """Config dataclasses, parameter NamedTuples and arrays as plain JSON values; a
     ``Controller``, ``Plant`` or ``Actuator`` as the name it is loaded by
-    (``controllers.spec_of``), a ``Reference`` as its name and params, a tuning
-    ``Strategy`` as its name, options and the functions it is made of."""
+    (``controllers.spec_of``), a ``Reference`` as its name and params, and an object with
+    an ``as_record()`` method (a tuning ``Strategy``: its name, options and the functions
+    it is made of) as what that method returns."""
     from heli_jax.controllers import spec_of
     from heli_jax.protocols import Actuator, Controller, Plant
     from heli_jax.reference import Reference
-    from heli_jax.tuning.strategies import Strategy
 
     if isinstance(obj, (Controller, Plant, Actuator)):
         return spec_of(obj)
-    if isinstance(obj, Strategy):
-        code = [f"{f.__module__}:{f.__qualname__}" for f in (obj.init, obj.step)]
-        return {"strategy": obj.name, "options": to_jsonable(dict(obj.options)), "code": code}
+    if callable(getattr(obj, "as_record", None)) and not isinstance(obj, type):
+        return to_jsonable(obj.as_record())
     if isinstance(obj, Reference):
         return {"reference": obj.name, "params": to_jsonable(obj.params)}
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):

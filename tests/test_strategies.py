@@ -347,7 +347,8 @@ def test_the_initial_gains_are_validated_and_win_when_no_step_beats_them(tmp_pat
     generation): the initial gains are validated too, and are the result when no step's
     point beats them. The strategy here walks away from the start, +2 in every parameter a
     step (each gain's excess over its lower bound times e^2); the start's validation
-    objective is that of a gradient strategy's step 0 (at the start)."""
+    objective is that of a gradient strategy's step 0 (at the start). Its ``tune.json``
+    records the user's ``Strategy`` by name, options and functions."""
 
     def far(problem, state, key):
         x = state["x"] + 2.0
@@ -365,3 +366,9 @@ def test_the_initial_gains_are_validated_and_win_when_no_step_beats_them(tmp_pat
         )
     info = json.loads((tmp_path / "far" / "gains.json").read_text())["info"]
     assert info["step"] == -1 and info["validation_objective"] == result.start_validation
+    recorded = json.loads((tmp_path / "far" / "tune.json").read_text())["optimiser"]
+    assert recorded == {
+        "strategy": "mine",
+        "options": {},
+        "code": [f"{__name__}:_tiny_strategy.<locals>.good_init", f"{__name__}:{far.__qualname__}"],
+    }

@@ -72,6 +72,12 @@ class Strategy:
             if not callable(getattr(self, field)):
                 raise ValueError(f"Strategy {self.name!r}: {field} must be callable")
 
+    def as_record(self) -> dict:
+        """What an output folder records of it (``outputs.to_jsonable``): its name, options
+        and the ``module:qualname`` of ``init`` and ``step``."""
+        code = [f"{f.__module__}:{f.__qualname__}" for f in (self.init, self.step)]
+        return {"strategy": self.name, "options": dict(self.options), "code": code}
+
 
 def default_population(n: int) -> int:
     """CMA-ES's default population for dimension n: ``4 + floor(3 ln n)`` (Hansen)."""
