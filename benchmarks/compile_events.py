@@ -11,9 +11,12 @@ Each test process (the xdist workers) writes ``events_<worker>.json``: per test,
 time and, per JAX monitoring event (``jax.monitoring``'s duration events:
 ``backend_compile_duration`` for XLA's compilation, ``jaxpr_trace_duration``,
 ``jaxpr_to_mlir_module_duration``, ``compile_time_saved_sec`` for a program loaded from the
-persistent cache), the count and the seconds, and under ``programs`` the name and seconds
-of each program compiled or loaded. Subprocesses a test starts (the CLI, the
-README's commands) are not seen: their time is in the test's wall time only.
+persistent cache), the count and the seconds, and under ``programs`` the name, seconds,
+persistent-cache key and whether it was loaded from the cache, of each program compiled or
+loaded (``duplicates(folder)`` then counts the programs compiled more than once, by two
+workers at the same time, and the programs only one test needs). Subprocesses a test
+starts (the CLI, the README's commands) are not seen: their time is in the test's wall time
+only.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import pytest
 
 _events: dict = {}
 _test = {"id": None}
+_last_read = {"key": None, "hit": None}
 
 
 def _listener(event: str, duration: float, fun_name: str | None = None, **_) -> None:
@@ -37,13 +41,24 @@ def _listener(event: str, duration: float, fun_name: str | None = None, **_) -> 
     n, total = counts.get(name, (0, 0.0))
     counts[name] = (n + 1, total + duration)
     if name == "backend_compile_duration":
-        counts.setdefault("programs", []).append((fun_name, duration))
+        entry = (fun_name, duration, _last_read["key"], _last_read["hit"])
+        counts.setdefault("programs", []).append(entry)
+        _last_read.update(key=None, hit=None)
 
 
 def pytest_configure(config):
     import jax.monitoring
+    from jax._src import compiler
 
     jax.monitoring.register_event_duration_secs_listener(_listener)
+    read = compiler._cache_read
+
+    def recording_read(module_name, cache_key, *args, **kwargs):
+        executable, seconds = read(module_name, cache_key, *args, **kwargs)
+        _last_read.update(key=cache_key, hit=executable is not None)
+        return executable, seconds
+
+    compiler._cache_read = recording_read
 
 
 @pytest.hookimpl(hookwrapper=True)
@@ -97,7 +112,7 @@ def programs(folder: str, top: int = 20, compiled_s: float = 0.3) -> None:
     many test files."""
     seconds, built, compiled, files = Counter(), Counter(), Counter(), {}
     for test, per_test in _read(folder).items():
-        for name, duration in per_test.get("programs", []):
+        for name, duration, *_ in per_test.get("programs", []):
             seconds[name] += duration
             built[name] += 1
             compiled[name] += duration > compiled_s
@@ -108,3 +123,31 @@ def programs(folder: str, top: int = 20, compiled_s: float = 0.3) -> None:
             f"{total:7.1f} s  {built[name]:4d} built {compiled[name]:4d} compiled "
             f"{len(files[name]):3d} files  {name}"
         )
+
+
+def duplicates(folder: str, top: int = 25) -> None:
+    """Print the seconds spent compiling a program (one persistent-cache key) that another
+    process had compiled or was compiling (both workers at once), and the ``top`` tests by
+    the seconds of programs that no other test needs."""
+    compiles, needed_by = {}, {}
+    for test, per_test in _read(folder).items():
+        for _, duration, key, hit in per_test.get("programs", []):
+            if key is None:
+                continue
+            needed_by.setdefault(key, set()).add(test)
+            if not hit:
+                compiles.setdefault(key, []).append(duration)
+    twice = {k: v for k, v in compiles.items() if len(v) > 1}
+    wasted = sum(sum(sorted(v)[:-1]) for v in twice.values())
+    total = sum(sum(v) for v in compiles.values())
+    print(
+        f"{len(compiles)} programs compiled, {total:.1f} s; {len(twice)} compiled more than "
+        f"once, {wasted:.1f} s of it repeated"
+    )
+    own = Counter()
+    for key, tests in needed_by.items():
+        if len(tests) == 1:
+            own[next(iter(tests))] += sum(compiles.get(key, []))
+    print("tests by the compiling seconds of programs no other test needs:")
+    for test, seconds in own.most_common(top):
+        print(f"{seconds:7.1f} s  {test}")

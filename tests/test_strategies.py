@@ -372,3 +372,73 @@ def test_the_initial_gains_are_validated_and_win_when_no_step_beats_them(tmp_pat
         "options": {},
         "code": [f"{__name__}:_tiny_strategy.<locals>.good_init", f"{__name__}:{far.__qualname__}"],
     }
+
+
+class _QuadraticProblem:
+    """What ``switch`` asks of a ``Problem``, on f(x) = |x|^2 with every per-run gradient
+    informative: no simulation, no compilation."""
+
+    dim = 2
+    config = dataclasses.replace(BASE, per_run_clip=None)
+
+    def with_estimator(self, estimator):
+        return self
+
+    def value_and_grad(self, x):
+        x = np.asarray(x, float)
+        return float(x @ x), 2 * x, {"grad_norms": np.ones(3)}
+
+
+def _counting(name, start_x, inits):
+    """A stand-in strategy whose state counts its steps and whose init is recorded."""
+
+    def init(problem, x0, key):
+        inits.append(np.asarray(x0, float))
+        return {"x": np.asarray(start_x if x0 is None else x0, float), "n": np.asarray(0)}
+
+    def step(problem, state, key):
+        n = int(state["n"]) + 1
+        x = np.asarray(state["x"], float) * 0.5
+        info = {"x": x[None], "values": np.array([float(x @ x)])}
+        return {"x": x, "n": np.asarray(n)}, info | ({"done": True} if name == "second" else {})
+
+    return Strategy(name, init, step)
+
+
+@pytest.mark.parametrize("handback", ["resume", "restart"])
+def test_switch_hands_back_to_its_first_strategy_as_told(handback):
+    """Phase 1 steps until its probe (every step here) is informative and lower than the
+    floor; phase 2 runs until it stops (here at once); then ``"resume"`` steps phase 1's
+    state on from where it was, ``"restart"`` makes it anew (``first.init``) at phase 2's
+    point."""
+    firsts, seconds = [], []
+    strategy = st.switch(
+        _counting("first", None, firsts),
+        _counting("second", None, seconds),
+        probe_every=1,
+        handback=handback,
+    )
+    problem, key = _QuadraticProblem(), jax.random.key(0)
+    state = strategy.init(problem, np.array([4.0, -2.0]), key)
+    state, info = strategy.step(problem, state, key)  # phase 1 -> (2, -1); switches there
+    assert info["phase"] == 1 and int(state["phase"]) == 2
+    np.testing.assert_array_equal(seconds[-1], [2.0, -1.0])  # second.init at first's point
+    state, info = strategy.step(problem, state, key)  # phase 2 -> (1, -0.5), stops
+    assert info["phase"] == 2 and int(state["phase"]) == 1
+    assert float(state["floor"]) == 1.25
+    if handback == "restart":
+        assert len(firsts) == 2
+        np.testing.assert_array_equal(firsts[-1], [1.0, -0.5])
+        assert int(state["first"]["n"]) == 0
+    else:
+        assert len(firsts) == 1 and int(state["first"]["n"]) == 1
+        np.testing.assert_array_equal(state["first"]["x"], [2.0, -1.0])
+    state, info = strategy.step(problem, state, key)  # phase 1 again
+    assert info["phase"] == 1
+    expected = [0.5, -0.25] if handback == "restart" else [1.0, -0.5]
+    np.testing.assert_array_equal(state["first"]["x"], expected)
+
+
+def test_switch_refuses_an_unknown_handback():
+    with pytest.raises(ValueError, match=r"switch: handback='x' must be one of"):
+        st.switch(handback="x")

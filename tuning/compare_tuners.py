@@ -108,12 +108,15 @@ class Tuner(NamedTuple):
     """Whether its schedule spans the steps that fit the run-step budget (``steps``)."""
 
 
-def _switch(args, **first):
-    return st.switch(first=st.cmaes(sigma=args.sigma), **first)
+def _switch(args, **options):
+    return st.switch(first=st.cmaes(sigma=args.sigma), **options)
 
 
 TUNERS = {
     "switch": Tuner("CMA-ES, then L-BFGS", lambda a: _switch(a)),
+    "switch_restart": Tuner(
+        "CMA-ES, then L-BFGS, CMA-ES restarted there", lambda a: _switch(a, handback="restart")
+    ),
     "smoothing_lbfgs": Tuner(
         "smoothing, then L-BFGS",
         lambda a: st.switch(first=st.scored(st.adam()), probe_every=4, first_estimator="smoothing"),

@@ -287,8 +287,16 @@ def informative(grad_norms, per_run_clip) -> bool:
     return bool(np.max(norms) <= ratio * np.median(norms))
 
 
+HANDBACKS = ("resume", "restart")
+"""What ``switch`` does with its first strategy when the second stops."""
+
+
 def switch(
-    first="cmaes", second="lbfgs", probe_every: int = 2, first_estimator: str | None = None
+    first="cmaes",
+    second="lbfgs",
+    probe_every: int = 2,
+    first_estimator: str | None = None,
+    handback: str = "resume",
 ) -> Strategy:
     """``first`` until the exact gradient is informative, then ``second``.
 
@@ -297,8 +305,8 @@ def switch(
     counted, its value recorded as an evaluation); once its per-run gradients are
     ``informative``, phase 2 starts there: ``second.init`` at that point, ``second``'s
     steps from then on. If phase 2 stops (``done``: L-BFGS undoing an uphill step), phase 1
-    resumes where it left off, and switches again only at a point lower than the best that
-    phase 2 reached. The hardware study's finding: the objective has a plateau where
+    takes over again (``handback``) and switches again only at a point lower than the best
+    that phase 2 reached. The hardware study's finding: the objective has a plateau where
     the loop chatters between the limits and a basin out of it; a global or derivative-free
     phase crosses the cliff, the exact gradient then descends the basin.
 
@@ -309,9 +317,15 @@ def switch(
       first_estimator: the estimator of phase 1's gradient steps (a name in
         ``ESTIMATORS``; None: the config's), e.g. ``"smoothing"`` for "smoothing, then
         L-BFGS".
+      handback: when phase 2 stops, ``"resume"``: phase 1 goes on from its state at the
+        switch (for CMA-ES, a mean still near where it left the plateau); ``"restart"``:
+        ``first.init`` at phase 2's best point (CMA-ES searching around that local
+        minimum, with its initial step).
     """
     first, second = _as_strategy("first", first), _as_strategy("second", second)
     _check_int("switch", "probe_every", probe_every)
+    if handback not in HANDBACKS:
+        raise ValueError(f"switch: handback={handback!r} must be one of {list(HANDBACKS)}")
     if first_estimator is not None and first_estimator not in ESTIMATORS:
         raise ValueError(
             f"switch: first_estimator={first_estimator!r} is unknown; choose one of "
@@ -343,8 +357,11 @@ def switch(
             values = np.asarray(info["values"], float)
             best = np.min(np.where(np.isfinite(values), values, np.inf))
             new["floor"] = np.asarray(min(float(state["floor"]), best))
-            if info.get("done"):  # phase 2 stalled: back to phase 1, where it left off
+            if info.get("done"):  # phase 2 stalled: back to phase 1
                 new |= {"phase": np.asarray(1)}
+                if handback == "restart":
+                    k_restart = jax.random.fold_in(key, 1)
+                    new["first"] = first.init(phase1(problem), new["x"], k_restart)
             return new, (info | {"phase": 2, "done": False})
         k_step, k_init = jax.random.split(key)
         inner, info = first.step(phase1(problem), state["first"], k_step)
@@ -371,7 +388,7 @@ def switch(
         return new, info
 
     options = (("first", first.name), ("second", second.name), ("probe_every", probe_every))
-    options += (("first_estimator", first_estimator),)
+    options += (("first_estimator", first_estimator), ("handback", handback))
     return Strategy("switch", init, step, options)
 
 
