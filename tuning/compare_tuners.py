@@ -11,6 +11,8 @@ every tuner and seed; a seed (``--seeds``) is a tuner's own randomness (the key 
 
 * ``switch``: ``switch(first=cmaes, second=lbfgs)``, CMA-ES until the exact gradient at its
   best point is informative (probed every 2nd generation), then L-BFGS on it;
+  ``switch_restart`` the same with ``handback="restart"`` (CMA-ES begun anew at L-BFGS's
+  point when L-BFGS stops);
 * ``smoothing_lbfgs``: ``switch(first=adam, probe_every=4, first_estimator="smoothing")``,
   "smoothing, then L-BFGS", the hardware study's first winner;
 * ``blend``, ``smoothing``: Adam on that estimator (the config's learning rate and schedule,
