@@ -389,18 +389,19 @@ class _QuadraticProblem:
         return float(x @ x), 2 * x, {"grad_norms": np.ones(3)}
 
 
-def _counting(name, start_x, inits):
-    """A stand-in strategy whose state counts its steps and whose init is recorded."""
+def _halving(name, inits, done=False):
+    """A stand-in strategy that halves x a step and counts its steps, its inits recorded;
+    ``done``: it stops after every step."""
 
     def init(problem, x0, key):
         inits.append(np.asarray(x0, float))
-        return {"x": np.asarray(start_x if x0 is None else x0, float), "n": np.asarray(0)}
+        return {"x": np.asarray(x0, float), "n": np.asarray(0)}
 
     def step(problem, state, key):
-        n = int(state["n"]) + 1
         x = np.asarray(state["x"], float) * 0.5
         info = {"x": x[None], "values": np.array([float(x @ x)])}
-        return {"x": x, "n": np.asarray(n)}, info | ({"done": True} if name == "second" else {})
+        stop = {"done": True} if done else {}
+        return {"x": x, "n": np.asarray(int(state["n"]) + 1)}, info | stop
 
     return Strategy(name, init, step)
 
@@ -413,8 +414,8 @@ def test_switch_hands_back_to_its_first_strategy_as_told(handback):
     point."""
     firsts, seconds = [], []
     strategy = st.switch(
-        _counting("first", None, firsts),
-        _counting("second", None, seconds),
+        _halving("first", firsts),
+        _halving("second", seconds, done=True),
         probe_every=1,
         handback=handback,
     )

@@ -319,8 +319,8 @@ def switch(
         L-BFGS".
       handback: when phase 2 stops, ``"resume"``: phase 1 goes on from its state at the
         switch (for CMA-ES, a mean still near where it left the plateau); ``"restart"``:
-        ``first.init`` at phase 2's best point (CMA-ES searching around that local
-        minimum, with its initial step).
+        ``first.init`` at phase 2's final point (``second``'s state x: for L-BFGS its best
+        point), CMA-ES then searching around that local minimum with its initial step.
     """
     first, second = _as_strategy("first", first), _as_strategy("second", second)
     _check_int("switch", "probe_every", probe_every)
