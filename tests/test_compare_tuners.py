@@ -3,16 +3,18 @@
 curves, resuming from the runs already done, and its bad-argument handling (tiny
 horizons). The strategies themselves are tested in tests/test_strategies.py."""
 
+import argparse
 import csv
 import importlib.util
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from heli_jax.gains_io import load_gains
-from heli_jax.tuning.records import first_reaching, upper_median
+from heli_jax.tuning.records import first_reaching, median_time, upper_median
 
 SCRIPT = Path(__file__).resolve().parents[1] / "tuning" / "compare_tuners.py"
 _spec = importlib.util.spec_from_file_location("compare_tuners", SCRIPT)
@@ -114,10 +116,21 @@ def test_each_run_starts_cold_unless_warm_is_asked(tmp_path, monkeypatch):
     assert json.loads((tmp_path / "warm" / "compare.json").read_text())["warm"] is True
 
 
+def test_sigma_of_gives_one_tuner_its_own_step():
+    args = argparse.Namespace(sigma=0.3, sigma_of=[("switch", 0.6)], guide_truncate=0.02)
+    mine, other = ct._tuner_args(args, "switch"), ct._tuner_args(args, "cmaes")
+    assert (mine.sigma, other.sigma, args.sigma) == (0.6, 0.3, 0.3)
+    assert dict(ct.TUNERS["cmaes"].make(other).options)["sigma"] == 0.3
+    assert dict(ct.TUNERS["switch"].make(mine).options)["first_options"]["sigma"] == 0.6
+
+
 def test_records_helpers():
     records = [{"best": b, "run_steps": 10 * i} for i, b in enumerate([5.0, 3.0, 3.0, 1.0])]
     assert first_reaching(records, 3.0) == 10 and first_reaching(records, 0.5) is None
     assert upper_median([3, 1, 2]) == 2 and upper_median([4, 1, 3, 2]) == 3
+    # half the seeds (rounded up) never reaching a target: not reached
+    assert median_time([1.0, 2.0, math.inf, math.inf]) == math.inf
+    assert median_time([1.0, 2.0, 3.0, math.inf]) == 2.5
 
 
 @pytest.mark.parametrize(
@@ -127,6 +140,9 @@ def test_records_helpers():
         ["--budget-run-steps", "0"],
         ["--budget-wall-s", "-2"],
         ["--sigma", "-0.1"],
+        ["--sigma-of", "pycma=0", "--tuners", "pycma"],
+        ["--sigma-of", "cmaes=0.6", "--tuners", "pycma"],
+        ["--sigma-of", "pycma", "--tuners", "pycma"],
         ["--n-train", "0"],
         ["--seeds", "-1"],
         ["--seeds", "0", "0"],

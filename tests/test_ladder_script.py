@@ -61,11 +61,6 @@ def test_rung_analysis_target_times_and_ratio():
     assert res["run_step_ratio"] == pytest.approx(10.0 / 20.0)  # L-BFGS's, at its 1st record
 
 
-def test_median_time_counts_half_the_seeds_unreached_as_unreached():
-    assert ladder.median_time([1.0, 2.0, math.inf, math.inf]) == math.inf
-    assert ladder.median_time([1.0, 2.0, 3.0, math.inf]) == 2.5
-
-
 def test_bootstrap_of_identical_seeds_has_no_spread():
     runs = {
         n: {

@@ -388,6 +388,9 @@ class _QuadraticProblem:
         x = np.asarray(x, float)
         return float(x @ x), 2 * x, {"grad_norms": np.ones(3)}
 
+    def population(self, xs):
+        return np.sum(np.asarray(xs, float) ** 2, axis=1)
+
 
 def _halving(name, inits, done=False):
     """A stand-in strategy that halves x a step and counts its steps, its inits recorded;
@@ -438,6 +441,28 @@ def test_switch_hands_back_to_its_first_strategy_as_told(handback):
     assert info["phase"] == 1
     expected = [0.5, -0.25] if handback == "restart" else [1.0, -0.5]
     np.testing.assert_array_equal(state["first"]["x"], expected)
+
+
+def test_switch_makes_its_phases_with_their_options_and_records_them():
+    """``first_options`` reach the first strategy (random search's candidates, from the same
+    key, spread in proportion to its ``sigma``), both phases' options are recorded, and the
+    record makes the same strategy again (``make_strategy``, as a TOML table would)."""
+    problem, key, x0 = _QuadraticProblem(), jax.random.key(3), np.array([4.0, -2.0])
+    spread = {}
+    for sigma in (0.1, 1.0):
+        running = st.switch("random", _halving("second", []), 5, first_options={"sigma": sigma})
+        _, info = running.step(problem, running.init(problem, x0, key), key)
+        spread[sigma] = np.asarray(info["x"]) - x0
+        strategy = st.switch("random", first_options={"sigma": sigma}, probe_every=5)
+        options = dict(strategy.options)
+        assert options["first_options"] == {"sigma": sigma, "population": None}
+        assert options["second_options"] == dict(st.lbfgs().options)
+        assert st.make_strategy("switch", options).options == strategy.options
+    np.testing.assert_allclose(spread[1.0], 10 * spread[0.1], rtol=1e-12, atol=1e-13)
+    with pytest.raises(ValueError, match="first_options: strategy 'cmaes' has no option 'sig'"):
+        st.switch(first_options={"sig": 1.0})
+    with pytest.raises(ValueError, match="second_options=.* with a Strategy object"):
+        st.switch(second=st.lbfgs(), second_options={"memory": 3})
 
 
 def test_switch_refuses_an_unknown_handback():

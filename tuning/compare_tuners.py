@@ -21,7 +21,8 @@ every tuner and seed; a seed (``--seeds``) is a tuner's own randomness (the key 
 * ``lbfgs``: L-BFGS on the exact reverse-mode gradient from the start;
 * ``cmaes``, ``sep_cmaes`` (evosax, a generation one ``jax.jit`` call), ``pycma``,
   ``guided_es`` (surrogate: reverse mode truncated to ``--guide-truncate`` s) and ``random``,
-  with step size ``--sigma`` and their default populations.
+  with step size ``--sigma`` (``--sigma-of TUNER=VALUE``: another for that tuner, e.g. the
+  CMA-ES phase of ``switch``) and their default populations.
 
 Budgets: ``--budget-run-steps`` simulated run-steps (default: ``--grad-steps`` steps of the
 blend tuner, 3 ``n_train`` runs a step) and ``--budget-wall-s`` seconds (default: none),
@@ -60,6 +61,7 @@ import heli_jax  # noqa: F401 (first: its Ctrl-C policy, heli_jax.interrupts, co
 
 # isort: split
 
+import argparse
 import csv
 import dataclasses
 import io
@@ -88,7 +90,7 @@ from heli_jax.progress import note
 from heli_jax.scripting import ArgumentParser, path_arg, script
 from heli_jax.tuning import Budget, Problem, estimators, load_tune_config
 from heli_jax.tuning import strategies as st
-from heli_jax.tuning.records import best_record, first_reaching, record_run, upper_median
+from heli_jax.tuning.records import best_record, median_curve, reaching, record_run
 
 ROOT = Path(__file__).resolve().parent
 DEFAULT_CONFIG = ROOT / "configs" / "hardware.toml"
@@ -233,7 +235,7 @@ def run_all(args, config, names, budget, progress: bool) -> dict:
             if not args.warm:
                 _cold()
             note(f"[{t}] seed {seed}", progress)
-            strategy = TUNERS[t].make(args)
+            strategy = TUNERS[t].make(_tuner_args(args, t))
             run = record_run(
                 Problem(cfg),
                 strategy,
@@ -253,53 +255,6 @@ def run_all(args, config, names, budget, progress: bool) -> dict:
 
 
 # ---------------------------------------------------------------- analysis
-
-
-def analyse(names, runs, seeds):
-    """Per tuner the per-seed rows; the target T (CMA-ES's best) and each tuner's reach."""
-    per = {}
-    for t in names:
-        per[t] = [
-            {
-                "seed": s,
-                "evaluations": len(runs[t, s]["records"]),
-                "run_steps": runs[t, s]["records"][-1]["run_steps"],
-                "wall_s": runs[t, s]["records"][-1]["wall_s"],
-                "stop": runs[t, s]["stop"],
-                "best": min(r["objective"] for r in runs[t, s]["records"]),
-                "non_finite": sum(not r["finite"] for r in runs[t, s]["records"]),
-            }
-            for s in seeds
-        ]
-    references = [t for t in CMA_REFERENCE if t in names]
-    if not references:
-        return per, None, {}
-    target = upper_median(
-        [min(min(r["objective"] for r in runs[u, s]["records"]) for u in references) for s in seeds]
-    )
-    reach = {}
-    for t in ["CMA-ES", *names]:
-        tuners = references if t == "CMA-ES" else [t]
-        cell = {}
-        for key in ("run_steps", "wall_s"):
-            per_seed = []
-            for s in seeds:
-                hits = [first_reaching(runs[u, s]["records"], target, key) for u in tuners]
-                hits = [h for h in hits if h is not None]
-                per_seed.append(float(min(hits)) if hits else math.inf)
-            cell[key] = _median_time(per_seed)
-            cell[f"{key}_seeds"] = per_seed
-        cell["reached"] = sum(math.isfinite(v) for v in cell["run_steps_seeds"])
-        reach[t] = cell
-    return per, target, reach
-
-
-def _median_time(values) -> float:
-    """Median over seeds; infinite when at least half (rounded up) are infinite."""
-    values = np.sort(np.asarray(values, float))
-    if np.sum(np.isinf(values)) >= math.ceil(len(values) / 2):
-        return math.inf
-    return float(np.median(values))
 
 
 def report(args, config, names, runs, budget) -> None:
@@ -327,7 +282,7 @@ def report(args, config, names, runs, budget) -> None:
             },
             controller=config.sim.controller,
         )
-    per, target, reach = analyse(names, runs, args.seeds)
+    per, target, reach = reaching(runs, names, args.seeds, CMA_REFERENCE, "CMA-ES")
     for t in names:
         for row in per[t]:
             row["validation"] = validation[t, row["seed"]]
@@ -381,7 +336,7 @@ def _table(args, config, names, per, target, reach, budget, initial) -> str:
         f"{config.validation_seed}). {len(args.seeds)} seeds "
         f"({' '.join(map(str, args.seeds))}); budgets: {budget} simulated run-steps and "
         + (f"{wall:g} s of wall time" if wall is not None else "no wall-time limit")
-        + f" per run, whichever comes first; sigma {args.sigma:g}. Wall time since each "
+        + f" per run, whichever comes first; sigma {_sigmas(args)}. Wall time since each "
         + (
             "run's start, with the programs of earlier runs kept in memory (--warm; "
             if args.warm
@@ -458,22 +413,6 @@ def _headline(names, target, reach) -> str:
     return " ".join(parts) if parts else f"CMA-ES's best: {target:.4g}."
 
 
-def _median_curve(runs_of_tuner: list[list[dict]], key: str):
-    """Grid, median, min and max over seeds of the best so far against ``key``; a seed
-    counts as +inf before its first evaluation and holds its best after its last. The
-    infinite values are returned as NaN (not drawn)."""
-    xs = [np.array([r[key] for r in records], float) for records in runs_of_tuner]
-    bests = [np.array([r["best"] for r in records], float) for records in runs_of_tuner]
-    grid = np.unique(np.concatenate(xs))
-    values = []
-    for x, best in zip(xs, bests, strict=True):
-        i = np.searchsorted(x, grid, side="right") - 1
-        values.append(np.where(i >= 0, best[np.maximum(i, 0)], np.inf))
-    values = np.stack(values)
-    stats = (np.median(values, axis=0), values.min(axis=0), values.max(axis=0))
-    return (grid, *(np.where(np.isfinite(v), v, np.nan) for v in stats))
-
-
 def _plot(config, names, label, runs, seeds, path) -> None:
     """``comparison.png``: best so far against run-steps and wall time, log-x, the median
     over seeds and its min-max band, one line per tuner."""
@@ -485,7 +424,7 @@ def _plot(config, names, label, runs, seeds, path) -> None:
     for i, t in enumerate(names):
         per_seed = [runs[t, s]["records"] for s in seeds]
         for ax, key in zip(axes, ("run_steps", "wall_s"), strict=True):
-            grid, median, low, high = _median_curve(per_seed, key)
+            grid, median, low, high = median_curve(per_seed, key)
             drawn.append(low[np.isfinite(low)])
             color = f"C{i % 10}"
             marker = "." if len(grid) < 3 else None
@@ -521,6 +460,7 @@ def _spec(args, config, names, budget) -> dict:
         "budget_run_steps": budget,
         "budget_wall_s": args.budget_wall_s,
         "sigma": args.sigma,
+        **({"sigma_of": dict(args.sigma_of)} if args.sigma_of else {}),
         "guide_truncate": args.guide_truncate,
         "penalty": PENALTY,
         "warm": args.warm,
@@ -552,10 +492,30 @@ def _setup(args):
     budget = args.budget_run_steps
     if budget is None:
         budget = args.grad_steps * 3 * Problem(config).objective.run_steps(config.n_train)
+    for t, sigma in args.sigma_of:
+        if t not in names or not (math.isfinite(sigma) and sigma > 0):
+            raise ValueError(f"--sigma-of {t}={sigma}: a positive step for one of --tuners")
     for t in names:
-        TUNERS[t].make(args)  # a missing package or a bad option, before any run
+        TUNERS[t].make(_tuner_args(args, t))  # a missing package or a bad option, first
         _tuner_config(config, t, budget)
     return config, names, budget
+
+
+def _sigma_of(text: str):
+    """``--sigma-of``'s value: ``TUNER=VALUE``."""
+    tuner, _, value = text.partition("=")
+    return tuner.strip(), float(value)
+
+
+def _tuner_args(args, tuner: str):
+    """``args`` as ``tuner`` sees them: its own ``--sigma-of`` step, if it has one."""
+    sigma = dict(args.sigma_of).get(tuner, args.sigma)
+    return argparse.Namespace(**{**vars(args), "sigma": sigma})
+
+
+def _sigmas(args) -> str:
+    own = "".join(f", {t} {sigma:g}" for t, sigma in args.sigma_of)
+    return f"{args.sigma:g}{own}"
 
 
 def _seconds_or_none(text: str):
@@ -576,6 +536,14 @@ def main(argv=None) -> int:
     parser.add_argument("--budget-run-steps", type=int, default=None)
     parser.add_argument("--budget-wall-s", type=float, default=None)
     parser.add_argument("--sigma", type=float, default=0.3, help="initial step in theta")
+    parser.add_argument(
+        "--sigma-of",
+        type=_sigma_of,
+        action="append",
+        default=[],
+        metavar="TUNER=VALUE",
+        help="another initial step for one tuner (repeatable)",
+    )
     parser.add_argument(
         "--guide-truncate",
         type=_seconds_or_none,

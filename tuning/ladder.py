@@ -95,7 +95,7 @@ from heli_jax.progress import note
 from heli_jax.scripting import ArgumentParser, path_arg, script
 from heli_jax.tuning import Budget, Parametrisation, Problem, load_tune_config
 from heli_jax.tuning import strategies as st
-from heli_jax.tuning.records import first_reaching, record_run, upper_median
+from heli_jax.tuning.records import first_reaching, median_time, record_run, upper_median
 from heli_jax.tuning.strategies import PENALTY
 
 ROOT = Path(__file__).resolve().parent
@@ -213,14 +213,6 @@ def warm_up(tuner, config, args) -> float:
 def time_to(records, target, key):
     value = first_reaching(records, target, key)
     return math.inf if value is None else float(value)
-
-
-def median_time(values) -> float:
-    """Median over seeds; infinite when at least half (rounded up) are infinite."""
-    values = np.sort(np.asarray(values, float))
-    if np.sum(np.isinf(values)) >= math.ceil(len(values) / 2):
-        return math.inf
-    return float(np.median(values))
 
 
 def rung_analysis(runs: dict, seeds) -> dict:

@@ -1,7 +1,7 @@
 """Evaluation records of a tuning run, for comparing strategies at equal budgets
 (``tuning/compare_tuners.py``, ``tuning/ladder.py``): ``record_run`` runs ``minimise``
 and keeps one record per point evaluated; ``first_reaching``, ``best_record``,
-``upper_median`` read them.
+``upper_median``, ``median_time``, ``median_curve`` and ``reaching`` read them.
 """
 
 from __future__ import annotations
@@ -82,3 +82,80 @@ def upper_median(values) -> float:
     """The (floor(S/2) + 1)-th smallest of S values: the median for odd S, the upper of
     the two middle ones for even S (so that more than half the values are <= it)."""
     return float(sorted(values)[len(values) // 2])
+
+
+def median_time(values) -> float:
+    """Median over seeds of a time to a target; infinite when at least half (rounded up)
+    of the seeds are infinite (never reached it)."""
+    values = np.sort(np.asarray(values, float))
+    if np.sum(np.isinf(values)) >= math.ceil(len(values) / 2):
+        return math.inf
+    return float(np.median(values))
+
+
+def median_curve(runs_of_tuner: list[list[dict]], key: str):
+    """Grid, median, min and max over seeds of the best so far against ``key``; a seed
+    counts as +inf before its first evaluation and holds its best after its last. The
+    infinite values are returned as NaN (not drawn)."""
+    xs = [np.array([r[key] for r in records], float) for records in runs_of_tuner]
+    bests = [np.array([r["best"] for r in records], float) for records in runs_of_tuner]
+    grid = np.unique(np.concatenate(xs))
+    values = []
+    for x, best in zip(xs, bests, strict=True):
+        i = np.searchsorted(x, grid, side="right") - 1
+        values.append(np.where(i >= 0, best[np.maximum(i, 0)], np.inf))
+    values = np.stack(values)
+    stats = (np.median(values, axis=0), values.min(axis=0), values.max(axis=0))
+    return (grid, *(np.where(np.isfinite(v), v, np.nan) for v in stats))
+
+
+def reaching(runs: dict, names, seeds, references, label: str = "reference"):
+    """Per-seed rows, the target and each tuner's reach, over ``runs[tuner, seed]``
+    (``{"records": [...], "stop": str}``).
+
+    The target is ``T = upper_median`` over seeds of the best of the ``references``
+    (the better of them per seed). A tuner reaches T at its first record whose best so
+    far is <= T.
+
+    Returns:
+      ``(per, T, reach)``: ``per[tuner]`` one row per seed (evaluations, run_steps,
+      wall_s, stop, best, non_finite); ``T`` (None without a reference among ``names``);
+      ``reach[name]`` for ``label`` (the references together, the better per seed) and
+      each tuner: ``run_steps`` and ``wall_s`` to T (``median_time``), the per-seed values
+      (``*_seeds``, inf where not reached) and ``reached`` (seeds reaching T).
+    """
+    per = {}
+    for t in names:
+        per[t] = [
+            {
+                "seed": s,
+                "evaluations": len(runs[t, s]["records"]),
+                "run_steps": runs[t, s]["records"][-1]["run_steps"],
+                "wall_s": runs[t, s]["records"][-1]["wall_s"],
+                "stop": runs[t, s]["stop"],
+                "best": min(r["objective"] for r in runs[t, s]["records"]),
+                "non_finite": sum(not r["finite"] for r in runs[t, s]["records"]),
+            }
+            for s in seeds
+        ]
+    references = [t for t in references if t in names]
+    if not references:
+        return per, None, {}
+    target = upper_median(
+        [min(min(r["objective"] for r in runs[u, s]["records"]) for u in references) for s in seeds]
+    )
+    reach = {}
+    for t in [label, *names]:
+        tuners = references if t == label else [t]
+        cell = {}
+        for key in ("run_steps", "wall_s"):
+            per_seed = []
+            for s in seeds:
+                hits = [first_reaching(runs[u, s]["records"], target, key) for u in tuners]
+                hits = [h for h in hits if h is not None]
+                per_seed.append(float(min(hits)) if hits else math.inf)
+            cell[key] = median_time(per_seed)
+            cell[f"{key}_seeds"] = per_seed
+        cell["reached"] = sum(math.isfinite(v) for v in cell["run_steps_seeds"])
+        reach[t] = cell
+    return per, target, reach

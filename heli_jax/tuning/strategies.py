@@ -297,6 +297,8 @@ def switch(
     probe_every: int = 2,
     first_estimator: str | None = None,
     handback: str = "resume",
+    first_options: dict | None = None,
+    second_options: dict | None = None,
 ) -> Strategy:
     """``first`` until the exact gradient is informative, then ``second``.
 
@@ -321,8 +323,14 @@ def switch(
         switch (for CMA-ES, a mean still near where it left the plateau); ``"restart"``:
         ``first.init`` at phase 2's final point (``second``'s state x: for L-BFGS its best
         point), CMA-ES then searching around that local minimum with its initial step.
+      first_options, second_options: the options of ``first`` / ``second`` when given by
+        name (``make_strategy``'s; e.g. ``first_options={"sigma": 1.0}`` in Python,
+        ``first_options = { sigma = 1.0 }`` in a TOML ``[optimiser]`` table). Recorded
+        with the strategy either way, so a run's ``tune.json`` says how both phases were
+        made.
     """
-    first, second = _as_strategy("first", first), _as_strategy("second", second)
+    first = _as_strategy("first", first, first_options)
+    second = _as_strategy("second", second, second_options)
     _check_int("switch", "probe_every", probe_every)
     if handback not in HANDBACKS:
         raise ValueError(f"switch: handback={handback!r} must be one of {list(HANDBACKS)}")
@@ -389,6 +397,7 @@ def switch(
 
     options = (("first", first.name), ("second", second.name), ("probe_every", probe_every))
     options += (("first_estimator", first_estimator), ("handback", handback))
+    options += (("first_options", dict(first.options)), ("second_options", dict(second.options)))
     return Strategy("switch", init, step, options)
 
 
@@ -662,11 +671,20 @@ def make_strategy(name, options: dict | None = None) -> Strategy:
     return strategy
 
 
-def _as_strategy(field: str, value) -> Strategy:
+def _as_strategy(field: str, value, options=None) -> Strategy:
+    if options is not None and not isinstance(options, dict):
+        raise ValueError(f"switch: {field}_options={options!r} must be a dict of options")
     if isinstance(value, Strategy):
+        if options:
+            raise ValueError(
+                f"switch: {field}_options={options!r} with a Strategy object: make it with them"
+            )
         return value
     if isinstance(value, str) and value in STRATEGIES and value != "switch":
-        return STRATEGIES[value]()
+        try:
+            return make_strategy(value, options)
+        except ValueError as err:
+            raise ValueError(f"switch: {field}_options: {err}") from None
     raise ValueError(
         f"switch: {field}={value!r} must be a Strategy or one of "
         f"{[n for n in STRATEGIES if n != 'switch']}"
