@@ -465,6 +465,44 @@ def test_switch_makes_its_phases_with_their_options_and_records_them():
         st.switch(second=st.lbfgs(), second_options={"memory": 3})
 
 
+def test_switch_restarts_its_first_strategy_with_the_restart_options():
+    """``restart_options``: phase 1 runs at its own step until phase 2 stops, then is made
+    anew at phase 2's point with the restart's step (random search's candidates, from one
+    key, spread by each sigma in turn), which is recorded; a restart that would change the
+    state's structure, or options without ``handback="restart"``, are refused."""
+    problem, key, x0 = _QuadraticProblem(), jax.random.key(5), np.array([4.0, -2.0])
+    strategy = st.switch(
+        "random",
+        _halving("second", [], done=True),
+        probe_every=1,
+        handback="restart",
+        first_options={"sigma": 1.0},
+        restart_options={"sigma": 0.1},
+    )
+    assert dict(strategy.options)["restart_options"] == {"sigma": 0.1, "population": None}
+    state = strategy.init(problem, x0, key)
+    centre = np.asarray(state["first"]["centre"])
+    state, info = strategy.step(problem, state, key)  # phase 1 at sigma 1.0; switches
+    noise = np.asarray(jax.random.normal(jax.random.split(key)[0], info["x"][:-1].shape))
+    np.testing.assert_allclose(info["x"][:-1], centre + 1.0 * noise, rtol=1e-12)
+    state, _ = strategy.step(problem, state, key)  # phase 2 stops: restart at its point
+    assert int(state["restarted"]) == 1 and int(state["phase"]) == 1
+    centre = np.asarray(state["first"]["centre"])
+    np.testing.assert_array_equal(centre, state["x"])
+    _, info = strategy.step(problem, state, key)  # phase 1 again, at sigma 0.1
+    noise = np.asarray(jax.random.normal(jax.random.split(key)[0], info["x"][:-1].shape))
+    np.testing.assert_allclose(info["x"][:-1], centre + 0.1 * noise, rtol=1e-12)
+    same = {"mean": np.zeros(3), "C": np.eye(3)}
+    st._check_same_structure(same, {"mean": np.ones(3), "C": np.eye(3)}, {"sigma": 0.3})
+    for other in ({"mean": np.zeros(4), "C": np.eye(3)}, {"mean": np.zeros(3)}):
+        with pytest.raises(ValueError, match="change the first strategy's state structure"):
+            st._check_same_structure(same, other, {"population": 3})
+    with pytest.raises(ValueError, match="restart_options=.* needs handback='restart'"):
+        st.switch(restart_options={"sigma": 0.3})
+    with pytest.raises(ValueError, match="restart_options: strategy 'cmaes' has no option"):
+        st.switch(handback="restart", restart_options={"sig": 0.3})
+
+
 def test_switch_refuses_an_unknown_handback():
     with pytest.raises(ValueError, match=r"switch: handback='x' must be one of"):
         st.switch(handback="x")

@@ -12,7 +12,8 @@ every tuner and seed; a seed (``--seeds``) is a tuner's own randomness (the key 
 * ``switch``: ``switch(first=cmaes, second=lbfgs)``, CMA-ES until the exact gradient at its
   best point is informative (probed every 2nd generation), then L-BFGS on it;
   ``switch_restart`` the same with ``handback="restart"`` (CMA-ES begun anew at L-BFGS's
-  point when L-BFGS stops);
+  point when L-BFGS stops); ``switch_wide`` restarts it with step ``--sigma`` whatever its
+  first step (``--sigma-of switch_wide=1.0``: wide to leave the plateau, then narrow);
 * ``smoothing_lbfgs``: ``switch(first=adam, probe_every=4, first_estimator="smoothing")``,
   "smoothing, then L-BFGS", the hardware study's first winner;
 * ``blend``, ``smoothing``: Adam on that estimator (the config's learning rate and schedule,
@@ -120,6 +121,10 @@ TUNERS = {
     "switch": Tuner("CMA-ES, then L-BFGS", lambda a: _switch(a)),
     "switch_restart": Tuner(
         "CMA-ES, then L-BFGS, CMA-ES restarted there", lambda a: _switch(a, handback="restart")
+    ),
+    "switch_wide": Tuner(
+        "CMA-ES, then L-BFGS, CMA-ES restarted there at --sigma",
+        lambda a: _switch(a, handback="restart", restart_options={"sigma": a.restart_sigma}),
     ),
     "smoothing_lbfgs": Tuner(
         "smoothing, then L-BFGS",
@@ -508,9 +513,10 @@ def _sigma_of(text: str):
 
 
 def _tuner_args(args, tuner: str):
-    """``args`` as ``tuner`` sees them: its own ``--sigma-of`` step, if it has one."""
+    """``args`` as ``tuner`` sees them: its own ``--sigma-of`` step, if it has one
+    (``restart_sigma``: ``--sigma``)."""
     sigma = dict(args.sigma_of).get(tuner, args.sigma)
-    return argparse.Namespace(**{**vars(args), "sigma": sigma})
+    return argparse.Namespace(**{**vars(args), "sigma": sigma, "restart_sigma": args.sigma})
 
 
 def _sigmas(args) -> str:

@@ -299,6 +299,7 @@ def switch(
     handback: str = "resume",
     first_options: dict | None = None,
     second_options: dict | None = None,
+    restart_options: dict | None = None,
 ) -> Strategy:
     """``first`` until the exact gradient is informative, then ``second``.
 
@@ -328,9 +329,16 @@ def switch(
         ``first_options = { sigma = 1.0 }`` in a TOML ``[optimiser]`` table). Recorded
         with the strategy either way, so a run's ``tune.json`` says how both phases were
         made.
+      restart_options: with ``handback="restart"``, the options ``first`` is made anew
+        with for its restarts, over its own (``first`` a ``STRATEGIES`` name, or a
+        ``Strategy`` of one): e.g. ``{"sigma": 0.3}`` after a first phase at sigma 1.0, a
+        wide step to leave the plateau, a narrow one around L-BFGS's point. The restarted
+        strategy's state must have the structure of ``first``'s (the state file's), which
+        options such as CMA-ES's ``sigma`` keep and its ``population`` does not.
     """
     first = _as_strategy("first", first, first_options)
     second = _as_strategy("second", second, second_options)
+    again = _restarted(first, handback, restart_options)
     _check_int("switch", "probe_every", probe_every)
     if handback not in HANDBACKS:
         raise ValueError(f"switch: handback={handback!r} must be one of {list(HANDBACKS)}")
@@ -349,7 +357,7 @@ def switch(
 
     def init(problem, x0, key):
         k1, k2 = jax.random.split(key)
-        return {
+        state = {
             "x": np.asarray(x0, float),
             "phase": np.asarray(1),
             "count": np.asarray(0),
@@ -357,6 +365,10 @@ def switch(
             "second": second.init(problem, x0, k2),
             "floor": np.asarray(np.inf),
         }
+        return state if again is first else state | {"restarted": np.asarray(0)}
+
+    def phase1_strategy(state):
+        return again if int(state.get("restarted", 0)) else first
 
     def step(problem, state, key):
         if int(state["phase"]) == 2:
@@ -369,10 +381,13 @@ def switch(
                 new |= {"phase": np.asarray(1)}
                 if handback == "restart":
                     k_restart = jax.random.fold_in(key, 1)
-                    new["first"] = first.init(phase1(problem), new["x"], k_restart)
+                    new["first"] = again.init(phase1(problem), new["x"], k_restart)
+                    if again is not first:
+                        _check_same_structure(state["first"], new["first"], restart_options)
+                        new["restarted"] = np.asarray(1)
             return new, (info | {"phase": 2, "done": False})
         k_step, k_init = jax.random.split(key)
-        inner, info = first.step(phase1(problem), state["first"], k_step)
+        inner, info = phase1_strategy(state).step(phase1(problem), state["first"], k_step)
         point = point_of(info)
         count = int(state["count"]) + 1
         new = state | {
@@ -398,7 +413,42 @@ def switch(
     options = (("first", first.name), ("second", second.name), ("probe_every", probe_every))
     options += (("first_estimator", first_estimator), ("handback", handback))
     options += (("first_options", dict(first.options)), ("second_options", dict(second.options)))
+    if again is not first:
+        options += (("restart_options", dict(again.options)),)
     return Strategy("switch", init, step, options)
+
+
+def _restarted(first: Strategy, handback: str, options) -> Strategy:
+    """The strategy ``switch``'s restarts make: ``first`` itself, or remade with
+    ``restart_options`` over its own."""
+    if options is None:
+        return first
+    if not isinstance(options, dict):
+        raise ValueError(f"switch: restart_options={options!r} must be a dict of options")
+    if handback != "restart":
+        raise ValueError(
+            f"switch: restart_options={options!r} needs handback='restart', got {handback!r}"
+        )
+    if first.name not in STRATEGIES:
+        raise ValueError(
+            f"switch: restart_options={options!r}: the first strategy {first.name!r} is not "
+            f"a STRATEGIES name to remake"
+        )
+    try:
+        return make_strategy(first.name, dict(first.options) | options)
+    except ValueError as err:
+        raise ValueError(f"switch: restart_options: {err}") from None
+
+
+def _check_same_structure(old, new, options) -> None:
+    """A restarted first strategy's state fits the state file's structure."""
+    shapes = [jax.tree.structure(t) for t in (old, new)]
+    leaves = [[np.shape(x) for x in jax.tree.leaves(t)] for t in (old, new)]
+    if shapes[0] != shapes[1] or leaves[0] != leaves[1]:
+        raise ValueError(
+            f"switch: restart_options={options!r} change the first strategy's state "
+            "structure; choose options that keep it (e.g. sigma, not population)"
+        )
 
 
 def point_of(info) -> np.ndarray:
