@@ -338,10 +338,10 @@ def switch(
     """
     first = _as_strategy("first", first, first_options)
     second = _as_strategy("second", second, second_options)
-    again = _restarted(first, handback, restart_options)
     _check_int("switch", "probe_every", probe_every)
     if handback not in HANDBACKS:
         raise ValueError(f"switch: handback={handback!r} must be one of {list(HANDBACKS)}")
+    again = _restarted(first, handback, restart_options)
     if first_estimator is not None and first_estimator not in ESTIMATORS:
         raise ValueError(
             f"switch: first_estimator={first_estimator!r} is unknown; choose one of "
@@ -442,9 +442,9 @@ def _restarted(first: Strategy, handback: str, options) -> Strategy:
 
 def _check_same_structure(old, new, options) -> None:
     """A restarted first strategy's state fits the state file's structure."""
-    shapes = [jax.tree.structure(t) for t in (old, new)]
-    leaves = [[np.shape(x) for x in jax.tree.leaves(t)] for t in (old, new)]
-    if shapes[0] != shapes[1] or leaves[0] != leaves[1]:
+    trees = [jax.tree.structure(t) for t in (old, new)]
+    shapes = [[np.shape(x) for x in jax.tree.leaves(t)] for t in (old, new)]
+    if trees[0] != trees[1] or shapes[0] != shapes[1]:
         raise ValueError(
             f"switch: restart_options={options!r} change the first strategy's state "
             "structure; choose options that keep it (e.g. sigma, not population)"
