@@ -501,6 +501,9 @@ def test_switch_restarts_its_first_strategy_with_the_restart_options():
         st.switch(restart_options={"sigma": 0.3})
     with pytest.raises(ValueError, match="restart_options: strategy 'cmaes' has no option"):
         st.switch(handback="restart", restart_options={"sig": 0.3})
+    mine = _halving("cmaes", [])  # a user's strategy of a built-in's name
+    with pytest.raises(ValueError, match="is not STRATEGIES\\['cmaes'\\]'s to remake"):
+        st.switch(mine, handback="restart", restart_options={"sigma": 0.3})
 
 
 def test_switch_refuses_an_unknown_handback():

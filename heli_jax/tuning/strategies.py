@@ -331,7 +331,7 @@ def switch(
         made.
       restart_options: with ``handback="restart"``, the options ``first`` is made anew
         with for its restarts, over its own (``first`` a ``STRATEGIES`` name, or a
-        ``Strategy`` of one): e.g. ``{"sigma": 0.3}`` after a first phase at sigma 1.0, a
+        ``Strategy`` it made): e.g. ``{"sigma": 0.3}`` after a first phase at sigma 1.0, a
         wide step to leave the plateau, a narrow one around L-BFGS's point. The restarted
         strategy's state must have the structure of ``first``'s (the state file's), which
         options such as CMA-ES's ``sigma`` keep and its ``population`` does not.
@@ -435,9 +435,15 @@ def _restarted(first: Strategy, handback: str, options) -> Strategy:
             f"a STRATEGIES name to remake"
         )
     try:
-        return make_strategy(first.name, dict(first.options) | options)
+        again = make_strategy(first.name, dict(first.options) | options)
     except ValueError as err:
         raise ValueError(f"switch: restart_options: {err}") from None
+    if again.as_record()["code"] != first.as_record()["code"]:  # a user's of that name
+        raise ValueError(
+            f"switch: restart_options={options!r}: the first strategy {first.name!r} is not "
+            f"STRATEGIES[{first.name!r}]'s to remake; make its restart yourself"
+        )
+    return again
 
 
 def _check_same_structure(old, new, options) -> None:
