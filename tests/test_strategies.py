@@ -151,6 +151,35 @@ def test_lbfgs_descends_the_smooth_loop_and_undoes_an_uphill_step():
     np.testing.assert_array_equal(done.state["x"], problem.x0)  # the uphill step undone
 
 
+def test_lbfgs_compiles_its_step_once():
+    """L-BFGS's jitted update and line search is one program for all its steps: the first
+    step compiles it (or loads it), the later ones nothing. (optax's initial state holds a
+    weak-typed leaf its updated state does not; the strategy's init makes it strong.)"""
+    config = _config("lbfgs")
+    st._COMPILED.clear()  # the strategies' programs of this process: built anew here
+    problem, strategy = Problem(config), config.strategy()
+    state = strategy.init(problem, problem.x0, jax.random.key(0))
+    state, _ = strategy.step(problem.at(0), state, jax.random.key(0))
+    with Compilations() as later:
+        for k in (1, 2):
+            state, info = strategy.step(problem.at(k), state, jax.random.key(k))
+    assert not info.get("done") and later.lowered == 0, later.lowered
+
+
+def test_cmaes_of_another_initial_step_shares_its_generation_program():
+    """CMA-ES's generation is compiled once per problem spec and population, its initial
+    step an argument: a CMA-ES of another sigma (``switch``'s restarts) compiles nothing,
+    and its first generation, from the same key, is the first one's spread by the ratio of
+    the steps (the covariance starts at the identity)."""
+    problem, key = Problem(BASE), jax.random.key(3)
+    narrow, wide = st.cmaes(sigma=0.3), st.cmaes(sigma=0.9)
+    _, first = narrow.step(problem, narrow.init(problem, problem.x0, key), key)
+    with Compilations() as other:
+        _, second = wide.step(problem, wide.init(problem, problem.x0, key), key)
+    assert other.lowered == 0, other.lowered
+    np.testing.assert_allclose(second["x"] - problem.x0, 3.0 * (first["x"] - problem.x0))
+
+
 def _tiny_strategy(init=None, step=None):
     def good_init(problem, x0, key):
         return {"x": np.asarray(x0, float)}

@@ -241,7 +241,7 @@ def lbfgs(memory: int = 10, linesearch_steps: int = 15) -> Strategy:
     def init(problem, x0, key):
         opt, _ = program(problem.with_estimator(reverse()))
         x0 = np.asarray(x0, float)
-        opt_state = opt.init(problem.param.unflatten(x0))
+        opt_state = _strong(opt.init(problem.param.unflatten(x0)))  # as update returns it
         return {"x": x0, "opt": opt_state, "best_x": x0, "best_value": np.asarray(np.inf)}
 
     def step(problem, state, key):
@@ -507,13 +507,15 @@ def _evosax_strategy(name: str, algorithm: str, sigma: float, population: int | 
         return pop + pop % 2 if guided is not False else pop
 
     def program(problem):
+        """``(es, params, generation)``: the generation is compiled once per problem spec,
+        population and (Guided ES) schedule, for any ``sigma`` (CMA-ES's initial step is
+        an argument, its params', used by ``init`` only)."""
         pop = size(problem)
 
         def build():
             x0 = jnp.zeros(problem.dim)
             if guided is False:
                 es = getattr(algorithms, algorithm)(population_size=pop, solution=x0)
-                params = es.default_params.replace(std_init=jnp.asarray(sigma, float))
             else:
                 es = algorithms.GuidedES(
                     population_size=pop,
@@ -522,11 +524,10 @@ def _evosax_strategy(name: str, algorithm: str, sigma: float, population: int | 
                     optimizer=config_optimiser(problem.config),
                     std_schedule=optax.constant_schedule(sigma),
                 )
-                params = es.default_params
             evaluate = problem.population_function()
 
             @jax.jit
-            def generation(state, key, scenarios, grad):
+            def generation(state, params, key, scenarios, grad):
                 key_ask, key_tell = jax.random.split(key)
                 if guided is not False:
                     state = state.replace(grad=grad)
@@ -536,13 +537,17 @@ def _evosax_strategy(name: str, algorithm: str, sigma: float, population: int | 
                 state, _ = es.tell(key_tell, xs, fitness, state, params)
                 return _strong(state), xs, raw
 
-            return es, params, generation
+            return es, generation
 
-        settings = (algorithm, pop, sigma, guided)
+        settings = (algorithm, pop, guided)
         if guided is not False:
             c = problem.config
-            settings += (c.learning_rate, c.schedule, c.clip_norm, c.steps)
-        return _COMPILED.get(("evosax", problem.objective.spec, *settings), build)
+            settings += (sigma, c.learning_rate, c.schedule, c.clip_norm, c.steps)
+        es, generation = _COMPILED.get(("evosax", problem.objective.spec, *settings), build)
+        params = es.default_params
+        if guided is False:
+            params = params.replace(std_init=jnp.asarray(sigma, float))
+        return es, _strong(params), generation
 
     def init(problem, x0, key):
         es, params, _ = program(problem)
@@ -550,7 +555,7 @@ def _evosax_strategy(name: str, algorithm: str, sigma: float, population: int | 
         return {"x": np.asarray(x0, float), "best": np.asarray(np.inf), "es": es_state}
 
     def step(problem, state, key):
-        _, _, generation = program(problem)
+        _, params, generation = program(problem)
         xs_extra, values_extra = [], []
         grad = None
         if guided is not False:
@@ -558,7 +563,7 @@ def _evosax_strategy(name: str, algorithm: str, sigma: float, population: int | 
             value, g, _ = problem.with_estimator(reverse(guided)).value_and_grad(mean)
             grad = jnp.asarray(np.where(np.isfinite(g), g, 0.0))
             xs_extra, values_extra = [mean], [value]
-        es_state, xs, raw = generation(state["es"], key, problem.scenarios(), grad)
+        es_state, xs, raw = generation(state["es"], params, key, problem.scenarios(), grad)
         problem.charge(len(xs) * problem.n_train)
         xs = np.concatenate([np.reshape(xs_extra, (-1, problem.dim)), np.asarray(xs, float)])
         values = np.concatenate([values_extra, np.asarray(raw, float)])
