@@ -116,12 +116,16 @@ def test_each_run_starts_cold_unless_warm_is_asked(tmp_path, monkeypatch):
     assert json.loads((tmp_path / "warm" / "compare.json").read_text())["warm"] is True
 
 
-def test_sigma_of_gives_one_tuner_its_own_step():
-    args = argparse.Namespace(sigma=0.3, sigma_of=[("switch", 0.6)], guide_truncate=0.02)
+def test_sigma_of_and_population_of_give_one_tuner_its_own():
+    args = argparse.Namespace(
+        sigma=0.3, sigma_of=[("switch", 0.6)], population_of=[("switch", 24)], guide_truncate=0.02
+    )
     mine, other = ct._tuner_args(args, "switch"), ct._tuner_args(args, "cmaes")
     assert (mine.sigma, other.sigma, args.sigma) == (0.6, 0.3, 0.3)
-    assert dict(ct.TUNERS["cmaes"].make(other).options)["sigma"] == 0.3
-    assert dict(ct.TUNERS["switch"].make(mine).options)["first_options"]["sigma"] == 0.6
+    assert (mine.population, other.population) == (24, None)
+    assert dict(ct.TUNERS["cmaes"].make(other).options) == {"sigma": 0.3, "population": None}
+    first = dict(ct.TUNERS["switch"].make(mine).options)["first_options"]
+    assert first == {"sigma": 0.6, "population": 24}
 
 
 def test_records_helpers():
@@ -143,6 +147,9 @@ def test_records_helpers():
         ["--sigma-of", "pycma=0", "--tuners", "pycma"],
         ["--sigma-of", "cmaes=0.6", "--tuners", "pycma"],
         ["--sigma-of", "pycma", "--tuners", "pycma"],
+        ["--population-of", "pycma=1", "--tuners", "pycma"],
+        ["--population-of", "lbfgs=12", "--tuners", "lbfgs"],
+        ["--population-of", "pycma=x", "--tuners", "pycma"],
         ["--n-train", "0"],
         ["--seeds", "-1"],
         ["--seeds", "0", "0"],

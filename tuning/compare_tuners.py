@@ -23,7 +23,8 @@ every tuner and seed; a seed (``--seeds``) is a tuner's own randomness (the key 
 * ``cmaes``, ``sep_cmaes`` (evosax, a generation one ``jax.jit`` call), ``pycma``,
   ``guided_es`` (surrogate: reverse mode truncated to ``--guide-truncate`` s) and ``random``,
   with step size ``--sigma`` (``--sigma-of TUNER=VALUE``: another for that tuner, e.g. the
-  CMA-ES phase of ``switch``) and their default populations.
+  CMA-ES phase of ``switch``) and their default populations (``--population-of
+  TUNER=N``: another for that tuner).
 
 Budgets: ``--budget-run-steps`` simulated run-steps (default: ``--grad-steps`` steps of the
 blend tuner, 3 ``n_train`` runs a step) and ``--budget-wall-s`` seconds (default: none),
@@ -66,7 +67,6 @@ import argparse
 import csv
 import dataclasses
 import io
-import json
 import math
 import time
 from pathlib import Path
@@ -91,7 +91,16 @@ from heli_jax.progress import note
 from heli_jax.scripting import ArgumentParser, path_arg, script
 from heli_jax.tuning import Budget, Problem, estimators, load_tune_config
 from heli_jax.tuning import strategies as st
-from heli_jax.tuning.records import best_record, median_curve, reaching, record_run
+from heli_jax.tuning.records import (
+    best_record,
+    fmt_value,
+    load_run,
+    median_curve,
+    reaching,
+    record_run,
+    save_run,
+    spread,
+)
 
 ROOT = Path(__file__).resolve().parent
 DEFAULT_CONFIG = ROOT / "configs" / "hardware.toml"
@@ -114,7 +123,7 @@ class Tuner(NamedTuple):
 
 
 def _switch(args, **options):
-    return st.switch(first=st.cmaes(sigma=args.sigma), **options)
+    return st.switch(first=st.cmaes(sigma=args.sigma, population=args.population), **options)
 
 
 TUNERS = {
@@ -134,16 +143,19 @@ TUNERS = {
     "blend": Tuner("blend (Adam)", lambda a: st.scored(st.adam()), "blend", True),
     "smoothing": Tuner("smoothing (Adam)", lambda a: st.scored(st.adam()), "smoothing", True),
     "lbfgs": Tuner("L-BFGS", lambda a: st.lbfgs()),
-    "cmaes": Tuner("evosax CMA-ES", lambda a: st.cmaes(sigma=a.sigma)),
-    "sep_cmaes": Tuner("evosax Sep-CMA-ES", lambda a: st.sep_cmaes(sigma=a.sigma)),
-    "pycma": Tuner("pycma CMA-ES", lambda a: st.pycma(sigma=a.sigma)),
+    "cmaes": Tuner("evosax CMA-ES", lambda a: st.cmaes(a.sigma, a.population)),
+    "sep_cmaes": Tuner("evosax Sep-CMA-ES", lambda a: st.sep_cmaes(a.sigma, a.population)),
+    "pycma": Tuner("pycma CMA-ES", lambda a: st.pycma(a.sigma, a.population)),
     "guided_es": Tuner(
         "Guided ES",
-        lambda a: st.guided_es(sigma=a.sigma, truncate=a.guide_truncate),
+        lambda a: st.guided_es(a.sigma, a.population, truncate=a.guide_truncate),
         scheduled=True,
     ),
-    "random": Tuner("random search", lambda a: st.random_search(sigma=a.sigma)),
+    "random": Tuner("random search", lambda a: st.random_search(a.sigma, a.population)),
 }
+POPULATION_TUNERS = ("switch", "switch_restart", "switch_wide", "cmaes", "sep_cmaes", "pycma")
+POPULATION_TUNERS += ("guided_es", "random")
+"""The tuners with a population (``--population-of``; CMA-ES's for ``switch*``)."""
 DEFAULT_TUNERS = ("switch", "smoothing_lbfgs", "blend", "lbfgs", "cmaes", "pycma", "random")
 
 
@@ -208,22 +220,6 @@ def _run_file(out: Path, tuner: str, seed: int) -> Path:
     return out / "runs" / f"{tuner}_seed{seed}.json"
 
 
-def _save_run(path: Path, run: dict) -> None:
-    path.parent.mkdir(exist_ok=True)
-    records = [r | {"theta": r["theta"].tolist()} for r in run["records"]]
-    atomic_write_text(path, json.dumps(run | {"records": records}))
-
-
-def _load_run(path: Path) -> dict:
-    try:
-        run = json.loads(path.read_text())
-        for r in run["records"]:
-            r["theta"] = np.asarray(r["theta"], float)
-        return run
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise ValueError(f"{path}: not a finished run ({err}); delete it to rerun") from None
-
-
 def run_all(args, config, names, budget, progress: bool) -> dict:
     """``runs[tuner, seed] = {"records", "stop", "steps"}``, each run written as it ends."""
     curves = _Curves(args.out / "curves.csv")
@@ -232,7 +228,7 @@ def run_all(args, config, names, budget, progress: bool) -> dict:
         for t in names:
             path = _run_file(args.out, t, seed)
             if args.resume and path.exists():
-                runs[t, seed] = _load_run(path)
+                runs[t, seed] = load_run(path)
                 for record in runs[t, seed]["records"]:
                     curves.add(TUNERS[t].label, seed, record)
                 continue
@@ -250,7 +246,7 @@ def run_all(args, config, names, budget, progress: bool) -> dict:
             )
             curves.flush()
             runs[t, seed] = {"records": run.records, "stop": run.stop, "steps": run.steps}
-            _save_run(path, runs[t, seed])
+            save_run(path, runs[t, seed])
             best = min(r["best"] for r in run.records) if run.records else math.nan
             note(
                 f"[{t}] seed {seed}: {run.stop} after {run.steps} steps, best {best:.4g}", progress
@@ -312,24 +308,6 @@ def report(args, config, names, runs, budget) -> None:
     note(_headline(names, target, reach), not args.quiet)
 
 
-def _fmt(value, spec=".4g") -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "-"
-    if isinstance(value, float) and math.isinf(value):
-        return "not reached"
-    return format(value, spec)
-
-
-def _spread(values, spec=".4g") -> str:
-    values = [v for v in values if v is not None]
-    if not values:
-        return "-"
-    mid = _fmt(float(np.median(values)), spec)
-    if len(values) == 1 or min(values) == max(values):
-        return mid
-    return f"{mid} [{_fmt(min(values), spec)}, {_fmt(max(values), spec)}]"
-
-
 def _table(args, config, names, per, target, reach, budget, initial) -> str:
     wall = args.budget_wall_s
     cache = compilation_cache.cache_folder()
@@ -364,12 +342,12 @@ def _table(args, config, names, per, target, reach, budget, initial) -> str:
         rows = per[t]
         stops = sorted({r["stop"] for r in rows})
         lines.append(
-            f"| {TUNERS[t].label} | {_spread([r['evaluations'] for r in rows], 'g')} | "
-            f"{_spread([r['run_steps'] for r in rows], 'g')} | "
-            f"{_spread([r['wall_s'] for r in rows], '.1f')} | "
-            f"{_spread([r['best'] for r in rows])} | "
-            f"{_spread([r['validation'] for r in rows])} | "
-            f"{_spread([r['non_finite'] for r in rows], 'g')} | {', '.join(stops)} |"
+            f"| {TUNERS[t].label} | {spread([r['evaluations'] for r in rows], 'g')} | "
+            f"{spread([r['run_steps'] for r in rows], 'g')} | "
+            f"{spread([r['wall_s'] for r in rows], '.1f')} | "
+            f"{spread([r['best'] for r in rows])} | "
+            f"{spread([r['validation'] for r in rows])} | "
+            f"{spread([r['non_finite'] for r in rows], 'g')} | {', '.join(stops)} |"
         )
     if target is not None:
         cma = reach["CMA-ES"]
@@ -389,9 +367,10 @@ def _table(args, config, names, per, target, reach, budget, initial) -> str:
             cell = reach[t]
             lines.append(
                 f"| {'CMA-ES (reference)' if t == 'CMA-ES' else TUNERS[t].label} | "
-                f"{_fmt(cell['run_steps'], 'g')} | "
-                f"{_fmt(cell['run_steps'] / cma['run_steps'], '.3g')} | "
-                f"{_fmt(cell['wall_s'], '.1f')} | {_fmt(cell['wall_s'] / cma['wall_s'], '.3g')} | "
+                f"{fmt_value(cell['run_steps'], 'g')} | "
+                f"{fmt_value(cell['run_steps'] / cma['run_steps'], '.3g')} | "
+                f"{fmt_value(cell['wall_s'], '.1f')} | "
+                f"{fmt_value(cell['wall_s'] / cma['wall_s'], '.3g')} | "
                 f"{cell['reached']}/{len(args.seeds)} |"
             )
         lines += ["", _headline(names, target, reach)]
@@ -466,6 +445,7 @@ def _spec(args, config, names, budget) -> dict:
         "budget_wall_s": args.budget_wall_s,
         "sigma": args.sigma,
         **({"sigma_of": dict(args.sigma_of)} if args.sigma_of else {}),
+        **({"population_of": dict(args.population_of)} if args.population_of else {}),
         "guide_truncate": args.guide_truncate,
         "penalty": PENALTY,
         "warm": args.warm,
@@ -500,28 +480,40 @@ def _setup(args):
     for t, sigma in args.sigma_of:
         if t not in names or not (math.isfinite(sigma) and sigma > 0):
             raise ValueError(f"--sigma-of {t}={sigma}: a positive step for one of --tuners")
+    for t, n in args.population_of:
+        if t not in names or t not in POPULATION_TUNERS or n < 2:
+            raise ValueError(f"--population-of {t}={n}: >= 2, for one of --tuners with one")
     for t in names:
         TUNERS[t].make(_tuner_args(args, t))  # a missing package or a bad option, first
         _tuner_config(config, t, budget)
     return config, names, budget
 
 
-def _sigma_of(text: str):
-    """``--sigma-of``'s value: ``TUNER=VALUE``."""
-    tuner, _, value = text.partition("=")
-    return tuner.strip(), float(value)
+def _of(cast):
+    """The parser of ``--sigma-of`` / ``--population-of``'s ``TUNER=VALUE``."""
+
+    def parse(text: str):
+        tuner, _, value = text.partition("=")
+        return tuner.strip(), cast(value)
+
+    parse.__name__ = f"TUNER={cast.__name__}"
+    return parse
 
 
 def _tuner_args(args, tuner: str):
-    """``args`` as ``tuner`` sees them: its own ``--sigma-of`` step, if it has one
-    (``restart_sigma``: ``--sigma``)."""
+    """``args`` as ``tuner`` sees them: its own ``--sigma-of`` step and
+    ``--population-of`` population (None: the default), if it has them (``restart_sigma``:
+    ``--sigma``)."""
     sigma = dict(args.sigma_of).get(tuner, args.sigma)
-    return argparse.Namespace(**{**vars(args), "sigma": sigma, "restart_sigma": args.sigma})
+    population = dict(args.population_of).get(tuner)
+    own = {"sigma": sigma, "population": population, "restart_sigma": args.sigma}
+    return argparse.Namespace(**(vars(args) | own))
 
 
 def _sigmas(args) -> str:
     own = "".join(f", {t} {sigma:g}" for t, sigma in args.sigma_of)
-    return f"{args.sigma:g}{own}"
+    populations = "".join(f", {t} {n}" for t, n in args.population_of)
+    return f"{args.sigma:g}{own}" + (f"; population{populations[1:]}" if populations else "")
 
 
 def _seconds_or_none(text: str):
@@ -542,14 +534,15 @@ def main(argv=None) -> int:
     parser.add_argument("--budget-run-steps", type=int, default=None)
     parser.add_argument("--budget-wall-s", type=float, default=None)
     parser.add_argument("--sigma", type=float, default=0.3, help="initial step in theta")
-    parser.add_argument(
-        "--sigma-of",
-        type=_sigma_of,
-        action="append",
-        default=[],
-        metavar="TUNER=VALUE",
-        help="another initial step for one tuner (repeatable)",
-    )
+    for flag, cast, what in (("sigma", float, "initial step"), ("population", int, "population")):
+        parser.add_argument(
+            f"--{flag}-of",
+            type=_of(cast),
+            action="append",
+            default=[],
+            metavar=f"TUNER={cast.__name__}",
+            help=f"another {what} for one tuner (repeatable)",
+        )
     parser.add_argument(
         "--guide-truncate",
         type=_seconds_or_none,

@@ -95,7 +95,13 @@ from heli_jax.progress import note
 from heli_jax.scripting import ArgumentParser, path_arg, script
 from heli_jax.tuning import Budget, Parametrisation, Problem, load_tune_config
 from heli_jax.tuning import strategies as st
-from heli_jax.tuning.records import first_reaching, median_time, record_run, upper_median
+from heli_jax.tuning.records import (
+    first_reaching,
+    fmt_value,
+    median_time,
+    record_run,
+    upper_median,
+)
 from heli_jax.tuning.strategies import PENALTY
 
 ROOT = Path(__file__).resolve().parent
@@ -294,10 +300,6 @@ def bootstrap_crossover(runs_by_n: dict, seeds, draws: int, rng) -> dict:
 # ---------------------------------------------------------------- outputs
 
 
-def _fmt(x, spec=".3g"):
-    return "not reached" if math.isinf(x) else format(x, spec)
-
-
 def report(out: Path, results: dict, compile_s: dict, args) -> str:
     lines = [
         "# Dimension ladder",
@@ -321,8 +323,8 @@ def report(out: Path, results: dict, compile_s: dict, args) -> str:
             for tuner, t in res["tuners"].items():
                 lines.append(
                     f"| {n} | {res['target']:.4g} | {label(problem, int(n), tuner)} | "
-                    f"{t['best_median']:.4g} | {_fmt(t['wall_to_target'])} | "
-                    f"{_fmt(t['run_steps_to_target'])} | "
+                    f"{t['best_median']:.4g} | {fmt_value(t['wall_to_target'], '.3g')} | "
+                    f"{fmt_value(t['run_steps_to_target'], '.3g')} | "
                     f"{compile_s.get(f'{problem}/{n}/{tuner}', math.nan):.1f} |"
                 )
         lines += [
@@ -334,7 +336,8 @@ def report(out: Path, results: dict, compile_s: dict, args) -> str:
         for n, res in per_n["rungs"].items():
             who = label(problem, int(n), res["best_gradient_tuner"])
             lines.append(
-                f"| {n} | {who} | {_fmt(res['wall_ratio'])} | {_fmt(res['run_step_ratio'])} |"
+                f"| {n} | {who} | {fmt_value(res['wall_ratio'], '.3g')} | "
+                f"{fmt_value(res['run_step_ratio'], '.3g')} |"
             )
         kind, value = per_n["crossover"]
         boot = per_n["bootstrap"]

@@ -1,17 +1,22 @@
 """Evaluation records of a tuning run, for comparing strategies at equal budgets
 (``tuning/compare_tuners.py``, ``tuning/ladder.py``): ``record_run`` runs ``minimise``
 and keeps one record per point evaluated; ``first_reaching``, ``best_record``,
-``upper_median``, ``median_time``, ``median_curve`` and ``reaching`` read them.
+``upper_median``, ``median_time``, ``median_curve`` and ``reaching`` read them;
+``fmt_value`` and ``spread`` write their numbers in a report's tables; ``save_run`` and
+``load_run`` keep a finished run's records in a JSON file.
 """
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
 import numpy as np
 
+from heli_jax.outputs import atomic_write_text
 from heli_jax.tuning.budget import Budget
 from heli_jax.tuning.minimise import minimise
 from heli_jax.tuning.problem import Problem
@@ -62,6 +67,29 @@ def record_run(
     problem.run_steps = 0
     done = minimise(problem, strategy, budget, jax.random.key(seed), (keep,))
     return Run(records, done.stop, done.next_step)
+
+
+def save_run(path: Path, run: dict) -> None:
+    """Write ``run`` (a dict whose ``"records"`` are ``Run.records``) to the JSON file
+    ``path`` atomically, its folder made."""
+    path.parent.mkdir(exist_ok=True)
+    records = [r | {"theta": r["theta"].tolist()} for r in run["records"]]
+    atomic_write_text(path, json.dumps(run | {"records": records}))
+
+
+def load_run(path: Path) -> dict:
+    """The run ``save_run`` wrote to ``path``, its records' thetas (n,) arrays.
+
+    Raises:
+      ValueError: naming the file, when it cannot be read as a finished run.
+    """
+    try:
+        run = json.loads(path.read_text())
+        for r in run["records"]:
+            r["theta"] = np.asarray(r["theta"], float)
+        return run
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"{path}: not a finished run ({err}); delete it to rerun") from None
 
 
 def first_reaching(records: list[dict], target: float, key: str = "run_steps"):
@@ -159,3 +187,25 @@ def reaching(runs: dict, names, seeds, references, label: str = "reference"):
         cell["reached"] = sum(math.isfinite(v) for v in cell["run_steps_seeds"])
         reach[t] = cell
     return per, target, reach
+
+
+def fmt_value(value, spec: str = ".4g") -> str:
+    """A number of a report: ``"-"`` for None or NaN, ``"not reached"`` for infinity (a
+    time to a target never reached), else ``format(value, spec)``."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, float) and math.isinf(value):
+        return "not reached"
+    return format(value, spec)
+
+
+def spread(values, spec: str = ".4g") -> str:
+    """``"median [min, max]"`` of the values that are not None (``fmt_value`` each; the
+    median alone when they are all equal, ``"-"`` when there is none)."""
+    values = [v for v in values if v is not None]
+    if not values:
+        return "-"
+    mid = fmt_value(float(np.median(values)), spec)
+    if len(values) == 1 or min(values) == max(values):
+        return mid
+    return f"{mid} [{fmt_value(min(values), spec)}, {fmt_value(max(values), spec)}]"
