@@ -509,7 +509,8 @@ def _evosax_strategy(name: str, algorithm: str, sigma: float, population: int | 
     def program(problem):
         """``(es, params, generation)``: the generation is compiled once per problem spec,
         population and (Guided ES) schedule, for any ``sigma`` (CMA-ES's initial step is
-        an argument, its params', used by ``init`` only)."""
+        in ``params``, an argument, read by ``init`` only); the params are made once per
+        sigma, not at every step."""
         pop = size(problem)
 
         def build():
@@ -543,11 +544,16 @@ def _evosax_strategy(name: str, algorithm: str, sigma: float, population: int | 
         if guided is not False:
             c = problem.config
             settings += (sigma, c.learning_rate, c.schedule, c.clip_norm, c.steps)
-        es, generation = _COMPILED.get(("evosax", problem.objective.spec, *settings), build)
-        params = es.default_params
-        if guided is False:
-            params = params.replace(std_init=jnp.asarray(sigma, float))
-        return es, _strong(params), generation
+        key = ("evosax", problem.objective.spec, *settings)
+        es, generation = _COMPILED.get(key, build)
+
+        def made():
+            params = es.default_params
+            if guided is False:
+                params = params.replace(std_init=jnp.asarray(sigma, float))
+            return _strong(params)
+
+        return es, _COMPILED.get((*key, "params", sigma), made), generation
 
     def init(problem, x0, key):
         es, params, _ = program(problem)
